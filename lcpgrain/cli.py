@@ -1,0 +1,121 @@
+"""``lcpgrain`` command line.
+
+    lcpgrain solve PROBLEM.hdf5 [--method M] [--tol T] [--max-iter N] [--time-limit S]
+                   [--out OUT.hdf5] [--json]
+    lcpgrain demo [--bodies N] [--seed S] [--out DIR]
+    lcpgrain methods
+
+Exit codes: 0 converged (or done), 2 not converged (said so), 1 bad input
+(one line on stderr naming the file and the field).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main"]
+
+
+class CliError(Exception):
+    """Bad input on the command line: printed as one line, exit 1."""
+
+
+def _read(path: str):
+    from lcpgrain.io.fclib import read_problem
+
+    return read_problem(path)
+
+
+def _solve_cmd(args) -> int:
+    import lcpgrain
+    from lcpgrain.problem import GlobalContactProblem
+
+    problem = _read(args.problem)
+    t0 = time.perf_counter()
+    res = lcpgrain.solve(problem, method=args.method, tol=args.tol, max_iter=args.max_iter,
+                         time_limit=args.time_limit)
+    wall = time.perf_counter() - t0
+    if args.out:
+        from lcpgrain.io.fclib import write_problem
+
+        sol = {"r": res.r, "u": res.u}
+        if isinstance(problem, GlobalContactProblem):
+            sol["v"] = problem.velocity(res.r)
+        write_problem(args.out, problem, solution=sol,
+                      attrs={"method": res.method, "error": res.error, "error_q": res.error_q,
+                             "iterations": res.iterations, "wall_s": res.wall_s})
+    if args.json:
+        out = {"problem": args.problem, "contacts": problem.m, **res.scalars()}
+        if args.out:
+            out["out"] = args.out
+        print(json.dumps(out))
+    else:
+        print(f"{args.problem}: {problem.m} contacts, method {res.method}: {res.status}, "
+              f"{res.iterations} iterations, error {res.error:.3e} (||q||-normalised {res.error_q:.3e}), "
+              f"wall {res.wall_s * 1e3:.2f} ms (total {wall * 1e3:.1f} ms)")
+        if not res.converged:
+            print(f"not converged: {res.message}")
+        if args.out:
+            print(f"wrote {args.out}")
+    return 0 if res.converged else 2
+
+
+def _demo_cmd(args) -> int:
+    from lcpgrain.demo import run_demo
+
+    return run_demo(n_bodies=args.bodies, seed=args.seed, out_dir=Path(args.out))
+
+
+def _methods_cmd(args) -> int:
+    import lcpgrain
+
+    print("\n".join(lcpgrain.methods()))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lcpgrain", description="NSCD contact problems of breakable grains, checked.")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("solve", help="solve an FCLIB problem file")
+    s.add_argument("problem", help="FCLIB HDF5 file (local or global)")
+    s.add_argument("--method", default="auto", help="solver (see `lcpgrain methods`); default auto")
+    s.add_argument("--tol", type=float, default=1e-8, help="target Siconos error (default 1e-8)")
+    s.add_argument("--max-iter", type=int, default=None, help="iteration cap (method's default)")
+    s.add_argument("--time-limit", type=float, default=None, help="wall-time limit, s")
+    s.add_argument("--out", default=None, help="write the problem and /solution to this FCLIB file")
+    s.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+    s.set_defaults(fn=_solve_cmd)
+    d = sub.add_parser("demo", help="build a granular contact problem, solve and cross-check it")
+    d.add_argument("--bodies", type=int, default=2000, help="rigid bodies in the built-in scene")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", default="out/demo", help="output folder (FCLIB file, figure, summary)")
+    d.set_defaults(fn=_demo_cmd)
+    m = sub.add_parser("methods", help="list the solver methods")
+    m.set_defaults(fn=_methods_cmd)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``lcpgrain``; returns the exit code."""
+    from lcpgrain.problem import ProblemError
+    from lcpgrain.solvers import SolverOptionError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except (ProblemError, SolverOptionError, CliError, FileNotFoundError, IsADirectoryError,
+            PermissionError, OSError) as exc:
+        print(f"lcpgrain {args.cmd}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"lcpgrain {args.cmd}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

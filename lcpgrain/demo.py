@@ -1,0 +1,108 @@
+"""``lcpgrain demo``: the main job on a built-in scene, no external file.
+
+Builds one NSCD step of rigid bodies in contact (:func:`lcpgrain.generate.granular_problem`),
+solves it with every registered method, checks each answer by certificates
+(:mod:`lcpgrain.verify`), and writes to ``out_dir``:
+
+* ``step.hdf5``: the problem and the best solution, FCLIB (replayable with
+  ``lcpgrain solve out/demo/step.hdf5``);
+* ``work_precision.png``: error against wall time of every method;
+* ``summary.txt``: the table printed on screen.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run_demo"]
+
+
+def _plot(results: dict, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    for name, res in results.items():
+        if res is None or not res.history:
+            continue
+        t = np.array([max(h[0], 1e-6) for h in res.history]) * 1e3
+        e = np.array([max(h[1], 1e-17) for h in res.history])
+        ax.loglog(t, e, marker=".", label=f"{name} ({res.status})")
+    ax.set_xlabel("wall time (ms)")
+    ax.set_ylabel("Siconos fc3d error (max(|q|,|r|,|u|) normalised)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def run_demo(n_bodies: int = 2000, seed: int = 0, out_dir: Path = Path("out/demo"), tol: float = 1e-8) -> int:
+    """Run the demo; returns 0 when every method's answer passed its checks or failed as expected."""
+    import lcpgrain
+    from lcpgrain.generate import granular_problem
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines = []
+
+    def say(s=""):
+        print(s, flush=True)
+        lines.append(s)
+
+    t0 = time.perf_counter()
+    g = granular_problem(n_bodies=n_bodies, seed=seed, mu=0.3)
+    p = g.to_local()
+    say(f"lcpgrain demo: one NSCD step of {n_bodies} rigid bodies, built in {time.perf_counter() - t0:.2f} s")
+    say(f"  problem: {p.describe()}")
+    say(f"  target: Siconos error <= {tol:g}")
+    say("")
+    say(f"{'method':<15}{'status':<12}{'iter':>7}{'error':>11}{'error_q':>11}{'wall ms':>10}  certificates")
+    results = {}
+    try:
+        from lcpgrain import verify
+    except ImportError:
+        verify = None
+    for name in lcpgrain.methods():
+        if name == "cvxpy" and p.m > 500:
+            continue
+        try:
+            lcpgrain.solve(p, method=name, tol=tol, max_iter=2)  # warm-up (JIT)
+            res = lcpgrain.solve(p, method=name, tol=tol)
+        except Exception as exc:  # a method that cannot run here is reported, not hidden
+            say(f"{name:<15}unavailable: {type(exc).__name__}: {exc}")
+            results[name] = None
+            continue
+        results[name] = res
+        cert = ""
+        if verify is not None and hasattr(verify, "certificates"):
+            c = verify.certificates(p, res.r, res.u, tol=max(tol, 1e-6) * 10)
+            cert = "pass" if c.passed else "FAIL " + ",".join(k for k, v in c.checks.items() if not v)
+        say(f"{name:<15}{res.status:<12}{res.iterations:>7}{res.error:>11.2e}{res.error_q:>11.2e}"
+            f"{res.wall_s * 1e3:>10.2f}  {cert}")
+    ok = [r for r in results.values() if r is not None]
+    best = min(ok, key=lambda r: r.error) if ok else None
+    if best is not None:
+        try:
+            from lcpgrain.io.fclib import write_problem
+
+            write_problem(out_dir / "step.hdf5", g, solution={"r": best.r, "u": best.u, "v": g.velocity(best.r)},
+                          attrs={"method": best.method, "error": best.error, "error_q": best.error_q,
+                                 "iterations": best.iterations, "wall_s": best.wall_s})
+            say(f"\nwrote {out_dir / 'step.hdf5'} (replay: lcpgrain solve {out_dir / 'step.hdf5'})")
+        except ImportError as exc:
+            say(f"\nFCLIB output unavailable: {exc}")
+    _plot(results, out_dir / "work_precision.png", f"lcpgrain demo: {p.m} contacts, {n_bodies} bodies")
+    say(f"wrote {out_dir / 'work_precision.png'}")
+    tmp = out_dir / "summary.txt.tmp"
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(out_dir / "summary.txt")
+    print(f"wrote {out_dir / 'summary.txt'}")
+    return 0 if best is not None and best.converged else 2

@@ -1,0 +1,395 @@
+"""The contact problem of one NSCD time step, as a public, checkable object.
+
+Two forms, as in FCLIB (Acary, Brémond, Huber 2014) and Siconos:
+
+Local form (:class:`ContactProblem`), contacts a = 1..m, unknowns ordered per
+contact as (n, t1, t2)::
+
+    u = W r + q,        W = H^T M^-1 H   (3m x 3m, sparse 3x3 blocks)
+    r_a + c_a e_n in K_mu_a,  u_hat_a in K_mu_a*,  (r_a + c_a e_n) . u_hat_a = 0
+    u_hat_a = u_a + mu_a ||u_t,a|| e_n          (De Saxcé's modified velocity)
+
+Global form (:class:`GlobalContactProblem`), n degrees of freedom::
+
+    M v = f + H r,      u = H^T v + w
+
+which condenses to the local form with W = H^T M^-1 H, q = H^T M^-1 f + w,
+computed here without a dense inverse of M.
+
+Units: r is an impulse (N s), u a velocity (m/s), W in m/(N s^2)... i.e. 1/kg,
+q in m/s, cohesion c an impulse (N s): c = C_n S h for a bond of strength C_n (Pa)
+carrying the area S (m^2) over the step h (s).
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
+
+__all__ = ["ProblemError", "ContactProblem", "GlobalContactProblem", "BlockStructure"]
+
+
+class ProblemError(ValueError):
+    """A contact problem is malformed; the message names the field and the value."""
+
+
+def _vector(name: str, x, size: int | None = None, *, source: str = "") -> np.ndarray:
+    where = f"{source}: " if source else ""
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{where}field '{name}' is not numeric: {exc}") from None
+    a = np.ascontiguousarray(a.reshape(-1)) if a.ndim <= 1 else a
+    if a.ndim != 1:
+        raise ProblemError(f"{where}field '{name}' must be a vector, got shape {a.shape}")
+    if size is not None and a.size != size:
+        raise ProblemError(f"{where}field '{name}' has {a.size} entries, expected {size}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ProblemError(f"{where}field '{name}' has a non-finite value {a[i]} at index {i}")
+    return a
+
+
+def _matrix(name: str, A, shape: tuple[int, int] | None = None, *, source: str = "") -> sp.csr_matrix:
+    where = f"{source}: " if source else ""
+    if not sp.issparse(A):
+        try:
+            A = np.asarray(A, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(f"{where}field '{name}' is not numeric: {exc}") from None
+        if A.ndim != 2:
+            raise ProblemError(f"{where}field '{name}' must be a matrix, got shape {A.shape}")
+    A = sp.csr_matrix(A, dtype=np.float64)
+    A.sum_duplicates()
+    A.sort_indices()
+    if shape is not None and A.shape != shape:
+        raise ProblemError(f"{where}field '{name}' has shape {A.shape}, expected {shape}")
+    if A.nnz and not np.all(np.isfinite(A.data)):
+        raise ProblemError(f"{where}field '{name}' has non-finite entries")
+    return A
+
+
+def _check_mu_c(mu, cohesion, m: int, source: str):
+    mu = _vector("mu", mu, m, source=source)
+    if (mu < 0).any():
+        i = int(np.flatnonzero(mu < 0)[0])
+        raise ProblemError(f"{source + ': ' if source else ''}field 'mu' is negative ({mu[i]}) at contact {i}")
+    if cohesion is not None:
+        cohesion = _vector("cohesion", cohesion, m, source=source)
+        if (cohesion < 0).any():
+            i = int(np.flatnonzero(cohesion < 0)[0])
+            raise ProblemError(
+                f"{source + ': ' if source else ''}field 'cohesion' is negative ({cohesion[i]}) at contact {i}")
+        if not cohesion.any():
+            cohesion = None  # leave out what the problem does not need
+    return mu, cohesion
+
+
+@dataclass(frozen=True)
+class BlockStructure:
+    """W in block-CSR form (3x3 blocks), the layout the NSGS kernels sweep.
+
+    Attributes
+    ----------
+    indptr : (m+1,) int64
+        Row pointers over blocks.
+    indices : (nb,) int64
+        Block column of each stored block.
+    data : (nb, 3, 3) float64
+        The blocks W_ab.
+    diag : (m,) int64
+        Position in ``indices`` of each diagonal block W_aa (-1 if absent).
+    """
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    data: np.ndarray
+    diag: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class ContactProblem:
+    """Local frictional-contact problem u = W r + q with Coulomb and cohesion.
+
+    Parameters
+    ----------
+    W : (3m, 3m) sparse or dense array
+        Delassus operator, 1/kg. Symmetric positive semi-definite in theory;
+        an asymmetric W is accepted and its asymmetry reported.
+    q : (3m,) array
+        Free relative velocity, m/s, ordered per contact (n, t1, t2).
+    mu : (m,) array
+        Coulomb friction coefficients, >= 0 (0: frictionless, no tangential work).
+    cohesion : (m,) array or None
+        Cohesion impulses c_a = C_n S_a h (N s), >= 0; None or all zero when no bonds.
+    ids : (m,) int64 array or None
+        Optional persistent contact identities (engine keys).
+    info : dict
+        FCLIB info strings (title, description, math_info).
+    source : str
+        Where the problem came from (file name), used in error messages.
+
+    Raises
+    ------
+    ProblemError
+        On wrong shapes, non-finite values, negative mu or cohesion.
+    """
+
+    W: sp.csr_matrix
+    q: np.ndarray
+    mu: np.ndarray
+    cohesion: np.ndarray | None = None
+    ids: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+    source: str = ""
+
+    def __post_init__(self):
+        src = self.source
+        q = _vector("q", self.q, source=src)
+        if q.size % 3:
+            raise ProblemError(f"{src + ': ' if src else ''}field 'q' has {q.size} entries, not a multiple of 3")
+        m = q.size // 3
+        W = _matrix("W", self.W, (3 * m, 3 * m), source=src)
+        mu, c = _check_mu_c(self.mu, self.cohesion, m, src)
+        ids = None if self.ids is None else np.asarray(self.ids, dtype=np.int64).reshape(-1)
+        if ids is not None and ids.size != m:
+            raise ProblemError(f"{src + ': ' if src else ''}field 'ids' has {ids.size} entries, expected {m}")
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "W", W)
+        object.__setattr__(self, "mu", mu)
+        object.__setattr__(self, "cohesion", c)
+        object.__setattr__(self, "ids", ids)
+        object.__setattr__(self, "info", dict(self.info))
+
+    @property
+    def m(self) -> int:
+        """Number of contacts."""
+        return self.q.size // 3
+
+    @property
+    def c(self) -> np.ndarray:
+        """(m,) cohesion impulses, zeros when the problem has none."""
+        return self.cohesion if self.cohesion is not None else np.zeros(self.m)
+
+    @property
+    def frictionless(self) -> bool:
+        """True when every mu is 0 (a pure LCP on the normal rows)."""
+        return not self.mu.any()
+
+    @cached_property
+    def asymmetry(self) -> float:
+        """||W - W^T||_F / ||W||_F (0 for a symmetric W)."""
+        nW = spla.norm(self.W)
+        return float(spla.norm(self.W - self.W.T) / nW) if nW > 0 else 0.0
+
+    @cached_property
+    def blocks(self) -> BlockStructure:
+        """W as 3x3 block-CSR with the diagonal positions (built once)."""
+        B = sp.bsr_matrix(self.W, blocksize=(3, 3))
+        B.sort_indices()
+        indptr = B.indptr.astype(np.int64)
+        indices = B.indices.astype(np.int64)
+        diag = np.full(self.m, -1, dtype=np.int64)
+        rows = np.repeat(np.arange(self.m), np.diff(indptr))
+        on = np.flatnonzero(indices == rows)
+        diag[rows[on]] = on
+        return BlockStructure(indptr, indices, np.ascontiguousarray(B.data, dtype=np.float64), diag)
+
+    @cached_property
+    def split_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """W split as (indptr, indices, data) of the off-diagonal blocks, the
+        diagonal blocks (m, 3, 3) and a (m,) bool mask of present diagonal blocks."""
+        B = self.blocks
+        m = self.m
+        rows = np.repeat(np.arange(m), np.diff(B.indptr))
+        off = B.indices != rows
+        counts = np.bincount(rows[off], minlength=m)
+        indptr = np.zeros(m + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        dblocks = np.zeros((m, 3, 3))
+        has = B.diag >= 0
+        dblocks[has] = B.data[B.diag[has]]
+        return (indptr, np.ascontiguousarray(B.indices[off]), np.ascontiguousarray(B.data[off]), dblocks, has)
+
+    def velocity(self, r: np.ndarray) -> np.ndarray:
+        """u = W r + q for reactions r (3m,)."""
+        return self.W @ r + self.q
+
+    def describe(self) -> str:
+        """One line: contacts, nnz, mu range, cohesion, asymmetry."""
+        nc = 0 if self.cohesion is None else int(np.count_nonzero(self.cohesion))
+        return (f"{self.m} contacts, nnz(W) {self.W.nnz}, mu in [{self.mu.min() if self.m else 0:g}, "
+                f"{self.mu.max() if self.m else 0:g}], {nc} cohesive, asymmetry {self.asymmetry:.2e}")
+
+
+def _block_components(M: sp.csr_matrix, max_block: int):
+    """Connected components of M's sparsity graph if all have <= max_block dofs."""
+    ncomp, labels = connected_components(M, directed=False)
+    sizes = np.bincount(labels, minlength=ncomp)
+    if sizes.max(initial=0) > max_block:
+        return None
+    return ncomp, labels
+
+
+def _block_inverse(M: sp.csr_matrix, labels: np.ndarray, ncomp: int) -> sp.csr_matrix:
+    """Inverse of a block-diagonal M (blocks = connected components), batched by block size."""
+    n = M.shape[0]
+    sizes = np.bincount(labels, minlength=ncomp)
+    order = np.argsort(labels, kind="stable")
+    start = np.zeros(ncomp + 1, dtype=np.int64)
+    np.cumsum(sizes, out=start[1:])
+    local = np.empty(n, dtype=np.int64)
+    local[order] = np.arange(n) - start[labels[order]]
+    C = M.tocoo()
+    rows, cols, vals = [], [], []
+    for k in np.unique(sizes):
+        comps = np.flatnonzero(sizes == k)
+        slot = np.full(ncomp, -1, dtype=np.int64)
+        slot[comps] = np.arange(comps.size)
+        sel = slot[labels[C.row]] >= 0
+        B = np.zeros((comps.size, k, k))
+        B[slot[labels[C.row[sel]]], local[C.row[sel]], local[C.col[sel]]] = C.data[sel]
+        with np.errstate(all="ignore"):
+            det_ok = np.abs(np.linalg.det(B)) > 0
+            if not det_ok.all():
+                bad = comps[np.flatnonzero(~det_ok)[0]]
+                raise ProblemError(f"field 'M' is singular in the block of dofs {order[start[bad]:start[bad + 1]].tolist()}")
+            Binv = np.linalg.inv(B)
+        if not np.all(np.isfinite(Binv)):
+            raise ProblemError("field 'M' has a singular diagonal block")
+        dofs = order[start[comps][:, None] + np.arange(k)[None, :]]  # (nc, k)
+        rows.append(np.repeat(dofs, k, axis=1).ravel())
+        cols.append(np.tile(dofs, (1, k)).ravel())
+        vals.append(Binv.ravel())
+    Minv = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    Minv.eliminate_zeros()
+    return Minv
+
+
+@dataclass(frozen=True, eq=False)
+class GlobalContactProblem:
+    """Global frictional-contact problem M v = f + H r, u = H^T v + w.
+
+    Parameters
+    ----------
+    M : (n, n) sparse
+        Mass matrix (kg, kg m^2), symmetric positive definite.
+    H : (n, 3m) sparse
+        Contact operator: u = H^T v + w.
+    f : (n,) array
+        Free impulse M v_free (N s): M v_free = f.
+    w : (3m,) array
+        Constant part of the relative velocity (m/s), e.g. driven walls.
+    mu, cohesion, ids, info, source
+        As in :class:`ContactProblem`.
+    """
+
+    M: sp.csr_matrix
+    H: sp.csr_matrix
+    f: np.ndarray
+    w: np.ndarray
+    mu: np.ndarray
+    cohesion: np.ndarray | None = None
+    ids: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+    source: str = ""
+
+    def __post_init__(self):
+        src = self.source
+        f = _vector("f", self.f, source=src)
+        n = f.size
+        w = _vector("w", self.w, source=src)
+        if w.size % 3:
+            raise ProblemError(f"{src + ': ' if src else ''}field 'w' has {w.size} entries, not a multiple of 3")
+        m = w.size // 3
+        M = _matrix("M", self.M, (n, n), source=src)
+        H = _matrix("H", self.H, (n, 3 * m), source=src)
+        if n and (M.diagonal() <= 0).any():
+            i = int(np.flatnonzero(M.diagonal() <= 0)[0])
+            raise ProblemError(f"{src + ': ' if src else ''}field 'M' has a non-positive diagonal entry "
+                               f"{M.diagonal()[i]} at dof {i}")
+        mu, c = _check_mu_c(self.mu, self.cohesion, m, src)
+        for name, val in (("f", f), ("w", w), ("M", M), ("H", H), ("mu", mu), ("cohesion", c)):
+            object.__setattr__(self, name, val)
+        object.__setattr__(self, "info", dict(self.info))
+
+    @property
+    def m(self) -> int:
+        """Number of contacts."""
+        return self.w.size // 3
+
+    @property
+    def n(self) -> int:
+        """Number of degrees of freedom."""
+        return self.f.size
+
+    @property
+    def c(self) -> np.ndarray:
+        """(m,) cohesion impulses, zeros when the problem has none."""
+        return self.cohesion if self.cohesion is not None else np.zeros(self.m)
+
+    @cached_property
+    def _solver(self):
+        """M^-1 applied block by block when M is block-diagonal, else by sparse LU."""
+        comps = _block_components(self.M, max_block=256)
+        if comps is not None:
+            Minv = _block_inverse(self.M, comps[1], comps[0])
+            return ("blocks", Minv)
+        lu = spla.splu(self.M.tocsc())
+        return ("lu", lu)
+
+    def solve_M(self, B):
+        """M^-1 B for a vector or a sparse/dense matrix B (never a dense M^-1)."""
+        kind, S = self._solver
+        if kind == "blocks":
+            return S @ B
+        if sp.issparse(B):
+            B = B.toarray()
+        return S.solve(np.asarray(B, dtype=np.float64))
+
+    def free_velocity(self) -> np.ndarray:
+        """v_free = M^-1 f (n,)."""
+        return np.asarray(self.solve_M(self.f)).reshape(-1)
+
+    def velocity(self, r: np.ndarray) -> np.ndarray:
+        """v = M^-1 (f + H r) (n,)."""
+        return np.asarray(self.solve_M(self.f + self.H @ r)).reshape(-1)
+
+    def to_local(self) -> ContactProblem:
+        """Condense to W = H^T M^-1 H, q = H^T M^-1 f + w (sparse; no dense M^-1)."""
+        kind, _ = self._solver
+        if kind == "blocks":
+            X = self.solve_M(self.H.tocsc())
+            W = (self.H.T @ X).tocsr()
+        else:
+            # sparse LU solve per chunk of H's columns, kept sparse
+            Hc = self.H.tocsc()
+            cols = []
+            for j0 in range(0, Hc.shape[1], 256):
+                Xj = self.solve_M(Hc[:, j0:j0 + 256])
+                cols.append(sp.csr_matrix(self.H.T @ Xj))
+            W = sp.hstack(cols).tocsr() if cols else sp.csr_matrix((0, 0))
+        q = self.H.T @ self.free_velocity() + self.w
+        return ContactProblem(W, q, self.mu, self.cohesion, self.ids, info=self.info, source=self.source)
+
+    @staticmethod
+    def symmetrise_upper(M: sp.spmatrix, name: str = "M", source: str = "") -> tuple[sp.csr_matrix, bool]:
+        """Return M = U + U^T - diag(U) if M holds its upper triangle only.
+
+        An M with every stored entry on or above the diagonal and at least one
+        strictly above is taken as an upper triangle (LMGC90's FCLIB files).
+        A warning is issued when this happens.
+        """
+        C = sp.coo_matrix(M)
+        if C.nnz and (C.row <= C.col).all() and (C.row < C.col).any():
+            warnings.warn(f"{source + ': ' if source else ''}field '{name}' is stored as an upper triangle; "
+                          "symmetrised as U + U^T - diag(U)", stacklevel=3)
+            U = C.tocsr()
+            return (U + U.T - sp.diags(U.diagonal())).tocsr(), True
+        return sp.csr_matrix(M), False

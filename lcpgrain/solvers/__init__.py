@@ -1,0 +1,227 @@
+"""Solvers behind one entry point, scipy style.
+
+``solve(problem, method="nsgs", tol=1e-8, ...) -> SolveResult``. Methods are
+registered by name (:func:`methods` lists them); each lives in its own module
+and is imported on first use. Unknown methods or options raise.
+
+Every method stops on, and reports, the same error (:func:`lcpgrain.residual.fc3d_error`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import importlib.util
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lcpgrain.problem import ContactProblem, GlobalContactProblem, ProblemError
+from lcpgrain.residual import fc3d_error
+
+__all__ = ["SolveResult", "solve", "methods", "register", "SolverOptionError", "finish"]
+
+
+class SolverOptionError(ValueError):
+    """An unknown method, an unknown option, or an option with a bad value."""
+
+
+@dataclass
+class SolveResult:
+    """What every solver returns.
+
+    Attributes
+    ----------
+    r : (3m,) ndarray
+        Reaction impulses, N s, ordered (n, t1, t2) per contact.
+    u : (3m,) ndarray
+        Relative velocities u = W r + q, m/s.
+    error : float
+        Siconos 4.4 fc3d error (normalised by max(||q||, ||r||, ||u||)).
+    error_q : float
+        The same residual normalised by ||q|| (Acary et al. 2018).
+    iterations : int
+        Sweeps (NSGS), Newton steps, or outer fixed-point steps (Clarabel).
+    converged : bool
+        ``error <= tol``.
+    status : str
+        "converged", "max_iter", "time_limit", "stalled", "no_contacts" or "failed".
+    message : str
+        A sentence for people.
+    wall_s : float
+        Wall time of the solve, seconds (conversion from a global form included).
+    history : list of (float, float)
+        (seconds since start, error) at each full error check.
+    method : str
+        The method that produced r (for "auto": the last one used).
+    info : dict
+        Method-specific details (e.g. Clarabel's status per outer step).
+    """
+
+    r: np.ndarray
+    u: np.ndarray
+    error: float
+    error_q: float
+    iterations: int
+    converged: bool
+    status: str
+    message: str
+    wall_s: float
+    history: list = field(default_factory=list)
+    method: str = ""
+    info: dict = field(default_factory=dict)
+
+    def scalars(self) -> dict:
+        """The scalar fields, for JSON output."""
+        return {"method": self.method, "converged": bool(self.converged), "status": self.status,
+                "error": float(self.error), "error_q": float(self.error_q),
+                "iterations": int(self.iterations), "wall_s": float(self.wall_s), "message": self.message}
+
+
+# name -> "module:function"; a solver function has the signature
+#   fn(problem: ContactProblem | GlobalContactProblem, *, tol, max_iter, r0, time_limit, history, **options)
+#       -> SolveResult
+# and declares ``fn.accepts_global = True`` if it takes the global form itself.
+_REGISTRY: dict[str, str] = {
+    "nsgs": "lcpgrain.solvers.nsgs:solve_nsgs",
+    "prox": "lcpgrain.solvers.nsgs:solve_prox",
+    "newton": "lcpgrain.solvers.newton:solve_newton",
+    "auto": "lcpgrain.solvers.auto:solve_auto",
+    "clarabel": "lcpgrain.solvers.clarabel:solve_clarabel",
+    "clarabel+nsgs": "lcpgrain.solvers.clarabel:solve_clarabel_polished",
+    "cvxpy": "lcpgrain.solvers.cvxpy_ref:solve_cvxpy",
+}
+
+
+def register(name: str, target: str) -> None:
+    """Register a solver ``"module:function"`` under ``name``."""
+    _REGISTRY[name] = target
+
+
+def _load(name: str):
+    if name not in _REGISTRY:
+        raise SolverOptionError(f"unknown method '{name}'; known methods: {', '.join(methods())}")
+    mod, fn = _REGISTRY[name].split(":")
+    try:
+        return getattr(importlib.import_module(mod), fn)
+    except ModuleNotFoundError as exc:
+        raise SolverOptionError(f"method '{name}' is not available: {exc}") from None
+
+
+def methods() -> list[str]:
+    """Names of the registered methods whose modules import."""
+    out = []
+    for name, target in _REGISTRY.items():
+        try:
+            found = importlib.util.find_spec(target.split(":")[0]) is not None
+        except (ImportError, ValueError):
+            found = False
+        if found:
+            out.append(name)
+    return out
+
+
+def make_options(cls, method: str, options: dict):
+    """Build the dataclass ``cls`` from ``options``; unknown keys raise SolverOptionError."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise SolverOptionError(f"unknown option(s) {unknown} for method '{method}'; "
+                                f"known: {', '.join(sorted(known)) or 'none'}")
+    return cls(**options)
+
+
+def finish(problem: ContactProblem, r: np.ndarray, *, tol: float, iterations: int, status: str | None,
+           t0: float, history: list, method: str, message: str = "", info: dict | None = None,
+           u: np.ndarray | None = None) -> SolveResult:
+    """Build a SolveResult: measure the error of r once more, set converged and status."""
+    r = np.ascontiguousarray(r, dtype=np.float64)
+    if u is None:
+        u = problem.velocity(r)
+    err, err_q = fc3d_error(problem, r, u)
+    finite = bool(np.all(np.isfinite(r)) and np.isfinite(err))
+    converged = finite and err <= tol
+    if not finite:
+        status, message = "failed", message or "non-finite reactions"
+    elif converged:
+        status = "converged"
+    elif status is None or status == "converged":
+        status = "max_iter"
+    if not message:
+        message = {"converged": f"converged to {err:.2e} <= tol {tol:.1e} in {iterations} iterations",
+                   "max_iter": f"not converged: error {err:.2e} > tol {tol:.1e} after {iterations} iterations",
+                   "time_limit": f"time limit reached: error {err:.2e} after {iterations} iterations",
+                   "stalled": f"stalled at error {err:.2e} after {iterations} iterations"}.get(status, status)
+    return SolveResult(r=r, u=u, error=float(err), error_q=float(err_q), iterations=int(iterations),
+                       converged=bool(converged), status=status, message=message,
+                       wall_s=time.perf_counter() - t0, history=history, method=method, info=info or {})
+
+
+def _check_common(tol, max_iter, time_limit, r0, m):
+    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
+        raise SolverOptionError(f"tol must be a positive finite number, got {tol!r}")
+    if max_iter is not None and (not isinstance(max_iter, (int, np.integer)) or max_iter < 1):
+        raise SolverOptionError(f"max_iter must be a positive integer, got {max_iter!r}")
+    if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0):
+        raise SolverOptionError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
+    if r0 is not None:
+        r0 = np.asarray(r0, dtype=np.float64).reshape(-1)
+        if r0.size != 3 * m:
+            raise SolverOptionError(f"r0 has {r0.size} entries, expected {3 * m}")
+        if not np.all(np.isfinite(r0)):
+            raise SolverOptionError("r0 has non-finite entries")
+    return r0
+
+
+def solve(problem, method: str = "auto", tol: float = 1e-8, max_iter: int | None = None, r0=None,
+          time_limit: float | None = None, history: bool = True, **options) -> SolveResult:
+    """Solve a frictional-contact problem.
+
+    Parameters
+    ----------
+    problem : ContactProblem or GlobalContactProblem
+        The problem; a global one is condensed to the local form for local methods
+        (the condensation time is part of ``wall_s``).
+    method : str
+        A name from :func:`methods`: "nsgs" (block Gauss-Seidel, bipotential local
+        step), "prox" (proximal point around NSGS), "newton" (semismooth Newton),
+        "auto" (NSGS, switching on stagnation), "clarabel", "clarabel+nsgs", "cvxpy".
+    tol : float
+        Target on the Siconos 4.4 error (see :mod:`lcpgrain.residual`).
+    max_iter : int, optional
+        Iteration cap (sweeps, Newton steps, outer steps); the method's default if None.
+    r0 : (3m,) array, optional
+        Warm start (e.g. the previous step's reactions).
+    time_limit : float, optional
+        Wall-time limit in seconds; the best iterate so far is returned with
+        status "time_limit".
+    history : bool
+        Record (time, error) at every full error check.
+    **options
+        Method-specific options (see each solver's ``Options``); unknown ones raise.
+
+    Returns
+    -------
+    SolveResult
+
+    Raises
+    ------
+    SolverOptionError
+        Unknown method or option, bad tolerance, bad r0.
+    ProblemError
+        If ``problem`` is not a problem object.
+    """
+    if not isinstance(problem, (ContactProblem, GlobalContactProblem)):
+        raise ProblemError(f"problem must be a ContactProblem or GlobalContactProblem, got {type(problem).__name__}")
+    fn = _load(method)
+    r0 = _check_common(tol, max_iter, time_limit, r0, problem.m)
+    t0 = time.perf_counter()
+    if problem.m == 0:
+        z = np.zeros(0)
+        return SolveResult(z, z.copy(), 0.0, 0.0, 0, True, "no_contacts", "no contacts: nothing to solve",
+                           time.perf_counter() - t0, [], method)
+    if isinstance(problem, GlobalContactProblem) and not getattr(fn, "accepts_global", False):
+        problem = problem.to_local()
+    res = fn(problem, tol=float(tol), max_iter=max_iter, r0=r0, time_limit=time_limit, history=history, **options)
+    res.wall_s = time.perf_counter() - t0
+    return res
