@@ -26,13 +26,16 @@ class Options:
         Sweep budget of the first NSGS phase.
     stall_sweeps : int
         NSGS stagnation window (sweeps without halving the error) before switching.
+    predict_sweeps : int
+        Switch as soon as NSGS's observed rate predicts more sweeps than this to reach tol.
     fallback : str
         Method used after NSGS: "newton" or "prox" ("newton" falls back to "prox"
         when its module is absent).
     """
 
     nsgs_sweeps: int = 2000
-    stall_sweeps: int = 150
+    stall_sweeps: int = 300
+    predict_sweeps: int = 1000
     fallback: str = "newton"
 
 
@@ -44,7 +47,8 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     opts = make_options(Options, "auto", options)
     t0 = time.perf_counter()
     first = solve_nsgs(problem, tol=tol, max_iter=min(opts.nsgs_sweeps, max_iter or opts.nsgs_sweeps), r0=r0,
-                       time_limit=time_limit, history=True, stall_sweeps=opts.stall_sweeps)
+                       time_limit=time_limit, history=True, stall_sweeps=opts.stall_sweeps,
+                       predict_sweeps=opts.predict_sweeps)
     if first.converged or first.status == "time_limit":
         first.method = "auto"
         first.info["phases"] = [("nsgs", first.status, first.iterations, first.error)]

@@ -63,6 +63,10 @@ class Options:
         Largest number of sweeps between two full error checks.
     stall_sweeps : int
         Declare "stalled" when the best error has not halved within this many sweeps.
+    predict_sweeps : int
+        If > 0, declare "stalled" as soon as the convergence rate observed over the
+        last half of the sweeps predicts more than this many further sweeps to reach
+        tol (used by ``auto`` to hand slow problems to a global method early).
     order : str
         "natural" or "reverse" (alternate sweep directions: "symmetric").
     """
@@ -70,6 +74,7 @@ class Options:
     omega: float = 1.0
     max_check: int = 25
     stall_sweeps: int = 400
+    predict_sweeps: int = 0
     order: str = "natural"
 
 
@@ -368,7 +373,8 @@ def _sweep(indptr, indices, data, Ad, Ainv, okinv, q, mu, c, has_c, r, omega, re
 
 @njit
 def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma, r, u, omega, order,
-               tol, max_sweeps, max_check, stall_sweeps, t0, time_limit, hist_t, hist_e, rbest, stats):
+               tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, t0, time_limit, hist_t, hist_e, hist_s,
+               rbest, stats):
     """Sweeps with checkpoints; returns (sweeps, n_hist, status, best_error)."""
     m = indptr.shape[0] - 1
     Ad = np.empty((m, 3, 3))
@@ -391,6 +397,7 @@ def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma,
     err, _ = _errors(r, u, q, mu, c, has_c)
     hist_t[nh] = _now() - t0
     hist_e[nh] = err
+    hist_s[nh] = 0
     nh += 1
     best = err
     rbest[:] = r
@@ -410,6 +417,7 @@ def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma,
         if nh < hist_t.shape[0]:
             hist_t[nh] = t
             hist_e[nh] = err
+            hist_s[nh] = sweeps
             nh += 1
         if err < best:
             best = err
@@ -427,6 +435,15 @@ def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma,
         elif sweeps - halve_at >= stall_sweeps:
             status = _STALLED
             break
+        if predict_sweeps > 0 and sweeps >= 50:
+            j = nh - 1
+            while j > 0 and hist_s[j] > sweeps // 2:
+                j -= 1
+            if hist_s[j] < sweeps and hist_e[j] > 0.0 and err > 0.0:
+                rate = (err / hist_e[j]) ** (1.0 / (sweeps - hist_s[j]))
+                if rate >= 1.0 or math.log(tol / err) / math.log(rate) > predict_sweeps:
+                    status = _STALLED
+                    break
         # next checkpoint from the observed rate
         k = sweeps - last_check
         step = 1
@@ -468,6 +485,7 @@ def _run(problem, *, tol, max_sweeps, r, opts, t0, time_limit, sigma=0.0, rk=Non
     nh_max = max_sweeps + 2
     ht = np.empty(nh_max)
     he = np.empty(nh_max)
+    hs = np.empty(nh_max, dtype=np.int64)
     rbest = np.empty(3 * m)
     stats = np.zeros(6, dtype=np.int64)
     # the proximal subproblem: (W + sigma I) r + (q - sigma r_k)
@@ -475,7 +493,8 @@ def _run(problem, *, tol, max_sweeps, r, opts, t0, time_limit, sigma=0.0, rk=Non
     sweeps, nh, status, best = _nsgs_loop(
         indptr, indices, data, dblocks, has_diag, q, problem.mu, problem.c, problem.cohesion is not None,
         float(sigma), r, u, float(opts.omega), _ORDERS[opts.order], float(tol), int(max_sweeps),
-        int(opts.max_check), int(opts.stall_sweeps), float(t0), float(time_limit or 0.0), ht, he, rbest, stats)
+        int(opts.max_check), int(opts.stall_sweeps), int(opts.predict_sweeps), float(t0),
+        float(time_limit or 0.0), ht, he, hs, rbest, stats)
     local = dict(zip(("take_off", "stick", "slide_newton", "slide_bracket", "projection", "frictionless"),
                      stats.tolist()))
     return sweeps, list(zip(ht[:nh].tolist(), he[:nh].tolist())), _STATUS[status], local
@@ -530,6 +549,7 @@ def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
     sweeps_total = 0
     outer = 0
     inner_opts = Options(omega=opts.omega, max_check=opts.max_check, stall_sweeps=opts.stall_sweeps,
+                         predict_sweeps=0,
                          order=opts.order)
     best_err, rbest = err, r.copy()
     while outer < max_outer:

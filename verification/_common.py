@@ -1,0 +1,53 @@
+"""Shared helpers of the verification scripts: the problem corpus and safe output."""
+from __future__ import annotations
+
+import csv
+import os
+import sys
+import warnings
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+DEFAULT_FCLIB = ROOT.parent / "shared" / "data" / "fclib"
+
+
+def load_corpus(folder: Path | None, generated: int = 0, seed: int = 0):
+    """[(name, problem)] for every FCLIB file of ``folder`` plus ``generated`` built-in problems."""
+    from lcpgrain.generate import granular_problem, random_local_problem
+    from lcpgrain.io.fclib import read_problem
+
+    out = []
+    if folder is not None:
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise SystemExit(f"error: {folder} is not a folder")
+        for path in sorted(folder.glob("*.hdf5")):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                out.append((path.stem, read_problem(path)))
+    for k in range(generated):
+        if k % 2 == 0:
+            out.append((f"granular-{k}", granular_problem(n_bodies=60 + 40 * k, seed=seed + k, mu=0.3 + 0.1 * k,
+                                                          cohesion=1e-4, cohesive_fraction=0.2 * (k % 3))))
+        else:
+            out.append((f"random-{k}", random_local_problem(m=10 + 5 * k, mu_range=(0.0, 2.0), cohesion=0.5,
+                                                            rank_deficit=k, seed=seed + k)))
+    return out
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """Write rows to CSV atomically (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    keys = list(rows[0]) if rows else []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)
