@@ -3,6 +3,7 @@
     lcpgrain solve PROBLEM.hdf5 [--method M] [--tol T] [--max-iter N] [--time-limit S]
                    [--out OUT.hdf5] [--json]
     lcpgrain demo [--bodies N] [--seed S] [--out DIR]
+    lcpgrain example NAME [--json] [--param VALUE ...]
     lcpgrain methods
 
 Exit codes: 0 converged (or done), 2 not converged (said so), 1 bad input
@@ -71,6 +72,45 @@ def _demo_cmd(args) -> int:
     return run_demo(n_bodies=args.bodies, seed=args.seed, out_dir=Path(args.out))
 
 
+def _parse_params(pairs: list[str]) -> dict:
+    """['--angle', '30', '--mu', '0.2'] -> {'angle': 30.0, 'mu': 0.2} (int, float or str values)."""
+    out = {}
+    k = 0
+    while k < len(pairs):
+        key = pairs[k]
+        if not key.startswith("--") or k + 1 >= len(pairs):
+            raise CliError(f"parameters must be given as --name VALUE pairs, got {' '.join(pairs[k:])!r}")
+        val = pairs[k + 1]
+        for conv in (int, float):
+            try:
+                val = conv(val)
+                break
+            except ValueError:
+                continue
+        out[key[2:].replace("-", "_")] = val
+        k += 2
+    return out
+
+
+def _example_cmd(args) -> int:
+    from lcpgrain.scenes.examples import ExampleError, run_example
+
+    params = _parse_params(args.params)
+    try:
+        res = run_example(args.name, progress=not args.json, **params)
+    except ExampleError as exc:
+        raise CliError(str(exc)) from None
+    if args.json:
+        print(json.dumps(res, default=float))
+    else:
+        print(f"example {res['example']}: {'OK' if res['ok'] else 'NOT OK'}")
+        print(f"  expectation: {res['expectation']}")
+        print(f"  measured:    {res['measured']}")
+        print(f"  steps {res['steps']}, wall {res['wall_s']:.2f} s")
+        print("  ledger (J): " + ", ".join(f"{k} {v:.4g}" for k, v in res["ledger"].items()))
+    return 0 if res["ok"] else 2
+
+
 def _methods_cmd(args) -> int:
     import lcpgrain
 
@@ -95,6 +135,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", default="out/demo", help="output folder (FCLIB file, figure, summary)")
     d.set_defaults(fn=_demo_cmd)
+    e = sub.add_parser("example", help="run a small scene with an analytic expectation (rest, incline, drop, "
+                                       "tower, plate)")
+    e.add_argument("name", help="rest, incline, drop, tower or plate; then --name VALUE pairs "
+                                "(e.g. --angle 30 --mu 0.4)")
+    e.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+    e.set_defaults(fn=_example_cmd)
     m = sub.add_parser("methods", help="list the solver methods")
     m.set_defaults(fn=_methods_cmd)
     return p
@@ -105,7 +151,11 @@ def main(argv: list[str] | None = None) -> int:
     from lcpgrain.problem import ProblemError
     from lcpgrain.solvers import SolverOptionError
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra and args.cmd != "example":
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    args.params = extra
     try:
         return args.fn(args)
     except (ProblemError, SolverOptionError, CliError, FileNotFoundError, IsADirectoryError,

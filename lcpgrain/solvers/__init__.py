@@ -121,9 +121,16 @@ def methods() -> list[str]:
     return out
 
 
+_FIELDS: dict = {}
+
+
 def make_options(cls, method: str, options: dict):
     """Build the dataclass ``cls`` from ``options``; unknown keys raise SolverOptionError."""
-    known = {f.name for f in dataclasses.fields(cls)}
+    if not options:
+        return cls()
+    known = _FIELDS.get(cls)
+    if known is None:
+        known = _FIELDS[cls] = frozenset(f.name for f in dataclasses.fields(cls))
     unknown = sorted(set(options) - known)
     if unknown:
         raise SolverOptionError(f"unknown option(s) {unknown} for method '{method}'; "
@@ -133,13 +140,20 @@ def make_options(cls, method: str, options: dict):
 
 def finish(problem: ContactProblem, r: np.ndarray, *, tol: float, iterations: int, status: str | None,
            t0: float, history: list, method: str, message: str = "", info: dict | None = None,
-           u: np.ndarray | None = None) -> SolveResult:
-    """Build a SolveResult: measure the error of r once more, set converged and status."""
+           u: np.ndarray | None = None, errors: tuple[float, float] | None = None) -> SolveResult:
+    """Build a SolveResult: measure the error of r once more, set converged and status.
+
+    ``u`` and ``errors`` may be passed when the solver has just computed them for
+    this very r with :func:`lcpgrain.residual` (the NSGS kernel does); otherwise
+    they are computed here. A non-finite r or u gives a non-finite error, hence
+    status "failed".
+    """
     r = np.ascontiguousarray(r, dtype=np.float64)
     if u is None:
         u = problem.velocity(r)
-    err, err_q = fc3d_error(problem, r, u)
-    finite = bool(np.all(np.isfinite(r)) and np.isfinite(err))
+        errors = None
+    err, err_q = fc3d_error(problem, r, u) if errors is None else errors
+    finite = bool(np.isfinite(err) and np.isfinite(err_q))
     converged = finite and err <= tol
     if not finite:
         status, message = "failed", message or "non-finite reactions"

@@ -73,7 +73,7 @@ class Options:
 
     omega: float = 1.0
     max_check: int = 25
-    stall_sweeps: int = 400
+    stall_sweeps: int = 2000
     predict_sweeps: int = 0
     order: str = "natural"
 
@@ -146,7 +146,7 @@ def _prepare(dblocks, has_diag, sigma, Ad, Ainv, ok):
         ok[a] = has_diag[a] and _inv3(Ad[a], Ainv[a])
 
 
-@njit
+@njit(inline="always")
 def _slide_eval(A, a, b0, b1, b2, mu, c, s):
     """Sliding branch at direction d = (c, s): D, r_n, g = u_t x d, dg/dtheta, lambda."""
     A00 = A[a, 0, 0]
@@ -186,7 +186,7 @@ def _local_projection(A, a, b0, b1, b2, mu, x, iters):
     x[0], x[1], x[2] = x0, x1, x2
 
 
-@njit
+@njit(inline="always")
 def _local_solve(A, Ai, okinv, a, b0, b1, b2, mu, x, stats):
     """Exact solution of the 3x3 Coulomb problem u = A_a x + b; x in/out (warm start).
 
@@ -394,7 +394,7 @@ def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma,
     halve_at = 0
     # initial error
     _velocity(indptr, indices, data, dblocks, q, r, u, sigma)
-    err, _ = _errors(r, u, q, mu, c, has_c)
+    err, errq = _errors(r, u, q, mu, c, has_c)
     hist_t[nh] = _now() - t0
     hist_e[nh] = err
     hist_s[nh] = 0
@@ -403,7 +403,7 @@ def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma,
     rbest[:] = r
     halve_ref = err
     if err <= tol:
-        return 0, nh, _CONVERGED, err
+        return 0, nh, _CONVERGED, err, errq
     last_err = err
     while sweeps < max_sweeps:
         reverse = order == 1 or (order == 2 and (sweeps % 2 == 1))
@@ -459,9 +459,13 @@ def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma,
         last_err = err
         last_check = sweeps
         next_check = sweeps + step
-    if status != _CONVERGED:
+    if status != _CONVERGED and best < err:
         r[:] = rbest
-    return sweeps, nh, status, best
+        _velocity(indptr, indices, data, dblocks, q, r, u, sigma)
+        err, errq = _errors(r, u, q, mu, c, has_c)
+    else:
+        err, errq = _errors(r, u, q, mu, c, has_c)
+    return sweeps, nh, status, err, errq
 
 
 _ORDERS = {"natural": 0, "reverse": 1, "symmetric": 2}
@@ -482,7 +486,7 @@ def _run(problem, *, tol, max_sweeps, r, opts, t0, time_limit, sigma=0.0, rk=Non
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option omega must be in (0, 2), got {opts.omega}")
     u = np.empty(3 * m)
-    nh_max = max_sweeps + 2
+    nh_max = min(max_sweeps, 4096) + 2
     ht = np.empty(nh_max)
     he = np.empty(nh_max)
     hs = np.empty(nh_max, dtype=np.int64)
@@ -490,14 +494,14 @@ def _run(problem, *, tol, max_sweeps, r, opts, t0, time_limit, sigma=0.0, rk=Non
     stats = np.zeros(6, dtype=np.int64)
     # the proximal subproblem: (W + sigma I) r + (q - sigma r_k)
     q = problem.q if rk is None else problem.q - sigma * rk
-    sweeps, nh, status, best = _nsgs_loop(
+    sweeps, nh, status, err, errq = _nsgs_loop(
         indptr, indices, data, dblocks, has_diag, q, problem.mu, problem.c, problem.cohesion is not None,
         float(sigma), r, u, float(opts.omega), _ORDERS[opts.order], float(tol), int(max_sweeps),
         int(opts.max_check), int(opts.stall_sweeps), int(opts.predict_sweeps), float(t0),
         float(time_limit or 0.0), ht, he, hs, rbest, stats)
     local = dict(zip(("take_off", "stick", "slide_newton", "slide_bracket", "projection", "frictionless"),
                      stats.tolist()))
-    return sweeps, list(zip(ht[:nh].tolist(), he[:nh].tolist())), _STATUS[status], local
+    return sweeps, list(zip(ht[:nh].tolist(), he[:nh].tolist())), _STATUS[status], local, u, (err, errq)
 
 
 def solve_nsgs(problem, *, tol, max_iter, r0, time_limit, history, **options):
@@ -520,11 +524,11 @@ def solve_nsgs(problem, *, tol, max_iter, r0, time_limit, history, **options):
     t0 = time.perf_counter()
     r = np.zeros(3 * problem.m) if r0 is None else np.array(r0, dtype=np.float64)
     max_sweeps = 10000 if max_iter is None else int(max_iter)
-    sweeps, hist, status, local = _run(problem, tol=tol, max_sweeps=max_sweeps, r=r, opts=opts, t0=t0,
-                                       time_limit=time_limit)
+    sweeps, hist, status, local, u, errors = _run(problem, tol=tol, max_sweeps=max_sweeps, r=r, opts=opts, t0=t0,
+                                                  time_limit=time_limit)
     return finish(problem, r, tol=tol, iterations=sweeps, status=status, t0=t0,
                   history=hist if history else [], method="nsgs",
-                  info={"updates": sweeps * problem.m, "local": local})
+                  info={"updates": sweeps * problem.m, "local": local}, u=u, errors=errors)
 
 
 def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
@@ -559,7 +563,7 @@ def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
         rk = r.copy()
         # the inner problem's own error is not the outer one; stop it on a fraction
         sub_tol = max(opts.inner_factor * err, 0.1 * tol)
-        sw, _, inner_status, _ = _run(problem, tol=sub_tol, max_sweeps=opts.max_inner, r=r, opts=inner_opts, t0=t0,
+        sw, _, inner_status, _, _, _ = _run(problem, tol=sub_tol, max_sweeps=opts.max_inner, r=r, opts=inner_opts, t0=t0,
                         time_limit=None, sigma=sigma, rk=rk)
         sweeps_total += sw
         outer += 1

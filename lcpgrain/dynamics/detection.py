@@ -1,0 +1,1502 @@
+"""Contact detection between convex polyhedra (and walls): broad phase, narrow phase.
+
+Public entry point: :func:`detect` (and its two stages :func:`broad_phase`,
+:func:`narrow_phase`). Kernels are private ``_name`` numba functions on plain arrays.
+
+Pipeline
+--------
+1. World geometry: vertices x = R x_b + p, face normals R n_b and offsets, and an
+   axis-aligned box (AABB) per body inflated by ``alert / 2 + 2 slop``.
+2. Broad phase: bodies binned by the lower corner of their box in a uniform grid of
+   cell size = the largest box extent; each occupied cell is tested against itself and
+   its 13 "forward" neighbours (each pair once), box against box (Ericson 2005,
+   Real-Time Collision Detection, 7.1). Below ``all_pairs_below`` bodies: all pairs.
+3. Narrow phase, per candidate pair (a, b), a < b:
+
+   - Separating axis test (Gottschalk, Lin, Manocha 1996; Ericson 2005, 4.4 and 5.2.1)
+     on the face normals of both bodies and the cross products of their edges;
+     separation along an axis = min over b minus max over a. Exit as soon as one axis
+     separates by more than ``alert``. The pair's separation is the largest over the
+     axes tested (negative: penetration depth along that axis).
+   - Face contact (the best face axis is within ``tie`` of the best edge axis): the
+     reference face is chosen among the faces whose separation is within ``tie`` of
+     the best as the one whose most anti-parallel face on the other body (the incident
+     face) is best aligned; ties go to body a, then to the lower face index. Two
+     tetrahedra sharing a face therefore always use that face, from body a. The
+     incident face is clipped against the side planes of the reference face
+     (Sutherland and Hodgman 1974, "Reentrant polygon clipping", CACM 17(1)), each
+     clipped vertex keeping the feature it comes from; points with gap <= alert are
+     kept, reduced to the 4 extreme ones if more (deepest, farthest from it, largest
+     triangle, largest quadrilateral).
+   - Edge contact (an edge axis beats every face axis by more than ``tie``): one point
+     at the midpoint of the closest points of the two edges (Ericson 2005, 5.1.9).
+   - If the clipped polygon is empty (a vertex approaching a face from beside it), a
+     single vertex point: the support vertex of the incident body and its closest
+     point on the reference face.
+4. Walls: every vertex within ``alert`` of a plane is a point.
+
+Conventions
+-----------
+- Normal n from body a to body b (a < b); gap > 0 separated, < 0 penetration, metres.
+- Contact point: the midpoint of the two surface points (incident point and its
+  projection on the reference plane; the two closest edge points; vertex and its
+  projection on the wall).
+- Frame (n, t1, t2) right-handed orthonormal, t1, t2 = the branchless basis of
+  Duff et al. (2017), "Building an orthonormal basis, revisited", JCGT 6(1):
+  a deterministic function of n alone, continuous except across n_z = 0 sign flips.
+- Area: face contacts (incident face within ``face_angle`` of anti-parallel to the
+  reference face) carry area = clipped polygon area / number of points kept. Vertex,
+  edge and oblique-face contacts carry area 0. Wall contacts: area 0, except that the
+  vertices of a face lying flat on the wall (within ``face_angle``) share that face's
+  area equally.
+- Walls are bodies: plane k has body index ``n_bodies + k`` and is always body_b.
+  Normal (from the grain to the wall) = minus the wall's normal (which points into
+  the sample side); gap = signed distance of the vertex to the plane.
+- Tolerances are relative to the pair's length scale L = max(radius_a, radius_b)
+  (bounding radii): ``slop = rel_slop * L`` (the reference face is enlarged by it, and
+  clipped points closer than it are merged), ``tie = rel_tie * L``. Nothing is
+  absolute, so the same scene in millimetres or in kilometres gives the same
+  contacts (LMGC90's absolute 1e-8 missed face contacts of 4 cm grains in SI units).
+- Order: body-body contacts by increasing (a, b), then wall contacts by increasing
+  (a, plane), points of a pair in polygon order. Deterministic.
+
+Persistent keys
+---------------
+Each point gets an int64 key that stays the same while the same pair of features
+touches (the idea of Box2D's b2ContactFeature, Catto 2006-2010)::
+
+    key = a << 43 | b << 23 | side << 22 | type << 20 | i1 << 10 | i2
+
+with a, b < 2**20 the bodies (walls: n_bodies + k), side = 1 if the reference face
+is on body b, and (type, i1, i2) the origin of the point, as local feature indices
+of the bodies (each < 1024):
+
+    type 0  an incident vertex (i1) inside the reference face (i2)
+            (also vertex fall-back points, and wall points: i1 the vertex, i2 = 0)
+    type 1  a reference vertex (i1) inside the incident face (i2)
+    type 2  an incident edge (i2) crossing a side of the reference face, its edge (i1)
+    type 3  edge-edge contact: edge i1 of a, edge i2 of b
+
+Keys are unique within one call. :func:`decode_key` unpacks them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import time
+
+import numba
+import numpy as np
+
+from lcpgrain.dynamics._numba import NJIT, NJIT_PARALLEL, njit, prange
+from lcpgrain.dynamics.shapes import MAX_FEATURES, ShapeTable
+from lcpgrain.geometry import GeometryError
+
+__all__ = ["Contacts", "Planes", "DetectionOptions", "detect", "broad_phase", "narrow_phase",
+           "decode_key", "contact_frames", "KIND_FACE", "KIND_VERTEX", "KIND_EDGE", "KIND_PLANE",
+           "MAX_BODIES"]
+
+KIND_FACE = 0
+"""Face-face point (parallel faces): carries area."""
+KIND_VERTEX = 1
+"""Point from an oblique face clip or a vertex fall-back: area 0."""
+KIND_EDGE = 2
+"""Edge-edge point: area 0."""
+KIND_PLANE = 3
+"""Wall (plane) point."""
+
+MAX_BODIES = 1 << 20
+"""n_bodies + n_planes must stay below this (20 bits per body in the keys)."""
+
+PARALLEL_MIN_PAIRS = 4096
+"""Below this many candidate pairs the narrow phase runs on one thread."""
+
+
+# ---------------------------------------------------------------------- records
+@dataclass(frozen=True, eq=False)
+class Planes:
+    """Walls: infinite planes, each a body indexed after the grains.
+
+    Attributes
+    ----------
+    points : (k, 3) float64, m
+        A point of each plane.
+    normals : (k, 3) float64
+        Unit normal of each plane, pointing into the sample side (where the grains are).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+
+    @classmethod
+    def make(cls, points, normals) -> "Planes":
+        """Validated planes; normals are normalised.
+
+        Raises
+        ------
+        GeometryError
+            Shapes other than (k, 3), non-finite values or a zero normal.
+        """
+        p = np.array(points, dtype=np.float64).reshape(-1, 3) if np.size(points) else np.zeros((0, 3))
+        n = np.array(normals, dtype=np.float64).reshape(-1, 3) if np.size(normals) else np.zeros((0, 3))
+        if p.shape != n.shape:
+            raise GeometryError(f"plane points {p.shape} and normals {n.shape} must have the same shape (k, 3)")
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n))):
+            raise GeometryError("plane points and normals must be finite")
+        nn = np.linalg.norm(n, axis=1)
+        if np.any(nn == 0):
+            raise GeometryError(f"plane {int(np.argmin(nn))} has a zero normal")
+        n = n / nn[:, None]
+        p.setflags(write=False)
+        n.setflags(write=False)
+        return cls(p, n)
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+
+@dataclass(frozen=True)
+class DetectionOptions:
+    """Tolerances and switches of :func:`detect`; lengths relative to each pair's size L.
+
+    Attributes
+    ----------
+    rel_slop : float
+        Reference faces are enlarged by ``rel_slop * L`` for clipping, and clipped
+        points closer than that are merged. Default 1e-5 (so a face shared by two
+        tetrahedra keeps exactly its 3 points, and keys, under motions below it).
+    rel_tie : float
+        Separations within ``rel_tie * L`` are ties: faces win over edges, and among
+        tied reference faces the best-aligned one wins. Default 1e-4.
+    face_angle : float
+        Faces within this angle (rad) of anti-parallel make a face contact (with
+        area); beyond it the clipped points carry area 0. Default 0.01 rad.
+    broad : {"auto", "grid", "all"}
+        Broad phase: uniform grid, all pairs, or all pairs below ``all_pairs_below``
+        bodies and the grid above.
+    all_pairs_below : int
+        Default 32.
+    parallel : bool
+        Run the narrow phase on all numba threads (results are identical). Default True.
+    """
+
+    rel_slop: float = 1e-5
+    rel_tie: float = 1e-4
+    face_angle: float = 0.01
+    broad: str = "auto"
+    all_pairs_below: int = 32
+    parallel: bool = True
+
+    def __post_init__(self):
+        for name in ("rel_slop", "rel_tie", "face_angle"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise GeometryError(f"DetectionOptions.{name} must be finite and >= 0, got {v!r}")
+        if self.rel_slop > 1e-2 or self.rel_tie > 1e-2:
+            raise GeometryError(f"relative tolerances must be small (<= 1e-2), got rel_slop={self.rel_slop!r}, "
+                                f"rel_tie={self.rel_tie!r}")
+        if self.broad not in ("auto", "grid", "all"):
+            raise GeometryError(f"DetectionOptions.broad must be 'auto', 'grid' or 'all', got {self.broad!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Contacts:
+    """Contact points (struct of arrays, m points).
+
+    Attributes
+    ----------
+    body_a, body_b : (m,) int64
+        The two bodies, body_a < body_b; walls are bodies ``n_bodies + k``.
+    point : (m, 3) float64, m
+        Contact point, world frame (midpoint of the two surface points).
+    normal : (m, 3) float64
+        Unit normal, from body_a to body_b.
+    t1, t2 : (m, 3) float64
+        Tangents: (normal, t1, t2) is a right-handed orthonormal frame.
+    gap : (m,) float64, m
+        Signed distance along the normal, negative when penetrating.
+    area : (m,) float64, m^2
+        Area carried by the point (face contacts: clipped area / points), else 0.
+    key : (m,) int64
+        Persistent identity of the point (see the module notes, :func:`decode_key`).
+    kind : (m,) int8
+        KIND_FACE, KIND_VERTEX, KIND_EDGE or KIND_PLANE.
+    n_bodies : int
+        Number of (non-wall) bodies of the call.
+    """
+
+    body_a: np.ndarray
+    body_b: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+    t1: np.ndarray
+    t2: np.ndarray
+    gap: np.ndarray
+    area: np.ndarray
+    key: np.ndarray
+    kind: np.ndarray
+    n_bodies: int = 0
+    stats: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __len__(self) -> int:
+        return int(self.gap.shape[0])
+
+    def frames(self) -> np.ndarray:
+        """(m, 3, 3) local frames, rows (n, t1, t2): u_local = frames @ u_world."""
+        return np.stack([self.normal, self.t1, self.t2], axis=1)
+
+    def select(self, mask) -> "Contacts":
+        """The contacts where ``mask`` (m,) bool, or at integer indices."""
+        f = {k: getattr(self, k)[mask] for k in ("body_a", "body_b", "point", "normal", "t1", "t2", "gap",
+                                                  "area", "key", "kind")}
+        return Contacts(**f, n_bodies=self.n_bodies, stats=dict(self.stats))
+
+
+def decode_key(key) -> tuple[np.ndarray, ...]:
+    """Unpack contact keys into (body_a, body_b, side, type, i1, i2), int64 arrays."""
+    k = np.asarray(key, dtype=np.int64)
+    return ((k >> 43) & 0xFFFFF, (k >> 23) & 0xFFFFF, (k >> 22) & 1, (k >> 20) & 3, (k >> 10) & 0x3FF,
+            k & 0x3FF)
+
+
+# ---------------------------------------------------------------------- kernels: world geometry
+@njit(**NJIT)
+def _world(vertices, vertex_start, face_normals, face_offsets, face_start, pos, rot, margin,
+           vw, nw, dw, lo, hi):
+    """World vertices, normals, offsets, inflated AABBs; returns the max |R^T R - 1| entry."""
+    n = pos.shape[0]
+    err = 0.0
+    for b in range(n):
+        r00, r01, r02 = rot[b, 0, 0], rot[b, 0, 1], rot[b, 0, 2]
+        r10, r11, r12 = rot[b, 1, 0], rot[b, 1, 1], rot[b, 1, 2]
+        r20, r21, r22 = rot[b, 2, 0], rot[b, 2, 1], rot[b, 2, 2]
+        for i in range(3):
+            for j in range(3):
+                s = rot[b, 0, i] * rot[b, 0, j] + rot[b, 1, i] * rot[b, 1, j] + rot[b, 2, i] * rot[b, 2, j]
+                if i == j:
+                    s -= 1.0
+                if abs(s) > err:
+                    err = abs(s)
+        px, py, pz = pos[b, 0], pos[b, 1], pos[b, 2]
+        l0 = l1 = l2 = np.inf
+        h0 = h1 = h2 = -np.inf
+        for v in range(vertex_start[b], vertex_start[b + 1]):
+            x, y, z = vertices[v, 0], vertices[v, 1], vertices[v, 2]
+            wx = r00 * x + r01 * y + r02 * z + px
+            wy = r10 * x + r11 * y + r12 * z + py
+            wz = r20 * x + r21 * y + r22 * z + pz
+            vw[v, 0] = wx
+            vw[v, 1] = wy
+            vw[v, 2] = wz
+            l0 = min(l0, wx)
+            l1 = min(l1, wy)
+            l2 = min(l2, wz)
+            h0 = max(h0, wx)
+            h1 = max(h1, wy)
+            h2 = max(h2, wz)
+        lo[b, 0] = l0 - margin
+        lo[b, 1] = l1 - margin
+        lo[b, 2] = l2 - margin
+        hi[b, 0] = h0 + margin
+        hi[b, 1] = h1 + margin
+        hi[b, 2] = h2 + margin
+        for f in range(face_start[b], face_start[b + 1]):
+            x, y, z = face_normals[f, 0], face_normals[f, 1], face_normals[f, 2]
+            wx = r00 * x + r01 * y + r02 * z
+            wy = r10 * x + r11 * y + r12 * z
+            wz = r20 * x + r21 * y + r22 * z
+            nw[f, 0] = wx
+            nw[f, 1] = wy
+            nw[f, 2] = wz
+            dw[f] = face_offsets[f] + wx * px + wy * py + wz * pz
+    return err
+
+
+# ---------------------------------------------------------------------- kernels: broad phase
+@njit(**NJIT, inline="always")
+def _overlap(lo, hi, i, j):
+    return (lo[i, 0] <= hi[j, 0] and lo[j, 0] <= hi[i, 0] and lo[i, 1] <= hi[j, 1] and lo[j, 1] <= hi[i, 1]
+            and lo[i, 2] <= hi[j, 2] and lo[j, 2] <= hi[i, 2])
+
+
+@njit(**NJIT, inline="always")
+def _push(buf, m, i, j):
+    if m >= buf.shape[0]:
+        nb = np.empty((2 * buf.shape[0] + 16, 2), dtype=np.int64)
+        nb[:m] = buf[:m]
+        buf = nb
+    if i < j:
+        buf[m, 0] = i
+        buf[m, 1] = j
+    else:
+        buf[m, 0] = j
+        buf[m, 1] = i
+    return buf, m + 1
+
+
+@njit(**NJIT)
+def _sort_pairs(buf, m, n):
+    keys = np.empty(m, dtype=np.int64)
+    for k in range(m):
+        keys[k] = buf[k, 0] * n + buf[k, 1]
+    keys.sort()
+    out = np.empty((m, 2), dtype=np.int64)
+    for k in range(m):
+        out[k, 0] = keys[k] // n
+        out[k, 1] = keys[k] % n
+    return out
+
+
+@njit(**NJIT)
+def _all_pairs(lo, hi, cull):
+    n = lo.shape[0]
+    buf = np.empty((max(16, n * (n - 1) // 2 if not cull else 4 * n), 2), dtype=np.int64)
+    m = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            if (not cull) or _overlap(lo, hi, i, j):
+                buf, m = _push(buf, m, i, j)
+    return buf[:m].copy()
+
+
+@njit(**NJIT)
+def _order_pairs(buf, m, n):
+    """Pairs sorted by (i, j): counting sort on i, insertion sort of each i's j's. O(m + n)."""
+    cnt = np.zeros(n + 1, dtype=np.int64)
+    for k in range(m):
+        cnt[buf[k, 0] + 1] += 1
+    for i in range(n):
+        cnt[i + 1] += cnt[i]
+    out = np.empty((m, 2), dtype=np.int64)
+    pos = cnt[:n].copy()
+    for k in range(m):
+        i = buf[k, 0]
+        out[pos[i], 0] = i
+        out[pos[i], 1] = buf[k, 1]
+        pos[i] += 1
+    for i in range(n):
+        for k in range(cnt[i] + 1, cnt[i + 1]):
+            v = out[k, 1]
+            t = k - 1
+            while t >= cnt[i] and out[t, 1] > v:
+                out[t + 1, 1] = out[t, 1]
+                t -= 1
+            out[t + 1, 1] = v
+    return out
+
+
+@njit(**NJIT)
+def _grid_scan(occ, cstart, cend, nocc, dims, e_b, e_box, e_c, buf):
+    """Box tests within each occupied cell; writes up to len(buf) pairs, returns the count."""
+    cap = buf.shape[0]
+    m = 0
+    for q in range(nocc):
+        c = occ[q]
+        cz = c % dims[2]
+        cy = (c // dims[2]) % dims[1]
+        cx = c // (dims[2] * dims[1])
+        s0, s1 = cstart[q], cend[q]
+        for u in range(s0, s1):
+            la0, la1, la2 = e_box[u, 0], e_box[u, 1], e_box[u, 2]
+            ha0, ha1, ha2 = e_box[u, 3], e_box[u, 4], e_box[u, 5]
+            a0, a1, a2 = e_c[u, 0], e_c[u, 1], e_c[u, 2]
+            for v in range(u + 1, s1):
+                if (la0 <= e_box[v, 3] and e_box[v, 0] <= ha0 and la1 <= e_box[v, 4] and e_box[v, 1] <= ha1
+                        and la2 <= e_box[v, 5] and e_box[v, 2] <= ha2):
+                    if max(a0, e_c[v, 0]) == cx and max(a1, e_c[v, 1]) == cy and max(a2, e_c[v, 2]) == cz:
+                        if m < cap:
+                            buf[m, 0] = e_b[u]  # e_b[u] < e_b[v]: bodies ascend within a cell
+                            buf[m, 1] = e_b[v]
+                        m += 1
+    return m
+
+
+@njit(**NJIT)
+def _grid_pairs(lo, hi):
+    """Pairs (i < j) of overlapping boxes, sorted, by a uniform grid (multi-cell insertion).
+
+    Cell size: 1.5 x the median box extent (at least the largest / 4; measured best on
+    the oedometer benchmark). Each box is entered
+    in every cell it overlaps; a pair is reported only by the cell holding the lower
+    corner of the boxes' intersection (componentwise max of their lower-corner cells),
+    so exactly once (Ericson 2005, 7.1.3-7.1.5). Occupied cells are found by counting
+    sort on the dense cell index (or by sorting the keys when the grid is sparse).
+    """
+    n = lo.shape[0]
+    ext = np.empty(n)
+    g0 = np.full(3, np.inf)
+    g1 = np.full(3, -np.inf)
+    emax = 0.0
+    for i in range(n):
+        e = 0.0
+        for k in range(3):
+            e = max(e, hi[i, k] - lo[i, k])
+            g0[k] = min(g0[k], lo[i, k])
+            g1[k] = max(g1[k], hi[i, k])
+        ext[i] = e
+        emax = max(emax, e)
+    cs = max(1.5 * np.median(ext), 0.25 * emax)
+    span = max(g1[0] - g0[0], max(g1[1] - g0[1], g1[2] - g0[2]))
+    cs = max(cs, span / 1048576.0)
+    if not cs > 0.0:
+        cs = 1.0
+    dims = np.empty(3, dtype=np.int64)
+    for k in range(3):
+        dims[k] = int((g1[k] - g0[k]) / cs) + 1
+    c0 = np.empty((n, 3), dtype=np.int64)
+    c1 = np.empty((n, 3), dtype=np.int64)
+    total = 0
+    for i in range(n):
+        cnt = 1
+        for k in range(3):
+            c0[i, k] = int((lo[i, k] - g0[k]) / cs)
+            c1[i, k] = min(int((hi[i, k] - g0[k]) / cs), dims[k] - 1)
+            cnt *= c1[i, k] - c0[i, k] + 1
+        total += cnt
+    ekey = np.empty(total, dtype=np.int64)
+    ebody = np.empty(total, dtype=np.int64)
+    t = 0
+    for i in range(n):
+        for x in range(c0[i, 0], c1[i, 0] + 1):
+            for y in range(c0[i, 1], c1[i, 1] + 1):
+                for z in range(c0[i, 2], c1[i, 2] + 1):
+                    ekey[t] = (x * dims[1] + y) * dims[2] + z
+                    ebody[t] = i
+                    t += 1
+    ncell = dims[0] * dims[1] * dims[2]
+    # group entries by cell, stable (bodies ascending within a cell)
+    if ncell <= 8 * total + 1024:
+        start = np.zeros(ncell + 1, dtype=np.int64)
+        for t in range(total):
+            start[ekey[t] + 1] += 1
+        for c in range(ncell):
+            start[c + 1] += start[c]
+        sb = np.empty(total, dtype=np.int64)
+        pos = start[:ncell].copy()
+        for t in range(total):
+            c = ekey[t]
+            sb[pos[c]] = ebody[t]
+            pos[c] += 1
+        nocc = 0
+        for c in range(ncell):
+            if start[c + 1] - start[c] >= 2:
+                nocc += 1
+        cstart = np.empty(nocc + 1, dtype=np.int64)
+        cend = np.empty(nocc, dtype=np.int64)
+        occ = np.empty(nocc, dtype=np.int64)
+        nocc = 0
+        for c in range(ncell):
+            if start[c + 1] - start[c] >= 2:
+                cstart[nocc] = start[c]
+                cend[nocc] = start[c + 1]
+                occ[nocc] = c
+                nocc += 1
+    else:
+        order = np.argsort(ekey, kind="mergesort")
+        sb = ebody[order]
+        sk = ekey[order]
+        nocc = 0
+        cstart = np.empty(total + 1, dtype=np.int64)
+        cend = np.empty(total, dtype=np.int64)
+        occ = np.empty(total, dtype=np.int64)
+        t = 0
+        while t < total:
+            u = t
+            while u < total and sk[u] == sk[t]:
+                u += 1
+            if u - t >= 2:
+                cstart[nocc] = t
+                cend[nocc] = u
+                occ[nocc] = sk[t]
+                nocc += 1
+            t = u
+    # entries of the occupied cells, copied contiguously (sequential reads in the tests)
+    ne = 0
+    for q in range(nocc):
+        ne += cend[q] - cstart[q]
+    e_b = np.empty(ne, dtype=np.int64)
+    e_box = np.empty((ne, 6))
+    e_c = np.empty((ne, 3), dtype=np.int64)
+    t = 0
+    for q in range(nocc):
+        s0 = cstart[q]
+        cstart[q] = t
+        for u in range(s0, cend[q]):
+            i = sb[u]
+            e_b[t] = i
+            for k in range(3):
+                e_box[t, k] = lo[i, k]
+                e_box[t, 3 + k] = hi[i, k]
+                e_c[t, k] = c0[i, k]
+            t += 1
+        cend[q] = t
+    buf = np.empty((max(16, 12 * n), 2), dtype=np.int64)
+    m = _grid_scan(occ, cstart, cend, nocc, dims, e_b, e_box, e_c, buf)
+    if m > buf.shape[0]:
+        buf = np.empty((m, 2), dtype=np.int64)
+        m = _grid_scan(occ, cstart, cend, nocc, dims, e_b, e_box, e_c, buf)
+    return _order_pairs(buf, m, n)
+
+
+# ---------------------------------------------------------------------- kernels: narrow phase
+@njit(**NJIT, inline="always")
+def _pack(a, b, side, typ, i1, i2):
+    return (a << 43) | (b << 23) | (side << 22) | (typ << 20) | (i1 << 10) | i2
+
+
+@njit(**NJIT, inline="always")
+def _segments_closest(p0x, p0y, p0z, p1x, p1y, p1z, q0x, q0y, q0z, q1x, q1y, q1z):
+    """Closest points of segments p0p1, q0q1 (Ericson 2005, 5.1.9): returns (s, t)."""
+    d1x, d1y, d1z = p1x - p0x, p1y - p0y, p1z - p0z
+    d2x, d2y, d2z = q1x - q0x, q1y - q0y, q1z - q0z
+    rx, ry, rz = p0x - q0x, p0y - q0y, p0z - q0z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    c = d1x * rx + d1y * ry + d1z * rz
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    den = a * e - b * b
+    s = 0.0
+    if den > 1e-30 * a * e:
+        s = min(max((b * f - c * e) / den, 0.0), 1.0)
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = min(max(-c / a, 0.0), 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = min(max((b - c) / a, 0.0), 1.0)
+    return s, t
+
+
+@njit(**NJIT)
+def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start, face_loop_start, face_vertices,
+                  face_edges, edge_start, edges, edge_faces, radius, alert, rel_slop, rel_tie, cos_face, max_faces,
+                  max_fv, max_edges, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind):
+    """Contact points of pairs p0:p1 (a < b), written from row row0; returns the row after the last.
+
+    Allocation-free per pair: all scratch (separations, clipping buffers) is allocated
+    once here. Each pair writes at most 4 rows.
+    """
+    cap = 2 * max_fv + 8
+    sep = np.empty(2 * max_faces, dtype=np.float64)
+    eg = np.empty((max_edges, 15))
+    px = np.empty(cap)
+    py = np.empty(cap)
+    pz = np.empty(cap)
+    qx = np.empty(cap)
+    qy = np.empty(cap)
+    qz = np.empty(cap)
+    plt = np.empty(cap, dtype=np.int64)
+    pl1 = np.empty(cap, dtype=np.int64)
+    pl2 = np.empty(cap, dtype=np.int64)
+    pet = np.empty(cap, dtype=np.int64)
+    pei = np.empty(cap, dtype=np.int64)
+    qlt = np.empty(cap, dtype=np.int64)
+    ql1 = np.empty(cap, dtype=np.int64)
+    ql2 = np.empty(cap, dtype=np.int64)
+    qet = np.empty(cap, dtype=np.int64)
+    qei = np.empty(cap, dtype=np.int64)
+    sx = np.empty(max_fv)
+    sy = np.empty(max_fv)
+    sz = np.empty(max_fv)
+    so = np.empty(max_fv)
+    keep = np.empty(cap, dtype=np.int64)
+    m = row0
+    for k in range(p0, p1):
+        a = pairs[k, 0]
+        b = pairs[k, 1]
+        L = max(radius[a], radius[b])
+        slop = rel_slop * L
+        tie = rel_tie * L
+        fa0, fa1 = face_start[a], face_start[a + 1]
+        fb0, fb1 = face_start[b], face_start[b + 1]
+        va0, va1 = vertex_start[a], vertex_start[a + 1]
+        vb0, vb1 = vertex_start[b], vertex_start[b + 1]
+        nfa = fa1 - fa0
+        # ---- face axes of a: normal of a, body b beyond it
+        best_face = -np.inf
+        out = False
+        for f in range(fa0, fa1):
+            nx, ny, nz = nw[f, 0], nw[f, 1], nw[f, 2]
+            s = np.inf
+            for v in range(vb0, vb1):
+                d = nx * vw[v, 0] + ny * vw[v, 1] + nz * vw[v, 2]
+                if d < s:
+                    s = d
+            s -= dw[f]
+            if s > alert:
+                out = True
+                break
+            sep[f - fa0] = s
+            if s > best_face:
+                best_face = s
+        if out:
+            continue
+        # ---- face axes of b: normal of b, body a beyond it
+        for f in range(fb0, fb1):
+            nx, ny, nz = nw[f, 0], nw[f, 1], nw[f, 2]
+            s = np.inf
+            for v in range(va0, va1):
+                d = nx * vw[v, 0] + ny * vw[v, 1] + nz * vw[v, 2]
+                if d < s:
+                    s = d
+            s -= dw[f]
+            if s > alert:
+                out = True
+                break
+            sep[nfa + f - fb0] = s
+            if s > best_face:
+                best_face = s
+        if out:
+            continue
+        # ---- edge-edge axes, only for edge pairs that build a face of the Minkowski
+        #      difference (their arcs cross on the Gauss map; Gregorius 2013, "The
+        #      separating axis test between convex polyhedra", GDC): separation = n.(P_b - P_a)
+        #      with n = e_a x e_b oriented away from a's centre
+        best_edge = -np.inf
+        be_a = -1
+        be_b = -1
+        ben_x = ben_y = ben_z = 0.0
+        ea0, ea1 = edge_start[a], edge_start[a + 1]
+        eb0, eb1 = edge_start[b], edge_start[b + 1]
+        # Upper bound of the distance: the closest pair of vertices. When a face axis is
+        # within tie of it, no edge axis can beat the faces by more than tie: skip them.
+        d2min = np.inf
+        for v in range(va0, va1):
+            x, y, z = vw[v, 0], vw[v, 1], vw[v, 2]
+            for u in range(vb0, vb1):
+                d2 = (vw[u, 0] - x) ** 2 + (vw[u, 1] - y) ** 2 + (vw[u, 2] - z) ** 2
+                if d2 < d2min:
+                    d2min = d2
+        ub = np.sqrt(d2min)
+        if best_face < ub - tie:
+            for eb in range(eb0, eb1):  # b's edges: c, d = minus its face normals, d x c, direction
+                g1, g2 = edge_faces[eb, 0], edge_faces[eb, 1]
+                t = eb - eb0
+                eg[t, 0] = -nw[g1, 0]
+                eg[t, 1] = -nw[g1, 1]
+                eg[t, 2] = -nw[g1, 2]
+                eg[t, 3] = -nw[g2, 0]
+                eg[t, 4] = -nw[g2, 1]
+                eg[t, 5] = -nw[g2, 2]
+                eg[t, 6] = nw[g2, 1] * nw[g1, 2] - nw[g2, 2] * nw[g1, 1]
+                eg[t, 7] = nw[g2, 2] * nw[g1, 0] - nw[g2, 0] * nw[g1, 2]
+                eg[t, 8] = nw[g2, 0] * nw[g1, 1] - nw[g2, 1] * nw[g1, 0]
+                j0, j1 = edges[eb, 0], edges[eb, 1]
+                eg[t, 9] = vw[j1, 0] - vw[j0, 0]
+                eg[t, 10] = vw[j1, 1] - vw[j0, 1]
+                eg[t, 11] = vw[j1, 2] - vw[j0, 2]
+                eg[t, 12] = vw[j0, 0]
+                eg[t, 13] = vw[j0, 1]
+                eg[t, 14] = vw[j0, 2]
+            cax, cay, caz = pos[a, 0], pos[a, 1], pos[a, 2]
+            neb = eb1 - eb0
+            for ea in range(ea0, ea1):
+                fa_1, fa_2 = edge_faces[ea, 0], edge_faces[ea, 1]
+                n1x, n1y, n1z = nw[fa_1, 0], nw[fa_1, 1], nw[fa_1, 2]
+                n2x, n2y, n2z = nw[fa_2, 0], nw[fa_2, 1], nw[fa_2, 2]
+                bax = n2y * n1z - n2z * n1y  # b x a with a = n1, b = n2
+                bay = n2z * n1x - n2x * n1z
+                baz = n2x * n1y - n2y * n1x
+                i0, i1 = edges[ea, 0], edges[ea, 1]
+                p0x, p0y, p0z = vw[i0, 0], vw[i0, 1], vw[i0, 2]
+                ux = vw[i1, 0] - p0x
+                uy = vw[i1, 1] - p0y
+                uz = vw[i1, 2] - p0z
+                uu = ux * ux + uy * uy + uz * uz
+                for t in range(neb):
+                    cba = eg[t, 0] * bax + eg[t, 1] * bay + eg[t, 2] * baz
+                    dba = eg[t, 3] * bax + eg[t, 4] * bay + eg[t, 5] * baz
+                    if cba * dba >= 0.0:
+                        continue
+                    adc = n1x * eg[t, 6] + n1y * eg[t, 7] + n1z * eg[t, 8]
+                    bdc = n2x * eg[t, 6] + n2y * eg[t, 7] + n2z * eg[t, 8]
+                    if adc * bdc >= 0.0 or cba * bdc <= 0.0:
+                        continue
+                    wx, wy, wz = eg[t, 9], eg[t, 10], eg[t, 11]
+                    cx = uy * wz - uz * wy
+                    cy = uz * wx - ux * wz
+                    cz = ux * wy - uy * wx
+                    cc = cx * cx + cy * cy + cz * cz
+                    if cc <= 1e-20 * uu * (wx * wx + wy * wy + wz * wz):
+                        continue  # parallel edges: the axis is a face normal (tested above)
+                    inv = 1.0 / np.sqrt(cc)
+                    cx *= inv
+                    cy *= inv
+                    cz *= inv
+                    if cx * (p0x - cax) + cy * (p0y - cay) + cz * (p0z - caz) < 0.0:
+                        cx, cy, cz = -cx, -cy, -cz
+                    s = cx * (eg[t, 12] - p0x) + cy * (eg[t, 13] - p0y) + cz * (eg[t, 14] - p0z)
+                    if s > alert:
+                        out = True
+                        break
+                    if s > best_edge:
+                        best_edge = s
+                        be_a = ea
+                        be_b = eb0 + t
+                        ben_x, ben_y, ben_z = cx, cy, cz
+                if out:
+                    break
+            if out:
+                continue
+        # ---- edge-edge contact
+        if be_a >= 0 and best_edge > best_face + tie:
+            i0, i1 = edges[be_a, 0], edges[be_a, 1]
+            j0, j1 = edges[be_b, 0], edges[be_b, 1]
+            s, t = _segments_closest(vw[i0, 0], vw[i0, 1], vw[i0, 2], vw[i1, 0], vw[i1, 1], vw[i1, 2],
+                                     vw[j0, 0], vw[j0, 1], vw[j0, 2], vw[j1, 0], vw[j1, 1], vw[j1, 2])
+            ax = vw[i0, 0] + s * (vw[i1, 0] - vw[i0, 0])
+            ay = vw[i0, 1] + s * (vw[i1, 1] - vw[i0, 1])
+            az = vw[i0, 2] + s * (vw[i1, 2] - vw[i0, 2])
+            bx = vw[j0, 0] + t * (vw[j1, 0] - vw[j0, 0])
+            by = vw[j0, 1] + t * (vw[j1, 1] - vw[j0, 1])
+            bz = vw[j0, 2] + t * (vw[j1, 2] - vw[j0, 2])
+            if best_edge >= 0.0:
+                g = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2 + (bz - az) ** 2)
+            else:
+                g = best_edge
+            if g > alert:
+                continue
+            o_a[m] = a
+            o_b[m] = b
+            o_p[m, 0] = 0.5 * (ax + bx)
+            o_p[m, 1] = 0.5 * (ay + by)
+            o_p[m, 2] = 0.5 * (az + bz)
+            o_n[m, 0] = ben_x
+            o_n[m, 1] = ben_y
+            o_n[m, 2] = ben_z
+            _basis(o_n, o_t1, o_t2, m)
+            o_g[m] = g
+            o_area[m] = 0.0
+            o_key[m] = _pack(a, b, 0, 3, be_a - ea0, be_b - eb0)
+            o_kind[m] = 2
+            m += 1
+            continue
+        # ---- face contact: reference face by alignment among the tied best faces
+        thr = best_face - tie
+        ref = -1
+        inc = -1
+        ref_on_b = 0
+        best_al = -np.inf
+        for side in range(2):
+            if side == 0:
+                r0, r1, i0_, i1_, off = fa0, fa1, fb0, fb1, 0
+            else:
+                r0, r1, i0_, i1_, off = fb0, fb1, fa0, fa1, nfa
+            for f in range(r0, r1):
+                if sep[off + f - r0] < thr:
+                    continue
+                nx, ny, nz = nw[f, 0], nw[f, 1], nw[f, 2]
+                gbest = -1
+                al = -np.inf
+                for g_ in range(i0_, i1_):
+                    d = -(nx * nw[g_, 0] + ny * nw[g_, 1] + nz * nw[g_, 2])
+                    if d > al + 1e-12:
+                        al = d
+                        gbest = g_
+                if al > best_al + 1e-12:
+                    best_al = al
+                    ref = f
+                    inc = gbest
+                    ref_on_b = side
+        if ref_on_b == 0:
+            rb, ib = a, b
+        else:
+            rb, ib = b, a
+        rv0 = vertex_start[rb]
+        iv0 = vertex_start[ib]
+        re0 = edge_start[rb]
+        ie0 = edge_start[ib]
+        nfx, nfy, nfz = nw[ref, 0], nw[ref, 1], nw[ref, 2]
+        dref = dw[ref]
+        # side planes of the reference face (outward, unit)
+        rl0, rl1 = face_loop_start[ref], face_loop_start[ref + 1]
+        nr = rl1 - rl0
+        for k in range(nr):
+            v0 = face_vertices[rl0 + k]
+            v1 = face_vertices[rl0 + (k + 1) % nr]
+            ex = vw[v1, 0] - vw[v0, 0]
+            ey = vw[v1, 1] - vw[v0, 1]
+            ez = vw[v1, 2] - vw[v0, 2]
+            cx = ey * nfz - ez * nfy
+            cy = ez * nfx - ex * nfz
+            cz = ex * nfy - ey * nfx
+            inv = 1.0 / np.sqrt(cx * cx + cy * cy + cz * cz)
+            sx[k] = cx * inv
+            sy[k] = cy * inv
+            sz[k] = cz * inv
+            so[k] = sx[k] * vw[v0, 0] + sy[k] * vw[v0, 1] + sz[k] * vw[v0, 2] + slop
+        # incident polygon with feature labels
+        il0, il1 = face_loop_start[inc], face_loop_start[inc + 1]
+        npoly = il1 - il0
+        for k in range(npoly):
+            v = face_vertices[il0 + k]
+            px[k] = vw[v, 0]
+            py[k] = vw[v, 1]
+            pz[k] = vw[v, 2]
+            plt[k] = 0
+            pl1[k] = v - iv0
+            pl2[k] = ref - face_start[rb]
+            pet[k] = 0  # outgoing edge: an incident edge
+            pei[k] = face_edges[il0 + k] - ie0
+        inc_local = inc - face_start[ib]
+        # Sutherland-Hodgman against each side plane, ping-ponging p -> q -> p
+        for k in range(nr):
+            if npoly == 0:
+                break
+            nq = 0
+            for i in range(npoly):
+                j = i + 1
+                if j == npoly:
+                    j = 0
+                di = sx[k] * px[i] + sy[k] * py[i] + sz[k] * pz[i] - so[k]
+                dj = sx[k] * px[j] + sy[k] * py[j] + sz[k] * pz[j] - so[k]
+                if di <= 0.0:
+                    qx[nq] = px[i]
+                    qy[nq] = py[i]
+                    qz[nq] = pz[i]
+                    qlt[nq] = plt[i]
+                    ql1[nq] = pl1[i]
+                    ql2[nq] = pl2[i]
+                    qet[nq] = pet[i]
+                    qei[nq] = pei[i]
+                    nq += 1
+                if (di <= 0.0) != (dj <= 0.0):
+                    t = di / (di - dj)
+                    qx[nq] = px[i] + t * (px[j] - px[i])
+                    qy[nq] = py[i] + t * (py[j] - py[i])
+                    qz[nq] = pz[i] + t * (pz[j] - pz[i])
+                    if pet[i] == 0:  # incident edge crossing side k
+                        qlt[nq] = 2
+                        ql1[nq] = face_edges[rl0 + k] - re0
+                        ql2[nq] = pei[i]
+                    else:  # along side pei[i], meeting side k: a reference vertex
+                        kk = pei[i]
+                        if k == (kk + 1) % nr:
+                            vv = face_vertices[rl0 + k]
+                        elif kk == (k + 1) % nr:
+                            vv = face_vertices[rl0 + kk]
+                        else:
+                            vv = face_vertices[rl0 + k]
+                        qlt[nq] = 1
+                        ql1[nq] = vv - rv0
+                        ql2[nq] = inc_local
+                    if di <= 0.0:  # leaving: the next segment runs along side k
+                        qet[nq] = 1
+                        qei[nq] = k
+                    else:  # entering: continues along i's outgoing edge
+                        qet[nq] = pet[i]
+                        qei[nq] = pei[i]
+                    nq += 1
+            # swap buffers
+            px, qx = qx, px
+            py, qy = qy, py
+            pz, qz = qz, pz
+            plt, qlt = qlt, plt
+            pl1, ql1 = ql1, pl1
+            pl2, ql2 = ql2, pl2
+            pet, qet = qet, pet
+            pei, qei = qei, pei
+            npoly = nq
+        # merge points closer than slop (keep the lower label type)
+        if npoly > 1:
+            s2 = slop * slop
+            nk = 1
+            for i in range(1, npoly):
+                dx = px[i] - px[nk - 1]
+                dy = py[i] - py[nk - 1]
+                dz = pz[i] - pz[nk - 1]
+                if dx * dx + dy * dy + dz * dz <= s2:
+                    if plt[i] < plt[nk - 1]:
+                        plt[nk - 1] = plt[i]
+                        pl1[nk - 1] = pl1[i]
+                        pl2[nk - 1] = pl2[i]
+                        px[nk - 1] = px[i]
+                        py[nk - 1] = py[i]
+                        pz[nk - 1] = pz[i]
+                    continue
+                px[nk] = px[i]
+                py[nk] = py[i]
+                pz[nk] = pz[i]
+                plt[nk] = plt[i]
+                pl1[nk] = pl1[i]
+                pl2[nk] = pl2[i]
+                nk += 1
+            if nk > 1:
+                dx = px[nk - 1] - px[0]
+                dy = py[nk - 1] - py[0]
+                dz = pz[nk - 1] - pz[0]
+                if dx * dx + dy * dy + dz * dz <= s2:
+                    if plt[nk - 1] < plt[0]:
+                        plt[0] = plt[nk - 1]
+                        pl1[0] = pl1[nk - 1]
+                        pl2[0] = pl2[nk - 1]
+                        px[0] = px[nk - 1]
+                        py[0] = py[nk - 1]
+                        pz[0] = pz[nk - 1]
+                    nk -= 1
+            npoly = nk
+        sgn = 1.0 if ref_on_b == 0 else -1.0
+        # ---- gaps, area, selection
+        area = 0.0
+        for i in range(1, npoly - 1):
+            ux = px[i] - px[0]
+            uy = py[i] - py[0]
+            uz = pz[i] - pz[0]
+            wx = px[i + 1] - px[0]
+            wy = py[i + 1] - py[0]
+            wz = pz[i + 1] - pz[0]
+            area += nfx * (uy * wz - uz * wy) + nfy * (uz * wx - ux * wz) + nfz * (ux * wy - uy * wx)
+        area = 0.5 * abs(area)
+        nkeep = 0
+        for i in range(npoly):
+            g = nfx * px[i] + nfy * py[i] + nfz * pz[i] - dref
+            qx[i] = g  # reuse q buffers: gap per point
+            if g <= alert:
+                keep[nkeep] = i
+                nkeep += 1
+        if nkeep == 0:
+            # ---- fall-back (empty clip, or no clipped point within alert): the incident
+            #      body's support vertex and its closest point on the reference face
+            vbest = -1
+            hmin = np.inf
+            for v in range(iv0, vertex_start[ib + 1]):
+                h = nfx * vw[v, 0] + nfy * vw[v, 1] + nfz * vw[v, 2] - dref
+                if h < hmin:
+                    hmin = h
+                    vbest = v
+            x, y, z = vw[vbest, 0], vw[vbest, 1], vw[vbest, 2]
+            cxp, cyp, czp = x - hmin * nfx, y - hmin * nfy, z - hmin * nfz
+            inside = True
+            for k in range(nr):
+                if sx[k] * cxp + sy[k] * cyp + sz[k] * czp - so[k] > 0.0:
+                    inside = False
+                    break
+            if not inside:
+                dbest = np.inf
+                for k in range(nr):
+                    v0 = face_vertices[rl0 + k]
+                    v1 = face_vertices[rl0 + (k + 1) % nr]
+                    ex = vw[v1, 0] - vw[v0, 0]
+                    ey = vw[v1, 1] - vw[v0, 1]
+                    ez = vw[v1, 2] - vw[v0, 2]
+                    ee = ex * ex + ey * ey + ez * ez
+                    t = ((x - vw[v0, 0]) * ex + (y - vw[v0, 1]) * ey + (z - vw[v0, 2]) * ez) / ee
+                    t = min(max(t, 0.0), 1.0)
+                    qx0 = vw[v0, 0] + t * ex
+                    qy0 = vw[v0, 1] + t * ey
+                    qz0 = vw[v0, 2] + t * ez
+                    d2 = (x - qx0) ** 2 + (y - qy0) ** 2 + (z - qz0) ** 2
+                    if d2 < dbest:
+                        dbest = d2
+                        cxp, cyp, czp = qx0, qy0, qz0
+            if hmin >= 0.0:
+                g = np.sqrt((x - cxp) ** 2 + (y - cyp) ** 2 + (z - czp) ** 2)
+            else:
+                g = hmin
+            if g > alert:
+                continue
+            o_a[m] = a
+            o_b[m] = b
+            o_p[m, 0] = 0.5 * (x + cxp)
+            o_p[m, 1] = 0.5 * (y + cyp)
+            o_p[m, 2] = 0.5 * (z + czp)
+            o_n[m, 0] = sgn * nfx
+            o_n[m, 1] = sgn * nfy
+            o_n[m, 2] = sgn * nfz
+            _basis(o_n, o_t1, o_t2, m)
+            o_g[m] = g
+            o_area[m] = 0.0
+            o_key[m] = _pack(a, b, ref_on_b, 0, vbest - iv0, ref - face_start[rb])
+            o_kind[m] = 1
+            m += 1
+            continue
+        if nkeep > 4:
+            # 1: deepest (first within tie); 2: farthest from 1; 3: largest triangle; 4: largest outside
+            k1 = keep[0]
+            for t_ in range(nkeep):
+                i = keep[t_]
+                if qx[i] < qx[k1] - tie:
+                    k1 = i
+            k2 = -1
+            dbest = -1.0
+            for t_ in range(nkeep):
+                i = keep[t_]
+                d2 = (px[i] - px[k1]) ** 2 + (py[i] - py[k1]) ** 2 + (pz[i] - pz[k1]) ** 2
+                if d2 > dbest:
+                    dbest = d2
+                    k2 = i
+            ux, uy, uz = px[k2] - px[k1], py[k2] - py[k1], pz[k2] - pz[k1]
+            k3 = -1
+            abest = -1.0
+            a3 = 0.0
+            for t_ in range(nkeep):
+                i = keep[t_]
+                wx, wy, wz = px[i] - px[k1], py[i] - py[k1], pz[i] - pz[k1]
+                sa = nfx * (uy * wz - uz * wy) + nfy * (uz * wx - ux * wz) + nfz * (ux * wy - uy * wx)
+                if abs(sa) > abest:
+                    abest = abs(sa)
+                    k3 = i
+                    a3 = sa
+            orient = 1.0 if a3 >= 0.0 else -1.0
+            k4 = -1
+            obest = 0.0
+            for t_ in range(nkeep):
+                i = keep[t_]
+                if i == k1 or i == k2 or i == k3:
+                    continue
+                emin = np.inf
+                for (e0, e1) in ((k1, k2), (k2, k3), (k3, k1)):
+                    ux2, uy2, uz2 = px[e1] - px[e0], py[e1] - py[e0], pz[e1] - pz[e0]
+                    wx, wy, wz = px[i] - px[e0], py[i] - py[e0], pz[i] - pz[e0]
+                    sa = orient * (nfx * (uy2 * wz - uz2 * wy) + nfy * (uz2 * wx - ux2 * wz)
+                                   + nfz * (ux2 * wy - uy2 * wx))
+                    if sa < emin:
+                        emin = sa
+                if -emin > obest:
+                    obest = -emin
+                    k4 = i
+            nk = 0
+            for i in range(npoly):
+                if i == k1 or i == k2 or i == k3 or i == k4:
+                    keep[nk] = i
+                    nk += 1
+            nkeep = nk
+        face = best_al >= cos_face
+        per = area / nkeep if face else 0.0
+        for t_ in range(nkeep):
+            i = keep[t_]
+            g = qx[i]
+            o_a[m] = a
+            o_b[m] = b
+            o_p[m, 0] = px[i] - 0.5 * g * nfx
+            o_p[m, 1] = py[i] - 0.5 * g * nfy
+            o_p[m, 2] = pz[i] - 0.5 * g * nfz
+            o_n[m, 0] = sgn * nfx
+            o_n[m, 1] = sgn * nfy
+            o_n[m, 2] = sgn * nfz
+            _basis(o_n, o_t1, o_t2, m)
+            o_g[m] = g
+            o_area[m] = per
+            o_key[m] = _pack(a, b, ref_on_b, plt[i], pl1[i], pl2[i])
+            o_kind[m] = 0 if face else 1
+            m += 1
+    return m
+
+
+@njit(**NJIT_PARALLEL)
+def _narrow_parallel(pairs, bounds, pos, vw, nw, dw, vertex_start, face_start, face_loop_start, face_vertices,
+                     face_edges, edge_start, edges, edge_faces, radius, alert, rel_slop, rel_tie, cos_face, max_faces,
+                     max_fv, max_edges, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind, ends):
+    """Chunk c handles pairs bounds[c]:bounds[c+1] into rows from 4 * bounds[c]; ends[c] = its last row."""
+    nch = bounds.shape[0] - 1
+    for c in prange(nch):
+        ends[c] = _narrow_chunk(pairs, bounds[c], bounds[c + 1], 4 * bounds[c], pos, vw, nw, dw, vertex_start,
+                                face_start, face_loop_start, face_vertices, face_edges, edge_start, edges,
+                                edge_faces, radius, alert, rel_slop, rel_tie, cos_face, max_faces, max_fv,
+                                max_edges, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind)
+
+
+@njit(**NJIT_PARALLEL)
+def _compact(bounds, dest, a, b, p, n, t1, t2, g, ar, key, kind, a2, b2, p2, n2, t12, t22, g2, ar2, key2, kind2):
+    """Move chunk c's rows (from 4 * bounds[c]) to dest[c]:dest[c + 1] of the outputs."""
+    for c in prange(bounds.shape[0] - 1):
+        src = 4 * bounds[c]
+        for i in range(dest[c + 1] - dest[c]):
+            j = dest[c] + i
+            k = src + i
+            a2[j] = a[k]
+            b2[j] = b[k]
+            g2[j] = g[k]
+            ar2[j] = ar[k]
+            key2[j] = key[k]
+            kind2[j] = kind[k]
+            for d in range(3):
+                p2[j, d] = p[k, d]
+                n2[j, d] = n[k, d]
+                t12[j, d] = t1[k, d]
+                t22[j, d] = t2[k, d]
+
+
+@njit(**NJIT, inline="always")
+def _basis(n, t1, t2, m):
+    """Row m of t1, t2 from the unit normal n[m] (Duff et al. 2017): (n, t1, t2) right-handed."""
+    x, y, z = n[m, 0], n[m, 1], n[m, 2]
+    sg = 1.0 if z >= 0.0 else -1.0
+    aa = -1.0 / (sg + z)
+    bb = x * y * aa
+    t1[m, 0] = 1.0 + sg * x * x * aa
+    t1[m, 1] = sg * bb
+    t1[m, 2] = -sg * x
+    t2[m, 0] = bb
+    t2[m, 1] = sg + y * y * aa
+    t2[m, 2] = -y
+
+
+@njit(**NJIT)
+def _planes_kernel(pos, radius, vw, nw, face_start, face_loop_start, face_vertices, face_areas, vertex_start,
+                   n_bodies, ppts, pnrm, alert, cos_face):
+    nb = pos.shape[0]
+    npl = ppts.shape[0]
+    cap = 64
+    o_a = np.empty(cap, dtype=np.int64)
+    o_b = np.empty(cap, dtype=np.int64)
+    o_p = np.empty((cap, 3))
+    o_n = np.empty((cap, 3))
+    o_g = np.empty(cap)
+    o_area = np.empty(cap)
+    o_key = np.empty(cap, dtype=np.int64)
+    m = 0
+    for b in range(nb):
+        for k in range(npl):
+            qx, qy, qz = ppts[k, 0], ppts[k, 1], ppts[k, 2]
+            nx, ny, nz = pnrm[k, 0], pnrm[k, 1], pnrm[k, 2]
+            dc = nx * (pos[b, 0] - qx) + ny * (pos[b, 1] - qy) + nz * (pos[b, 2] - qz)
+            if dc - radius[b] > alert:
+                continue
+            # face lying flat on the plane?
+            fbest = -1
+            al = -np.inf
+            for f in range(face_start[b], face_start[b + 1]):
+                d = -(nx * nw[f, 0] + ny * nw[f, 1] + nz * nw[f, 2])
+                if d > al + 1e-12:
+                    al = d
+                    fbest = f
+            flat = al >= cos_face
+            nin = 0
+            if flat:
+                for t in range(face_loop_start[fbest], face_loop_start[fbest + 1]):
+                    v = face_vertices[t]
+                    g = nx * (vw[v, 0] - qx) + ny * (vw[v, 1] - qy) + nz * (vw[v, 2] - qz)
+                    if g <= alert:
+                        nin += 1
+            for v in range(vertex_start[b], vertex_start[b + 1]):
+                g = nx * (vw[v, 0] - qx) + ny * (vw[v, 1] - qy) + nz * (vw[v, 2] - qz)
+                if g > alert:
+                    continue
+                if m >= cap:
+                    cap = 2 * cap
+                    o_a = _grow_i(o_a, cap)
+                    o_b = _grow_i(o_b, cap)
+                    o_key = _grow_i(o_key, cap)
+                    o_g = _grow_f(o_g, cap)
+                    o_area = _grow_f(o_area, cap)
+                    o_p = _grow_f3(o_p, cap)
+                    o_n = _grow_f3(o_n, cap)
+                ar = 0.0
+                if flat and nin > 0:
+                    for t in range(face_loop_start[fbest], face_loop_start[fbest + 1]):
+                        if face_vertices[t] == v:
+                            ar = face_areas[fbest] / nin
+                o_a[m] = b
+                o_b[m] = n_bodies + k
+                o_p[m, 0] = vw[v, 0] - 0.5 * g * nx
+                o_p[m, 1] = vw[v, 1] - 0.5 * g * ny
+                o_p[m, 2] = vw[v, 2] - 0.5 * g * nz
+                o_n[m, 0] = -nx
+                o_n[m, 1] = -ny
+                o_n[m, 2] = -nz
+                o_g[m] = g
+                o_area[m] = ar
+                o_key[m] = _pack(b, n_bodies + k, 0, 0, v - vertex_start[b], 0)
+                m += 1
+    return o_a[:m], o_b[:m], o_p[:m], o_n[:m], o_g[:m], o_area[:m], o_key[:m]
+
+
+@njit(**NJIT)
+def _grow_i(x, cap):
+    y = np.empty(cap, dtype=np.int64)
+    y[:x.shape[0]] = x
+    return y
+
+
+@njit(**NJIT)
+def _grow_f(x, cap):
+    y = np.empty(cap)
+    y[:x.shape[0]] = x
+    return y
+
+
+@njit(**NJIT)
+def _grow_f3(x, cap):
+    y = np.empty((cap, 3))
+    y[:x.shape[0]] = x
+    return y
+
+
+@njit(**NJIT)
+def _frames(n, t1, t2):
+    """Duff et al. (2017) orthonormal basis: (n, t1, t2) right-handed."""
+    for i in range(n.shape[0]):
+        _basis(n, t1, t2, i)
+
+
+# ---------------------------------------------------------------------- typed wrappers
+def contact_frames(normals) -> tuple[np.ndarray, np.ndarray]:
+    """Tangents (t1, t2), each (m, 3), such that (n, t1, t2) is right-handed orthonormal.
+
+    Duff, Burgess, Christensen, Hery, Kensler, Liani, Villemin (2017), "Building an
+    orthonormal basis, revisited", JCGT 6(1): a deterministic function of n.
+    """
+    n = np.ascontiguousarray(normals, dtype=np.float64).reshape(-1, 3)
+    t1 = np.empty_like(n)
+    t2 = np.empty_like(n)
+    _frames(n, t1, t2)
+    return t1, t2
+
+
+def _alloc(rows: int):
+    """Fresh output arrays (only the rows written are touched, hence paged in)."""
+    return (np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64), np.empty((rows, 3)),
+            np.empty((rows, 3)), np.empty((rows, 3)), np.empty((rows, 3)), np.empty(rows), np.empty(rows),
+            np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int8))
+
+
+@dataclass(frozen=True, eq=False)
+class _World:
+    positions: np.ndarray  # (n, 3)
+    vertices: np.ndarray  # (nv, 3)
+    normals: np.ndarray  # (nf, 3)
+    offsets: np.ndarray  # (nf,)
+    lo: np.ndarray  # (n, 3) inflated boxes
+    hi: np.ndarray
+
+
+def _check_pose(shapes: ShapeTable, positions, rotations, alert):
+    if not isinstance(shapes, ShapeTable):
+        raise GeometryError(f"shapes must be a ShapeTable, got {type(shapes).__name__}")
+    n = shapes.n_bodies
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    rot = np.ascontiguousarray(rotations, dtype=np.float64)
+    if pos.shape != (n, 3):
+        raise GeometryError(f"positions must have shape ({n}, 3), got {pos.shape}")
+    if rot.shape != (n, 3, 3):
+        raise GeometryError(f"rotations must have shape ({n}, 3, 3), got {rot.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise GeometryError(f"positions must be finite (body {int(np.argmin(np.isfinite(pos).all(1)))})")
+    if not np.all(np.isfinite(rot)):
+        raise GeometryError("rotations must be finite")
+    alert = float(alert)
+    if not (np.isfinite(alert) and alert >= 0):
+        raise GeometryError(f"alert must be a finite distance >= 0 (m), got {alert!r}")
+    return pos, rot, alert
+
+
+def _world_geometry(shapes: ShapeTable, pos, rot, alert, opts: DetectionOptions) -> _World:
+    vw = np.empty_like(shapes.vertices)
+    nw = np.empty_like(shapes.face_normals)
+    dw = np.empty_like(shapes.face_offsets)
+    n = shapes.n_bodies
+    lo = np.empty((n, 3))
+    hi = np.empty((n, 3))
+    margin = 0.5 * alert + 2.0 * opts.rel_slop * float(shapes.radius.max()) * (1.0 + 1e-12)
+    err = _world(shapes.vertices, shapes.vertex_start, shapes.face_normals, shapes.face_offsets,
+                 shapes.face_start, pos, rot, margin, vw, nw, dw, lo, hi)
+    if err > 1e-6:
+        raise GeometryError(f"rotations must be orthonormal: max |R^T R - 1| = {err:.3g}")
+    return _World(pos, vw, nw, dw, lo, hi)
+
+
+def broad_phase(shapes: ShapeTable, positions, rotations, alert: float, options: DetectionOptions | None = None,
+                _world_cache: _World | None = None) -> np.ndarray:
+    """Candidate body pairs whose boxes, inflated by alert / 2 (+ slop), overlap.
+
+    Parameters
+    ----------
+    shapes : ShapeTable
+    positions : (n, 3) float, m
+        Body origins (centroids), world frame.
+    rotations : (n, 3, 3) float
+        Body-to-world rotations.
+    alert : float, m
+    options : DetectionOptions, optional
+
+    Returns
+    -------
+    pairs : (k, 2) int64, rows (i, j) with i < j, sorted lexicographically.
+    """
+    opts = options or DetectionOptions()
+    pos, rot, alert = _check_pose(shapes, positions, rotations, alert)
+    w = _world_cache or _world_geometry(shapes, pos, rot, alert, opts)
+    return _broad(w, shapes.n_bodies, opts)
+
+
+def _broad(w: _World, n: int, opts: DetectionOptions) -> np.ndarray:
+    mode = opts.broad
+    if mode == "auto":
+        mode = "all" if n < opts.all_pairs_below else "grid"
+    if n < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    if mode == "all":
+        return _all_pairs(w.lo, w.hi, True)
+    return _grid_pairs(w.lo, w.hi)
+
+
+def _exclude_keys(pairs_exclude, n_total):
+    if pairs_exclude is None:
+        return None
+    ex = np.asarray(pairs_exclude, dtype=np.int64)
+    if ex.size == 0:
+        return None
+    if ex.ndim != 2 or ex.shape[1] != 2:
+        raise GeometryError(f"pairs_exclude must have shape (k, 2), got {ex.shape}")
+    if ex.min() < 0 or ex.max() >= n_total:
+        raise GeometryError(f"pairs_exclude indices must be in [0, {n_total}), got range [{ex.min()}, {ex.max()}]")
+    lo_ = np.minimum(ex[:, 0], ex[:, 1])
+    hi_ = np.maximum(ex[:, 0], ex[:, 1])
+    return np.unique(lo_ * n_total + hi_)
+
+
+def _filter_pairs(pairs, keys, n_total):
+    if keys is None or pairs.shape[0] == 0:
+        return pairs
+    k = pairs[:, 0] * n_total + pairs[:, 1]
+    pos = np.searchsorted(keys, k)
+    pos[pos >= keys.size] = keys.size - 1
+    return pairs[keys[pos] != k]
+
+
+def narrow_phase(shapes: ShapeTable, positions, rotations, alert: float, pairs,
+                 options: DetectionOptions | None = None, _world_cache: _World | None = None) -> Contacts:
+    """Contact points of the given body pairs (no walls).
+
+    Parameters
+    ----------
+    shapes, positions, rotations, alert, options
+        As in :func:`detect`.
+    pairs : (k, 2) int array
+        Body pairs with i < j (from :func:`broad_phase` or any other source).
+
+    Returns
+    -------
+    Contacts
+    """
+    opts = options or DetectionOptions()
+    pos, rot, alert = _check_pose(shapes, positions, rotations, alert)
+    pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
+    n = shapes.n_bodies
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= n or np.any(pairs[:, 0] >= pairs[:, 1])):
+        raise GeometryError(f"pairs must be (i, j) with 0 <= i < j < {n}")
+    w = _world_cache or _world_geometry(shapes, pos, rot, alert, opts)
+    return _narrow(shapes, w, pairs, alert, opts)
+
+
+def _narrow(shapes: ShapeTable, w: _World, pairs: np.ndarray, alert: float, opts: DetectionOptions) -> Contacts:
+    n_pairs = pairs.shape[0]
+    bufs = _alloc(4 * n_pairs + 4)
+    cos_face = float(np.cos(opts.face_angle))
+    max_faces = int(np.diff(shapes.face_start).max())
+    max_edges = int(np.diff(shapes.edge_start).max())
+    args = (w.positions, w.vertices, w.normals, w.offsets, shapes.vertex_start, shapes.face_start,
+            shapes.face_loop_start, shapes.face_vertices, shapes.face_edges, shapes.edge_start, shapes.edges,
+            shapes.edge_faces, shapes.radius, alert, opts.rel_slop, opts.rel_tie, cos_face, max_faces,
+            shapes.max_face_vertices, max_edges)
+    nthreads = numba.get_num_threads() if opts.parallel else 1
+    if nthreads > 1 and n_pairs >= PARALLEL_MIN_PAIRS:
+        nch = 4 * nthreads
+        bounds = np.linspace(0, n_pairs, nch + 1).astype(np.int64)
+        ends = np.empty(nch, dtype=np.int64)
+        _narrow_parallel(pairs, bounds, *args, *bufs, ends)
+        counts = ends - 4 * bounds[:-1]
+        dest = np.zeros(nch + 1, dtype=np.int64)
+        np.cumsum(counts, out=dest[1:])
+        out = _alloc(int(dest[-1]))
+        _compact(bounds, dest, *bufs, *out)
+    else:
+        m = _narrow_chunk(pairs, 0, n_pairs, 0, *args, *bufs)
+        out = tuple(x[:m] for x in bufs)
+    return Contacts(*out, n_bodies=shapes.n_bodies, stats={"pairs": n_pairs})
+
+
+def _plane_contacts(shapes: ShapeTable, w: _World, pos, planes: Planes, alert, opts) -> Contacts:
+    a, b, p, nrm, g, ar, key = _planes_kernel(pos, shapes.radius, w.vertices, w.normals, shapes.face_start,
+                                              shapes.face_loop_start, shapes.face_vertices, shapes.face_areas,
+                                              shapes.vertex_start, shapes.n_bodies, planes.points,
+                                              planes.normals, alert, float(np.cos(opts.face_angle)))
+    t1, t2 = contact_frames(nrm)
+    return Contacts(a, b, p, nrm, t1, t2, g, ar, key, np.full(a.shape[0], KIND_PLANE, dtype=np.int8),
+                    shapes.n_bodies)
+
+
+def _concat(parts, n_bodies, stats) -> Contacts:
+    names = ("body_a", "body_b", "point", "normal", "t1", "t2", "gap", "area", "key", "kind")
+    if len(parts) == 1:
+        c = parts[0]
+        return Contacts(*(getattr(c, k) for k in names), n_bodies=n_bodies, stats=stats)
+    return Contacts(*(np.concatenate([getattr(c, k) for c in parts]) for k in names), n_bodies=n_bodies,
+                    stats=stats)
+
+
+def detect(shapes: ShapeTable, positions, rotations, alert: float, planes=None, pairs_exclude=None, *,
+           options: DetectionOptions | None = None) -> Contacts:
+    """Contact points between convex bodies (and walls) within the alert distance.
+
+    Parameters
+    ----------
+    shapes : ShapeTable
+        Body shapes in body frames.
+    positions : (n, 3) array_like, m
+        World position of each body origin (its centroid).
+    rotations : (n, 3, 3) array_like
+        Body-to-world rotation of each body (orthonormal to 1e-6).
+    alert : float, m
+        Pairs and points with gap > alert give nothing (an absolute distance: about
+        10 % of a grain radius is usual).
+    planes : Planes or (k, 2, 3) array_like, optional
+        Walls: [point, normal into the sample] per plane; wall k is body n + k.
+    pairs_exclude : (k, 2) int array_like, optional
+        Pairs to skip (order-free; may include walls as n + k).
+    options : DetectionOptions, optional
+        Tolerances (relative to each pair's size) and broad-phase choice.
+
+    Returns
+    -------
+    Contacts
+        Body-body points by increasing (a, b), then wall points. ``stats`` holds the
+        number of candidate pairs and the wall-clock time (s) of the broad phase (world
+        geometry, boxes, grid), the narrow phase and the walls.
+
+    Raises
+    ------
+    GeometryError
+        Bad shapes of the inputs, non-finite values, non-orthonormal rotations,
+        negative alert, too many bodies (n + walls >= 2**20).
+
+    Notes
+    -----
+    Algorithms, tolerances, the key layout and the conventions are in the module
+    docstring (:mod:`lcpgrain.dynamics.detection`).
+    """
+    opts = options or DetectionOptions()
+    pos, rot, alert = _check_pose(shapes, positions, rotations, alert)
+    if planes is not None and not isinstance(planes, Planes):
+        arr = np.asarray(planes, dtype=np.float64)
+        if arr.size == 0:
+            planes = None
+        else:
+            if arr.ndim != 3 or arr.shape[1:] != (2, 3):
+                raise GeometryError(f"planes must be a Planes or a (k, 2, 3) array [point, normal], got {arr.shape}")
+            planes = Planes.make(arr[:, 0], arr[:, 1])
+    n = shapes.n_bodies
+    n_total = n + (len(planes) if planes is not None else 0)
+    if n_total >= MAX_BODIES:
+        raise GeometryError(f"too many bodies for the contact keys: {n_total} >= {MAX_BODIES}")
+    t0 = time.perf_counter()
+    w = _world_geometry(shapes, pos, rot, alert, opts)
+    pairs = _broad(w, n, opts)
+    ex = _exclude_keys(pairs_exclude, n_total)
+    pairs = _filter_pairs(pairs, ex, n_total)
+    t1 = time.perf_counter()
+    parts = [_narrow(shapes, w, pairs, alert, opts)]
+    t2 = time.perf_counter()
+    if planes is not None and len(planes):
+        pc = _plane_contacts(shapes, w, pos, planes, alert, opts)
+        if ex is not None and len(pc):
+            k = pc.body_a * n_total + pc.body_b
+            loc = np.minimum(np.searchsorted(ex, k), ex.size - 1)
+            pc = pc.select(ex[loc] != k)
+        parts.append(pc)
+    t3 = time.perf_counter()
+    return _concat(parts, n, {"pairs": int(pairs.shape[0]), "time_broad": t1 - t0, "time_narrow": t2 - t1,
+                              "time_planes": t3 - t2})

@@ -1,0 +1,338 @@
+"""Constant model and mutable state of an NSCD simulation of rigid convex bodies.
+
+:class:`Model` holds what does not change during a run (shapes, masses, inertia,
+walls, gravity, time step, friction, bonds); :class:`State` holds what does
+(positions, orientations, velocities, wall positions, bond status, the previous
+reactions for the warm start). Units SI: m, kg, s, N.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from lcpgrain.dynamics.shapes import ShapeTable
+from lcpgrain.geometry import GeometryError
+
+__all__ = ["Wall", "Model", "State", "ModelError", "make_model", "initial_state", "rodrigues"]
+
+DEFAULT_DENSITY = 2650.0  # kg/m^3 (quartz, as in the study)
+
+
+class ModelError(ValueError):
+    """A model or a state is malformed; the message names the field and the value."""
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A plane wall (or plate face) bounding the sample.
+
+    Attributes
+    ----------
+    point : (3,) m
+        A point of the plane at t = 0.
+    normal : (3,)
+        Unit normal pointing into the sample.
+    mode : {"fixed", "velocity", "force"}
+        Fixed; driven at the imposed ``velocity`` (kinematic, no dof); or driven by
+        the imposed ``force`` along its normal (one translational dof of mass ``mass``).
+    velocity : (3,) m/s
+        Imposed velocity of a "velocity" wall (initial velocity of a "force" wall
+        along its normal is ``velocity . normal``).
+    force : float, N
+        Imposed force along ``normal`` (into the sample when > 0) of a "force" wall.
+    mass : float, kg
+        Mass of the dof of a "force" wall.
+    mu : float or None
+        Friction of grain-wall contacts (the model's ``mu_wall`` when None).
+    name : str
+    """
+
+    point: tuple
+    normal: tuple
+    mode: str = "fixed"
+    velocity: tuple = (0.0, 0.0, 0.0)
+    force: float = 0.0
+    mass: float = 1.0
+    mu: float | None = None
+    name: str = ""
+
+    def __post_init__(self):
+        p = np.asarray(self.point, dtype=float).reshape(-1)
+        n = np.asarray(self.normal, dtype=float).reshape(-1)
+        v = np.asarray(self.velocity, dtype=float).reshape(-1)
+        label = f"wall '{self.name}'" if self.name else "wall"
+        if p.size != 3 or n.size != 3 or v.size != 3:
+            raise ModelError(f"{label}: point, normal and velocity must have 3 components")
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n)) and np.all(np.isfinite(v))):
+            raise ModelError(f"{label}: point, normal and velocity must be finite")
+        nn = np.linalg.norm(n)
+        if nn == 0:
+            raise ModelError(f"{label}: normal is zero")
+        if self.mode not in ("fixed", "velocity", "force"):
+            raise ModelError(f"{label}: mode must be 'fixed', 'velocity' or 'force', got {self.mode!r}")
+        if self.mode == "force" and not (np.isfinite(self.mass) and self.mass > 0):
+            raise ModelError(f"{label}: mass must be > 0 for a force-driven wall, got {self.mass!r}")
+        if not np.isfinite(self.force):
+            raise ModelError(f"{label}: force must be finite, got {self.force!r}")
+        if self.mu is not None and not (np.isfinite(self.mu) and self.mu >= 0):
+            raise ModelError(f"{label}: mu must be >= 0, got {self.mu!r}")
+        object.__setattr__(self, "point", tuple(p.tolist()))
+        object.__setattr__(self, "normal", tuple((n / nn).tolist()))
+        object.__setattr__(self, "velocity", tuple(v.tolist()))
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """Constant part of a simulation.
+
+    Attributes
+    ----------
+    shapes : ShapeTable
+        Convex body shapes (body frames).
+    mass : (n,) kg
+    inertia : (n, 3, 3) kg m^2
+        Body-frame inertia tensors about the centroids.
+    inv_inertia : (n, 3, 3) 1/(kg m^2)
+    walls : tuple of Wall
+    gravity : (3,) m/s^2
+    dt : float, s
+        Time step h.
+    theta : float
+        Moreau-Jean parameter in [0.5, 1] (0.5: midpoint, energy-consistent ledger).
+    mu : float
+        Grain-grain friction coefficient.
+    mu_wall : float
+        Grain-wall friction coefficient (a wall's own ``mu`` overrides it).
+    alert : float, m
+        Detection alert distance.
+    bonds : object or None
+        Bond table of breakable grains (:mod:`lcpgrain.dynamics.bonds`); None when no
+        body is bonded (no cohesion terms at all).
+    exclude_pairs : (k, 2) int64 or None
+        Body pairs never tested for contact.
+    solver : str
+        Method passed to :func:`lcpgrain.solve` each step.
+    tol : float
+        Solver tolerance (Siconos error).
+    max_iter : int or None
+        Solver iteration cap.
+    gyroscopic : bool
+        Include the explicit gyroscopic pseudo-torque -W x I W (body frame).
+    """
+
+    shapes: ShapeTable
+    mass: np.ndarray
+    inertia: np.ndarray
+    inv_inertia: np.ndarray
+    walls: tuple = ()
+    gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
+    dt: float = 1e-4
+    theta: float = 0.5
+    mu: float = 0.4
+    mu_wall: float = 0.4
+    alert: float = 1e-3
+    bonds: object | None = None
+    exclude_pairs: np.ndarray | None = None
+    solver: str = "auto"
+    tol: float = 1e-8
+    max_iter: int | None = None
+    gyroscopic: bool = True
+
+    @property
+    def n(self) -> int:
+        """Number of rigid bodies (walls not counted)."""
+        return self.shapes.n_bodies
+
+    @property
+    def force_walls(self) -> list[int]:
+        """Indices of the force-driven walls (each one dof after the 6n body dofs)."""
+        return [k for k, w in enumerate(self.walls) if w.mode == "force"]
+
+    @property
+    def ndof(self) -> int:
+        """6 per body plus 1 per force-driven wall."""
+        return 6 * self.n + len(self.force_walls)
+
+    @cached_property
+    def Minv(self):
+        """Inverse mass matrix (ndof, ndof), sparse, constant (body-frame angular dofs)."""
+        from lcpgrain.dynamics.assembly import mass_matrix
+
+        return mass_matrix(self, inverse=True)
+
+    @cached_property
+    def gap_tol(self) -> float:
+        """Predicted gaps below this (m) count as closed: 1e-6 x the smallest bounding radius.
+
+        A resting contact drifts open by the solver's velocity residual (tol x |q| per
+        step); without this margin it would switch off, the body would fall for a step
+        and hit again (measured: a resting cube sank 8 um after 480 steps at tol 1e-8
+        with a 1e-9 margin). Contacts open by less than this are kept in the problem,
+        where Signorini's law only forbids approach."""
+        return 1e-6 * float(self.shapes.radius.min())
+
+    def replace(self, **kw) -> "Model":
+        """A copy with some fields changed (validated again)."""
+        return make_model_from(dataclasses.replace(self, **kw))
+
+
+def make_model_from(model: Model) -> Model:
+    """Validate a Model built by hand or by ``dataclasses.replace``."""
+    n = model.n
+    for name, shape in (("mass", (n,)), ("inertia", (n, 3, 3)), ("inv_inertia", (n, 3, 3))):
+        a = getattr(model, name)
+        if a.shape != shape:
+            raise ModelError(f"model field '{name}' has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            raise ModelError(f"model field '{name}' has non-finite values")
+    if (model.mass <= 0).any():
+        i = int(np.argmin(model.mass))
+        raise ModelError(f"model field 'mass' is not positive ({model.mass[i]}) for body {i}")
+    if not (np.isfinite(model.dt) and model.dt > 0):
+        raise ModelError(f"model field 'dt' must be > 0, got {model.dt!r}")
+    if not (0.5 <= model.theta <= 1.0):
+        raise ModelError(f"model field 'theta' must be in [0.5, 1], got {model.theta!r}")
+    for name in ("mu", "mu_wall"):
+        v = getattr(model, name)
+        if not (np.isfinite(v) and v >= 0):
+            raise ModelError(f"model field '{name}' must be >= 0, got {v!r}")
+    if not (np.isfinite(model.alert) and model.alert >= 0):
+        raise ModelError(f"model field 'alert' must be >= 0, got {model.alert!r}")
+    g = np.asarray(model.gravity, dtype=float).reshape(-1)
+    if g.size != 3 or not np.all(np.isfinite(g)):
+        raise ModelError(f"model field 'gravity' must be 3 finite components, got {model.gravity!r}")
+    object.__setattr__(model, "gravity", g)
+    return model
+
+
+def make_model(shapes: ShapeTable, *, density: float = DEFAULT_DENSITY, walls=(), gravity=(0.0, 0.0, -9.81),
+               dt: float = 1e-4, theta: float = 0.5, mu: float = 0.4, mu_wall: float | None = None,
+               alert: float | None = None, bonds=None, exclude_pairs=None, solver: str = "auto",
+               tol: float = 1e-8, max_iter: int | None = None, gyroscopic: bool = True) -> Model:
+    """Build a validated :class:`Model` from a shape table.
+
+    Parameters
+    ----------
+    shapes : ShapeTable
+        Body shapes; their volumes and unit-density inertia give mass and inertia.
+    density : float or (n,) array, kg/m^3
+        Default 2650 (quartz).
+    walls : sequence of Wall
+    gravity : (3,) m/s^2
+    dt : float, s
+    theta : float
+    mu, mu_wall : float
+        Friction grain-grain and grain-wall (mu_wall defaults to mu).
+    alert : float, m
+        Default 5 % of the smallest bounding radius.
+    bonds, exclude_pairs, solver, tol, max_iter, gyroscopic
+        See :class:`Model`.
+    """
+    if not isinstance(shapes, ShapeTable):
+        raise ModelError(f"shapes must be a ShapeTable, got {type(shapes).__name__}")
+    rho = np.broadcast_to(np.asarray(density, dtype=float), (shapes.n_bodies,))
+    if not np.all(np.isfinite(rho)) or (rho <= 0).any():
+        raise ModelError(f"density must be > 0 and finite, got {density!r}")
+    mass = rho * shapes.volume
+    inertia = rho[:, None, None] * shapes.inertia
+    try:
+        inv_inertia = np.linalg.inv(inertia)
+    except np.linalg.LinAlgError:
+        raise ModelError("a body has a singular inertia tensor (degenerate shape)") from None
+    walls = tuple(walls)
+    for k, w in enumerate(walls):
+        if not isinstance(w, Wall):
+            raise ModelError(f"walls[{k}] is not a Wall: {type(w).__name__}")
+    if alert is None:
+        alert = 0.05 * float(shapes.radius.min())
+    ex = None if exclude_pairs is None else np.asarray(exclude_pairs, dtype=np.int64).reshape(-1, 2)
+    model = Model(shapes=shapes, mass=mass, inertia=inertia, inv_inertia=inv_inertia, walls=walls,
+                  gravity=np.asarray(gravity, dtype=float), dt=float(dt), theta=float(theta), mu=float(mu),
+                  mu_wall=float(mu if mu_wall is None else mu_wall), alert=float(alert), bonds=bonds,
+                  exclude_pairs=ex, solver=solver, tol=float(tol), max_iter=max_iter, gyroscopic=bool(gyroscopic))
+    return make_model_from(model)
+
+
+@dataclass
+class State:
+    """Mutable state of a simulation.
+
+    Attributes
+    ----------
+    t : float, s
+    step : int
+    x : (n, 3) m
+        Centroid positions.
+    R : (n, 3, 3)
+        Body-to-world rotations (kept orthonormal).
+    v : (n, 3) m/s
+        Centroid velocities.
+    w : (n, 3) rad/s
+        Angular velocities, world frame (the step works with R^T w, body frame).
+    wall_point : (k, 3) m
+        Current point of each wall (the normal is constant).
+    wall_velocity : (k, 3) m/s
+        Current velocity of each wall.
+    keys : (m,) int64
+        Contact keys of the previous step (sorted), for the warm start.
+    r_prev : (m, 3) N s
+        Reactions of those contacts.
+    bond_state : object or None
+        Bond status (which contact points are still bonded), see dynamics.bonds.
+    """
+
+    t: float
+    step: int
+    x: np.ndarray
+    R: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    wall_point: np.ndarray
+    wall_velocity: np.ndarray
+    keys: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    r_prev: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    bond_state: object | None = None
+
+    def copy(self) -> "State":
+        """A deep copy (arrays copied)."""
+        return State(self.t, self.step, self.x.copy(), self.R.copy(), self.v.copy(), self.w.copy(),
+                     self.wall_point.copy(), self.wall_velocity.copy(), self.keys.copy(), self.r_prev.copy(),
+                     None if self.bond_state is None else self.bond_state.copy())
+
+
+def initial_state(model: Model, v=None, w=None) -> State:
+    """State at t = 0: bodies at their reference pose, given or zero velocities."""
+    n = model.n
+    v = np.zeros((n, 3)) if v is None else np.array(v, dtype=float).reshape(n, 3)
+    w = np.zeros((n, 3)) if w is None else np.array(w, dtype=float).reshape(n, 3)
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
+        raise ModelError("initial velocities must be finite")
+    wp = np.array([wl.point for wl in model.walls], dtype=float).reshape(-1, 3)
+    wv = np.array([wl.velocity if wl.mode == "velocity" else
+                   (np.dot(wl.velocity, wl.normal) * np.asarray(wl.normal) if wl.mode == "force" else (0.0, 0.0, 0.0))
+                   for wl in model.walls], dtype=float).reshape(-1, 3)
+    bond_state = None if model.bonds is None else model.bonds.initial_state()
+    return State(0.0, 0, model.shapes.centroid.copy(), model.shapes.rotation.copy(), v, w, wp, wv,
+                 bond_state=bond_state)
+
+
+def rodrigues(omega_h: np.ndarray) -> np.ndarray:
+    """Rotation matrices exp(skew(phi)) for rotation vectors phi (n, 3) (radians).
+
+    Rodrigues' formula, with the series form for tiny angles so that the result
+    stays orthonormal to round-off.
+    """
+    phi = np.asarray(omega_h, dtype=float).reshape(-1, 3)
+    th = np.linalg.norm(phi, axis=1)
+    small = th < 1e-8
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th ** 2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th ** 2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
+    K = np.zeros((phi.shape[0], 3, 3))
+    K[:, 0, 1], K[:, 0, 2] = -phi[:, 2], phi[:, 1]
+    K[:, 1, 0], K[:, 1, 2] = phi[:, 2], -phi[:, 0]
+    K[:, 2, 0], K[:, 2, 1] = -phi[:, 1], phi[:, 0]
+    return np.eye(3)[None] + a[:, None, None] * K + b[:, None, None] * (K @ K)

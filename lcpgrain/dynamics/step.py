@@ -1,0 +1,200 @@
+"""One Moreau-Jean step: detect -> assemble -> solve -> update -> ledger.
+
+Scheme (Moreau 1988, Jean 1999; DESIGN.md section 5), step h, theta in [1/2, 1]:
+
+    M (v+ - v-) = h f + H r
+    x+ = x- + h ((1 - theta) v- + theta v+)
+    R+ = R- exp(h [(1 - theta) W- + theta W+]x)           (body-frame W = R^T w; Rodrigues)
+    contact law on u+ = H^T v+ + w  (Coulomb-De Saxcé, cohesion-shifted cone)
+
+Contacts are detected at the beginning of the step within the alert distance;
+a contact enters the problem when its predicted gap g + h (1 - theta) u-_n is
+<= 0 (Moreau's index set; 0 up to ``model.gap_tol``, 1e-6 of the body size, so
+that round-off in a resting contact does not switch it off), or when it is bonded.
+The gyroscopic pseudo-torque -W x I W enters the free velocity explicitly. A step with no active contact
+makes no solver call. The solver is warm-started from the previous step's
+reactions of the contacts with the same persistent key.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import lcpgrain
+from lcpgrain.dynamics.assembly import assemble, generalized_velocity
+from lcpgrain.dynamics.detection import Contacts, Planes, detect
+from lcpgrain.dynamics.energy import StepEnergy, kinetic_energy, step_energy
+from lcpgrain.dynamics.model import Model, State, rodrigues
+
+__all__ = ["StepReport", "step", "wall_planes"]
+
+
+@dataclass
+class StepReport:
+    """What one step did.
+
+    Attributes
+    ----------
+    n_detected, n_active : int
+        Contact points found within the alert distance; those in the problem.
+    solver : dict or None
+        The SolveResult scalars (None when no solver call was needed).
+    energy : StepEnergy
+    times : dict
+        Wall seconds of detect, assemble, solve, update, ledger.
+    wall_impulse : (k, 3) N s
+        Impulse of the contacts on each wall over the step (reaction force = / h).
+    contacts : Contacts
+        The active contacts (for output and bond bookkeeping).
+    r : (m, 3) N s
+        Their reactions.
+    u : (m, 3) m/s
+        Their relative velocities u+.
+    """
+
+    n_detected: int
+    n_active: int
+    solver: dict | None
+    energy: StepEnergy
+    times: dict
+    wall_impulse: np.ndarray
+    contacts: Contacts | None = None
+    r: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    u: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    problem: object | None = None
+
+
+def wall_planes(model: Model, state: State) -> Planes | None:
+    """The walls at the state's positions as detection planes."""
+    if not model.walls:
+        return None
+    return Planes.make(state.wall_point, np.array([w.normal for w in model.walls]))
+
+
+def _warm_start(state: State, keys: np.ndarray) -> np.ndarray | None:
+    if state.keys.size == 0 or keys.size == 0:
+        return None
+    pos = np.searchsorted(state.keys, keys)
+    pos = np.minimum(pos, state.keys.size - 1)
+    hit = state.keys[pos] == keys
+    if not hit.any():
+        return None
+    r0 = np.zeros((keys.size, 3))
+    r0[hit] = state.r_prev[pos[hit]]
+    return r0.reshape(-1)
+
+
+def step(model: Model, state: State, *, keep_problem: bool = False, solver_options: dict | None = None
+         ) -> tuple[State, StepReport]:
+    """Advance ``state`` by one step of ``model``; returns the new state and a report.
+
+    Parameters
+    ----------
+    model : Model
+    state : State
+        Not modified.
+    keep_problem : bool
+        Keep the step's ContactProblem in the report (for dumping to FCLIB).
+    solver_options : dict, optional
+        Extra options for :func:`lcpgrain.solve`.
+    """
+    h, theta, n = model.dt, model.theta, model.n
+    times = {}
+    t0 = time.perf_counter()
+    contacts = detect(model.shapes, state.x, state.R, model.alert, planes=wall_planes(model, state),
+                      pairs_exclude=model.exclude_pairs)
+    t1 = time.perf_counter()
+    times["detect"] = t1 - t0
+    Minv = model.Minv
+    v_minus = generalized_velocity(model, state)
+    bonded = None
+    if model.bonds is not None:
+        bonded, cohesion_all = model.bonds.match(contacts, state)
+    # Moreau's index set on the predicted gap (bonded contacts always in)
+    asm_all = assemble(model, state, contacts, None, Minv, gyro=model.gyroscopic)
+    u_minus_all = asm_all.J @ v_minus + asm_all.w
+    g_pred = contacts.gap + h * (1.0 - theta) * u_minus_all[0::3]
+    active = g_pred <= model.gap_tol
+    if bonded is not None:
+        active |= bonded
+    idx = np.flatnonzero(active)
+    act = contacts.select(idx)
+    cohesion = None
+    if bonded is not None:
+        c = cohesion_all[idx]
+        cohesion = c if c.any() else None
+    if idx.size == len(contacts) and cohesion is None:
+        asm = asm_all
+        u_minus = u_minus_all
+    else:
+        asm = asm_all.select(idx, cohesion)
+        u_minus = u_minus_all[(3 * idx[:, None] + np.arange(3)[None, :]).ravel()]
+    t2 = time.perf_counter()
+    times["assemble"] = t2 - t1
+    m = len(act)
+    solver = None
+    problem = None
+    if m:
+        problem = asm.local(ids=act.key)
+        r0 = _warm_start(state, act.key)
+        res = lcpgrain.solve(problem, method=model.solver, tol=model.tol, max_iter=model.max_iter, r0=r0,
+                             history=False, **(solver_options or {}))
+        r = res.r
+        solver = res.scalars()
+        v_plus = asm.v_free + asm.Minv @ (asm.J.T @ r)
+        u_plus = asm.J @ v_plus + asm.w
+    else:
+        r = np.zeros(0)
+        v_plus = asm.v_free.copy()
+        u_plus = np.zeros(0)
+    t3 = time.perf_counter()
+    times["solve"] = t3 - t2
+    # update
+    new = state.copy()
+    V_theta = (1.0 - theta) * v_minus + theta * v_plus
+    Vb = V_theta[:6 * n].reshape(n, 6)
+    Vp = v_plus[:6 * n].reshape(n, 6)
+    new.x = state.x + h * Vb[:, :3]
+    new.R = state.R @ rodrigues(h * Vb[:, 3:])
+    new.v = Vp[:, :3].copy()
+    new.w = np.einsum("nij,nj->ni", new.R, Vp[:, 3:])
+    for j, k in enumerate(model.force_walls):
+        nrm = np.asarray(model.walls[k].normal)
+        new.wall_point[k] = state.wall_point[k] + h * V_theta[6 * n + j] * nrm
+        new.wall_velocity[k] = v_plus[6 * n + j] * nrm
+    for k, wl in enumerate(model.walls):
+        if wl.mode == "velocity":
+            new.wall_point[k] = state.wall_point[k] + h * state.wall_velocity[k]
+    new.t = state.t + h
+    new.step = state.step + 1
+    order = np.argsort(act.key, kind="stable") if m else np.zeros(0, dtype=np.int64)
+    new.keys = act.key[order] if m else np.zeros(0, dtype=np.int64)
+    new.r_prev = r.reshape(-1, 3)[order] if m else np.zeros((0, 3))
+    if model.bonds is not None:
+        new.bond_state = model.bonds.update(state.bond_state, act, r.reshape(-1, 3), cohesion, bonded[idx])
+    t4 = time.perf_counter()
+    times["update"] = t4 - t3
+    # ledger
+    fw = model.force_walls
+    wm = np.array([model.walls[k].mass for k in fw])
+    K_minus = kinetic_energy(model, v_minus)
+    K_plus = kinetic_energy(model, v_plus)
+    dU = float(-np.sum(model.mass[:, None] * model.gravity[None, :] * (new.x - state.x)))
+    energy = step_energy(h=h, f=asm.f_ext, f_gyro=asm.f_gyro, v_minus=v_minus, v_plus=v_plus, r=r,
+                         u_minus=u_minus, u_plus=u_plus, mu=asm.mu, c=cohesion, w_walls=asm.w_walls,
+                         K_minus=K_minus, K_plus=K_plus, dU_gravity=dU)
+    # impulse on each wall: + F^T r for the contacts whose body_b is the wall
+    wall_imp = np.zeros((len(model.walls), 3))
+    if m and model.walls:
+        on_wall = act.body_b >= n
+        if on_wall.any():
+            F = act.frames()[on_wall]
+            imp = np.einsum("kij,ki->kj", F, r.reshape(-1, 3)[on_wall])
+            np.add.at(wall_imp, act.body_b[on_wall] - n, imp)
+    times["ledger"] = time.perf_counter() - t4
+    report = StepReport(n_detected=len(contacts), n_active=m, solver=solver, energy=energy, times=times,
+                        wall_impulse=wall_imp, contacts=act, r=r.reshape(-1, 3), u=u_plus.reshape(-1, 3),
+                        problem=problem if keep_problem else None)
+    return new, report

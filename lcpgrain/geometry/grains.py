@@ -1,0 +1,564 @@
+"""Random convex grains, their split into tetrahedra, and the bonds between the pieces.
+
+A breakable grain (DESIGN.md section 7, after LMGC90's polyhedral grains) is a random
+convex polyhedron whose volume is split into tetrahedra; each tetrahedron is a rigid
+body and each triangle shared by two tetrahedra is a bond (3 contact points at its
+vertices, each carrying a third of its area).
+
+Two splits:
+
+- ``"star"``: every hull triangle joined to the hull centroid. For n hull vertices in
+  convex position this gives exactly 2n - 4 tetrahedra (12 for 8 vertices) and
+  3n - 6 internal faces (18). Quality is good for well-spread vertices (NOTES.md:
+  no dihedral angle below 5 degrees on 850 grains).
+- ``"delaunay"``: :class:`scipy.spatial.Delaunay` of the hull vertices plus interior
+  points (the centroid first, then random points at a spacing set by
+  ``subgrain_size``), for grains larger than the sub-grain size. Flat tetrahedra
+  (slivers, min dihedral angle below ``min_dihedral_deg``) are repaired by inserting
+  a point inside their circumsphere (which removes them from the Delaunay
+  triangulation) or removing the interior point that makes them; the best split seen
+  is kept and its quality reported.
+
+Everything is deterministic for a given seed (``numpy.random.default_rng(seed)``).
+Units: metres, kilograms, m^2 for areas, degrees for the reported angles.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import ConvexHull, Delaunay, QhullError
+
+from lcpgrain.geometry import GeometryError
+from lcpgrain.geometry.polyhedron import (
+    DEFAULT_DENSITY,
+    ConvexPolyhedron,
+    _check_points,
+    tetrahedra_mass_properties,
+)
+
+__all__ = [
+    "Bonds",
+    "SplitQuality",
+    "Grain",
+    "random_hull_points",
+    "random_grain",
+    "grain_from_points",
+    "dihedral_angles",
+    "tet_bonds",
+]
+
+SPLITS = ("star", "delaunay")
+
+
+# ---------------------------------------------------------------------- records
+@dataclass(frozen=True, eq=False)
+class Bonds:
+    """Triangles shared by two tetrahedra of a grain (struct of arrays, nb bonds).
+
+    Attributes
+    ----------
+    tet_i, tet_j : (nb,) int64
+        The two tetrahedra (indices into ``Grain.tets``), ``tet_i < tet_j``.
+    vertices : (nb, 3, 3) float64, m
+        The triangle's 3 vertices in world coordinates, counter-clockwise about
+        ``normal`` (right-hand rule).
+    point_index : (nb, 3) int64
+        The same vertices as indices into ``Grain.points``.
+    area : (nb,) float64, m^2
+        Triangle area (each of its 3 contact points carries area / 3).
+    normal : (nb, 3) float64
+        Unit normal of the triangle, pointing from tet_i to tet_j (outward for tet_i).
+    """
+
+    tet_i: np.ndarray
+    tet_j: np.ndarray
+    vertices: np.ndarray
+    point_index: np.ndarray
+    area: np.ndarray
+    normal: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.tet_i.shape[0])
+
+    @property
+    def total_area(self) -> float:
+        """Sum of the bond areas, m^2."""
+        return float(self.area.sum())
+
+
+@dataclass(frozen=True, eq=False)
+class SplitQuality:
+    """Quality of a tetrahedral split.
+
+    Attributes
+    ----------
+    min_dihedral_deg : float
+        Smallest interior dihedral angle over all tetrahedra, degrees.
+    volume_error : float
+        |sum of tetrahedron volumes - hull volume| / hull volume (round-off: ~1e-16).
+    n_slivers : int
+        Tetrahedra whose smallest dihedral angle is below the threshold used.
+    threshold_deg : float
+        That threshold, degrees.
+    n_repairs : int
+        Repair rounds made (Delaunay split only; 0 for the star split).
+    """
+
+    min_dihedral_deg: float
+    volume_error: float
+    n_slivers: int
+    threshold_deg: float
+    n_repairs: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class Grain:
+    """A convex grain split into tetrahedra, with its bonds.
+
+    Attributes
+    ----------
+    hull : ConvexPolyhedron
+        The whole grain (the unbreakable body), world coordinates, m; its density.
+    points : (np, 3) float64, m
+        Vertices of the split: the hull vertices first (same order as
+        ``hull.vertices``), then the interior points (the centroid first).
+    tets : (nt, 4) int64
+        Tetrahedra as indices into ``points``, positively oriented:
+        det(p1 - p0, p2 - p0, p3 - p0) > 0.
+    tet_volume : (nt,) float64, m^3
+    bonds : Bonds
+        Internal faces (shared by two tetrahedra).
+    quality : SplitQuality
+    split : str
+        ``"star"`` or ``"delaunay"``.
+    d : float
+        Largest dimension (max vertex-vertex distance), m.
+    seed : int or None
+        Seed the grain was drawn with (None for :func:`grain_from_points`).
+    """
+
+    hull: ConvexPolyhedron
+    points: np.ndarray
+    tets: np.ndarray
+    tet_volume: np.ndarray
+    bonds: Bonds
+    quality: SplitQuality
+    split: str
+    d: float
+    seed: int | None = None
+
+    @property
+    def n_tets(self) -> int:
+        return int(self.tets.shape[0])
+
+    @property
+    def tet_points(self) -> np.ndarray:
+        """(nt, 4, 3) float64, m: the vertices of every tetrahedron."""
+        return self.points[self.tets]
+
+    @property
+    def volume(self) -> float:
+        """Hull volume, m^3."""
+        return self.hull.volume
+
+    @property
+    def equivalent_diameter(self) -> float:
+        """Diameter of the sphere of the same volume, m."""
+        return float((6.0 * self.hull.volume / np.pi) ** (1.0 / 3.0))
+
+    def tetrahedra(self, density: float | None = None) -> list[ConvexPolyhedron]:
+        """The tetrahedra as polyhedra (exact mass properties), density default the hull's."""
+        rho = self.hull.density if density is None else density
+        return [ConvexPolyhedron.tetrahedron(t, rho) for t in self.tet_points]
+
+    def transformed(self, rotation=None, translation=None) -> "Grain":
+        """The grain rigidly moved by x -> R x + t (tets, bonds and hull follow)."""
+        r = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
+        t = np.zeros(3) if translation is None else np.asarray(translation, dtype=np.float64)
+        hull = self.hull.transformed(r, t)
+        pts = self.points @ r.T + t
+        b = self.bonds
+        bonds = Bonds(b.tet_i, b.tet_j, pts[b.point_index], b.point_index, b.area, b.normal @ r.T)
+        return Grain(hull, pts, self.tets, self.tet_volume, bonds, self.quality, self.split, self.d, self.seed)
+
+
+# ---------------------------------------------------------------------- sampling
+def _rng(seed) -> np.random.Generator:
+    if isinstance(seed, np.random.Generator):
+        return seed
+    return np.random.default_rng(seed)
+
+
+def random_hull_points(seed, n_vertices: int = 8, d: float = 0.04, elongation: float = 1.0,
+                       jitter: tuple[float, float] = (0.8, 1.0)) -> np.ndarray:
+    """Random points in convex position, scaled to a largest dimension d.
+
+    Directions are drawn uniformly on the unit sphere by random sequential addition
+    with a minimum angular separation 0.5 sqrt(4 pi / n) (36 degrees for n = 8), radii
+    uniformly in ``jitter``; the x axis is then stretched by ``elongation`` and the set
+    scaled so that its largest vertex-vertex distance is exactly d. Draws are repeated
+    until all n points are hull vertices.
+
+    Parameters
+    ----------
+    seed : int or numpy.random.Generator
+    n_vertices : int, >= 4
+    d : float, m, > 0
+    elongation : float, >= 1
+        Ratio of the x extent to the others before scaling.
+    jitter : (float, float)
+        Radial range, 0 < lo <= hi.
+
+    Returns
+    -------
+    (n_vertices, 3) float64, m, centred on their vertex mean.
+    """
+    n = int(n_vertices)
+    if n < 4:
+        raise GeometryError(f"n_vertices must be >= 4, got {n_vertices!r}")
+    if not (np.isfinite(d) and d > 0):
+        raise GeometryError(f"d must be a positive size in metres, got {d!r}")
+    if not (np.isfinite(elongation) and elongation >= 1.0):
+        raise GeometryError(f"elongation must be >= 1, got {elongation!r}")
+    lo, hi = float(jitter[0]), float(jitter[1])
+    if not (0 < lo <= hi):
+        raise GeometryError(f"jitter must satisfy 0 < lo <= hi, got {jitter!r}")
+    rng = _rng(seed)
+    cos_min = np.cos(0.5 * np.sqrt(4.0 * np.pi / n))
+    for _attempt in range(200):
+        dirs = np.empty((n, 3))
+        k = 0
+        tries = 0
+        while k < n and tries < 1000 * n:
+            tries += 1
+            u = rng.normal(size=3)
+            u /= np.linalg.norm(u)
+            if k == 0 or np.max(dirs[:k] @ u) <= cos_min:
+                dirs[k] = u
+                k += 1
+        if k < n:
+            continue
+        pts = dirs * rng.uniform(lo, hi, size=(n, 1))
+        pts[:, 0] *= elongation
+        try:
+            hull = ConvexHull(pts)
+        except QhullError:
+            continue
+        if hull.vertices.size != n:
+            continue
+        diff = pts[:, None, :] - pts[None, :, :]
+        dmax = np.sqrt((diff * diff).sum(axis=2).max())
+        pts *= d / dmax
+        return pts - pts.mean(axis=0)
+    raise GeometryError(f"could not draw {n} points in convex position (elongation {elongation!r})")
+
+
+# ---------------------------------------------------------------------- quality
+def dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Interior dihedral angles of tetrahedra, radians.
+
+    Parameters
+    ----------
+    points : (np, 3) float, m
+    tets : (nt, 4) int
+
+    Returns
+    -------
+    (nt, 6) float: the angle at each edge (01, 02, 03, 12, 13, 23), between the two
+    faces that meet there: pi - angle(outward normals).
+    """
+    p = np.asarray(points, dtype=np.float64)[np.asarray(tets, dtype=np.int64)]
+    # outward face normals (face k is opposite vertex k), orientation-independent
+    normals = np.empty(p.shape[:1] + (4, 3))
+    for k in range(4):
+        idx = [i for i in range(4) if i != k]
+        n = np.cross(p[:, idx[1]] - p[:, idx[0]], p[:, idx[2]] - p[:, idx[0]])
+        side = np.einsum("ij,ij->i", n, p[:, k] - p[:, idx[0]])
+        n = n * np.where(side > 0, -1.0, 1.0)[:, None]
+        normals[:, k] = n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+    out = np.empty((p.shape[0], 6))
+    for e, (i, j) in enumerate([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]):
+        # edge ij is shared by the faces opposite the two other vertices
+        k, m = [v for v in range(4) if v != i and v != j]
+        c = np.clip(-np.einsum("ij,ij->i", normals[:, k], normals[:, m]), -1.0, 1.0)
+        out[:, e] = np.arccos(c)
+    return out
+
+
+def _orient(points: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    p = points[tets]
+    det = np.linalg.det(p[:, 1:] - p[:, :1])
+    t = tets.copy()
+    neg = det < 0
+    t[neg, 2], t[neg, 3] = tets[neg, 3], tets[neg, 2]
+    return t, np.abs(det) / 6.0
+
+
+def tet_bonds(points: np.ndarray, tets: np.ndarray) -> Bonds:
+    """Every triangle shared by two tetrahedra.
+
+    Parameters
+    ----------
+    points : (np, 3) float, m
+    tets : (nt, 4) int
+
+    Returns
+    -------
+    Bonds, sorted by (tet_i, tet_j); normals from tet_i to tet_j.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    tets = np.asarray(tets, dtype=np.int64)
+    nt = tets.shape[0]
+    opp = np.repeat(np.arange(4)[None, :], nt, axis=0).ravel()
+    owner = np.repeat(np.arange(nt), 4)
+    tri = np.stack([np.delete(tets, k, axis=1) for k in range(4)], axis=1).reshape(-1, 3)
+    tri_sorted = np.sort(tri, axis=1)
+    order = np.lexsort((owner, tri_sorted[:, 2], tri_sorted[:, 1], tri_sorted[:, 0]))
+    ts = tri_sorted[order]
+    same = np.all(ts[1:] == ts[:-1], axis=1)
+    if np.any(same[1:] & same[:-1]):
+        raise GeometryError("a triangle is shared by more than two tetrahedra (overlapping split)")
+    first = np.nonzero(same)[0]
+    fi, fj = order[first], order[first + 1]
+    ti, tj = owner[fi], owner[fj]
+    idx = tri[fi]
+    apex_i = tets[ti, opp[fi]]
+    a, b, c = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+    n = np.cross(b - a, c - a)
+    flip = np.einsum("ij,ij->i", n, points[apex_i] - a) > 0  # must point away from tet_i
+    idx[flip, 1], idx[flip, 2] = idx[flip, 2].copy(), idx[flip, 1].copy()
+    n[flip] = -n[flip]
+    norm = np.linalg.norm(n, axis=1)
+    s = np.lexsort((tj, ti))
+    ti, tj, idx, n, norm = ti[s], tj[s], idx[s], n[s], norm[s]
+    return Bonds(ti.astype(np.int64), tj.astype(np.int64), points[idx], idx.astype(np.int64), 0.5 * norm,
+                 n / norm[:, None])
+
+
+# ---------------------------------------------------------------------- splits
+def _star(hull: ConvexPolyhedron) -> tuple[np.ndarray, np.ndarray]:
+    pts = np.vstack([hull.vertices, hull.centroid[None, :]])
+    c = pts.shape[0] - 1
+    tris = hull.triangles()
+    tets = np.column_stack([np.full(tris.shape[0], c), tris])  # (c, a, b, c) positive for outward CCW
+    return pts, tets
+
+
+def _quality(points, tets, vols, hull_volume, threshold_deg, n_repairs=0) -> SplitQuality:
+    ang = np.degrees(dihedral_angles(points, tets).min(axis=1))
+    return SplitQuality(float(ang.min()), float(abs(vols.sum() - hull_volume) / hull_volume),
+                        int(np.sum(ang < threshold_deg)), float(threshold_deg), int(n_repairs))
+
+
+def _tetrahedralize(hull: ConvexPolyhedron, interior: np.ndarray):
+    """Delaunay split of hull vertices + interior points; (score, pts, tets, vols, ang)."""
+    pts = np.vstack([hull.vertices, interior])
+    try:
+        tri = Delaunay(pts)
+    except QhullError as exc:  # pragma: no cover - random interior points are generic
+        raise GeometryError(f"Delaunay split failed: {str(exc).splitlines()[0]}") from exc
+    tets, vols = _orient(pts, tri.simplices.astype(np.int64))
+    keep = vols > 1e-12 * hull.volume
+    tets, vols = tets[keep], vols[keep]
+    ang = np.degrees(dihedral_angles(pts, tets).min(axis=1))
+    return float(ang.min()), pts, tets, vols, ang
+
+
+def _delaunay(hull: ConvexPolyhedron, subgrain_size: float, rng: np.random.Generator,
+              min_dihedral_deg: float, max_repairs: int):
+    """Delaunay split with greedy sliver repair.
+
+    Interior points: the centroid, then about V / s^3 - 1 points drawn uniformly in
+    the hull at >= 0.25 s from its faces and >= 0.6 s from each other (s the
+    sub-grain size). Repair, at most ``max_repairs`` rounds: for the worst tetrahedron,
+    try removing or moving its interior points (other than the centroid), and
+    inserting a point inside its circumsphere (:func:`_sliver_point` and random points
+    of circumsphere x hull); keep the candidate with the largest minimum dihedral
+    angle if it improves it, else stop.
+    """
+    v = hull.vertices
+    nh = v.shape[0]
+    s = float(subgrain_size)
+    n_int = max(1, int(round(hull.volume / s**3)))
+    margin = 0.25 * s
+    spacing = 0.6 * s
+    interior = [hull.centroid.copy()]
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    tries = 0
+    while len(interior) < n_int and tries < 200 * n_int:
+        tries += 1
+        x = rng.uniform(lo, hi)
+        if not np.all(hull.normals @ x - hull.offsets <= -margin):
+            continue
+        if np.min(np.linalg.norm(np.asarray(interior) - x, axis=1)) < spacing:
+            continue
+        interior.append(x)
+    interior = np.asarray(interior)
+    cur = _tetrahedralize(hull, interior)
+
+    def score(res):  # lexicographic: fewer slivers first, then the larger minimum angle
+        return (-int(np.sum(res[4] < min_dihedral_deg)), res[0])
+
+    rounds = 0
+    stuck: set = set()
+    inside_margin = 1e-3 * hull.radius
+    while rounds < max_repairs:
+        _, pts, tets, _, ang = cur
+        order = [int(t) for t in np.argsort(ang, kind="stable") if ang[t] < min_dihedral_deg
+                 and tuple(sorted(int(k) for k in tets[t])) not in stuck]
+        if not order:
+            break
+        worst = tets[order[0]]
+        cands = []
+        for i in (int(k) - nh for k in worst if k > nh):  # movable interior points
+            cands.append(np.delete(interior, i, axis=0))
+            for _ in range(4):
+                q = interior[i] + rng.normal(scale=0.2 * s, size=3)
+                if np.all(hull.normals @ q - hull.offsets <= -inside_margin):
+                    moved = interior.copy()
+                    moved[i] = q
+                    cands.append(moved)
+        p = pts[worst]
+        q = _sliver_point(p, hull)
+        if q is not None:
+            cands.append(np.vstack([interior, q]))
+        a = p[1:] - p[0]
+        try:
+            cc = np.linalg.solve(a, 0.5 * (a * a).sum(axis=1)) + p[0]
+            r = float(np.linalg.norm(cc - p[0]))
+        except np.linalg.LinAlgError:
+            cc, r = p.mean(axis=0), 0.0
+        for _ in range(6):
+            q = p.mean(axis=0) + rng.uniform(0.1, 0.9) * (hull.centroid - p.mean(axis=0))
+            q = q + rng.normal(scale=0.1 * min(s, hull.radius), size=3)
+            if np.linalg.norm(q - cc) < r and np.all(hull.normals @ q - hull.offsets <= -inside_margin):
+                cands.append(np.vstack([interior, q]))
+        rounds += 1
+        best, best_int = cur, None
+        for c in cands:
+            trial = _tetrahedralize(hull, c)
+            if score(trial) > score(best):
+                best, best_int = trial, c
+        if best_int is None:
+            stuck.add(tuple(sorted(int(k) for k in worst)))
+            continue
+        cur, interior = best, best_int
+    _, pts, tets, vols, _ = cur
+    return pts, tets, vols, rounds
+
+
+def _sliver_point(p: np.ndarray, hull: ConvexPolyhedron):
+    """A point inside the circumsphere of tetrahedron p (4, 3) and well inside the hull.
+
+    Inserting it removes the tetrahedron from the Delaunay triangulation (its
+    circumsphere is no longer empty). The point is on the segment from the
+    tetrahedron's centroid towards the hull centroid, halfway to where that segment
+    leaves the circumsphere (or halfway to the hull centroid if it is inside).
+    """
+    a = p[1:] - p[0]
+    try:
+        cc = np.linalg.solve(a, 0.5 * (a * a).sum(axis=1)) + p[0]
+    except np.linalg.LinAlgError:
+        return None
+    r2 = float(((cc - p[0]) ** 2).sum())
+    s0 = p.mean(axis=0)
+    u = hull.centroid - s0
+    nu = float(np.linalg.norm(u))
+    if not (nu > 0 and np.isfinite(r2)):
+        return None
+    u /= nu
+    w = s0 - cc
+    b = float(u @ w)
+    disc = b * b - (float(w @ w) - r2)
+    t = -b + np.sqrt(max(disc, 0.0))
+    margin = 1e-3 * hull.radius
+    for frac in (0.5, 0.3, 0.7, 0.15, 0.9):
+        q = s0 + frac * min(t, nu) * u
+        if np.all(hull.normals @ q - hull.offsets <= -margin):
+            return q
+    return None
+
+
+def _build(hull: ConvexPolyhedron, split: str, subgrain_size, rng, min_dihedral_deg, max_repairs, seed) -> Grain:
+    if split not in SPLITS:
+        raise GeometryError(f"split must be one of {SPLITS}, got {split!r}")
+    if not (np.isfinite(min_dihedral_deg) and 0 <= min_dihedral_deg < 70.5):
+        raise GeometryError(f"min_dihedral_deg must be in [0, 70.5), got {min_dihedral_deg!r}")
+    if split == "star":
+        pts, tets = _star(hull)
+        tets, vols = _orient(pts, tets)
+        quality = _quality(pts, tets, vols, hull.volume, min_dihedral_deg)
+    else:
+        if subgrain_size is None or not (np.isfinite(subgrain_size) and subgrain_size > 0):
+            raise GeometryError(f"the Delaunay split needs a positive subgrain_size (m), got {subgrain_size!r}")
+        pts, tets, vols, nrep = _delaunay(hull, subgrain_size, rng, min_dihedral_deg, max_repairs)
+        quality = _quality(pts, tets, vols, hull.volume, min_dihedral_deg, nrep)
+    # sort tetrahedra deterministically (Qhull's order is already deterministic; this
+    # makes the order independent of it)
+    o = np.lexsort(tuple(np.sort(tets, axis=1).T[::-1]))
+    tets, vols = tets[o], vols[o]
+    for a in (pts, tets, vols):
+        a.setflags(write=False)
+    bonds = tet_bonds(pts, tets)
+    return Grain(hull, pts, tets, vols, bonds, quality, split, hull.size, seed)
+
+
+def random_grain(seed, d: float = 0.04, n_vertices: int = 8, elongation: float = 1.0, split: str = "star",
+                 subgrain_size: float | None = None, center=(0.0, 0.0, 0.0), density: float = DEFAULT_DENSITY,
+                 min_dihedral_deg: float = 5.0, max_repairs: int = 50) -> Grain:
+    """A random convex grain, split into tetrahedra, with its bonds.
+
+    Parameters
+    ----------
+    seed : int or numpy.random.Generator
+        Everything is deterministic for a given integer seed.
+    d : float, m
+        Largest dimension (max vertex-vertex distance). Default 4 cm.
+    n_vertices : int
+        Hull vertices (default 8: the star split gives 12 tetrahedra, 18 bonds).
+    elongation : float, >= 1
+        x-stretch before scaling (see :func:`random_hull_points`).
+    split : {"star", "delaunay"}
+    subgrain_size : float, m, optional
+        Delaunay split only: about volume / subgrain_size^3 interior points (at least
+        the centroid), at spacing >= 0.6 subgrain_size and >= 0.25 subgrain_size from
+        the boundary.
+    center : (3,) array_like, m
+        Where the hull centroid is placed.
+    density : float, kg/m^3
+    min_dihedral_deg : float
+        Sliver threshold, degrees (reported in ``quality``; repaired in Delaunay).
+    max_repairs : int
+        Delaunay repair rounds.
+
+    Returns
+    -------
+    Grain
+    """
+    rng = _rng(seed)
+    pts = random_hull_points(rng, n_vertices, d, elongation)
+    hull = ConvexPolyhedron.from_points(pts, density)
+    c = np.asarray(center, dtype=np.float64)
+    if c.shape != (3,) or not np.all(np.isfinite(c)):
+        raise GeometryError(f"center must be a finite (3,) point, got {center!r}")
+    hull = hull.transformed(None, c - hull.centroid)
+    s = seed if isinstance(seed, (int, np.integer)) else None
+    return _build(hull, split, subgrain_size, rng, min_dihedral_deg, max_repairs, s)
+
+
+def grain_from_points(points, split: str = "star", subgrain_size: float | None = None, seed=0,
+                      density: float = DEFAULT_DENSITY, min_dihedral_deg: float = 5.0,
+                      max_repairs: int = 50) -> Grain:
+    """A grain from a given point cloud (its convex hull), split into tetrahedra.
+
+    Parameters are as in :func:`random_grain`; ``seed`` drives the interior points of
+    the Delaunay split only.
+
+    Raises
+    ------
+    GeometryError
+        Degenerate input (see :meth:`ConvexPolyhedron.from_points`).
+    """
+    hull = ConvexPolyhedron.from_points(_check_points(points), density)
+    return _build(hull, split, subgrain_size, _rng(seed), min_dihedral_deg, max_repairs, None)
