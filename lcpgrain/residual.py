@@ -6,11 +6,14 @@ Per contact a, with r_tilde = r + c e_n (the cohesion-shifted reaction),
 
 (the natural-map residual of De Saxcé's modified velocity, rho = 1). Then
 
-    error   = ||e||_2 / max(||q||, ||r||, ||u||)     (Siconos 4.4, fc3d_compute_error)
+    error   = ||e||_2 / max(||q||, ||r~||, ||u||)    (Siconos 4.4, fc3d_compute_error)
     error_q = ||e||_2 / ||q||                         (Acary et al. 2018, older Siconos)
 
 with the same fallback as Siconos: when the divisor is below machine epsilon the
 absolute ||e|| is returned. error_q is much stricter when ||r|| >> ||q||.
+Without cohesion r~ = r and this is exactly Siconos' measure. With cohesion the
+whole measure is that of the shifted problem in r~ (so a bonded assembly in free
+flight, q = 0 and r = 0, r~ = c e_n, measures 0 relative to ||c||, not 0/0).
 
 Every solver, report and comparison in lcpgrain uses :func:`fc3d_error`.
 
@@ -63,8 +66,10 @@ def _errors(r, u, q, mu, c, has_c):
     nu = 0.0
     for i in range(q.shape[0]):
         nq += q[i] * q[i]
-        nr += r[i] * r[i]
         nu += u[i] * u[i]
+    for a in range(mu.shape[0]):
+        rn = r[3 * a] + (c[a] if has_c else 0.0)
+        nr += rn * rn + r[3 * a + 1] * r[3 * a + 1] + r[3 * a + 2] * r[3 * a + 2]
     nq = math.sqrt(nq)
     scale = max(nq, math.sqrt(nr), math.sqrt(nu))
     err = e / scale if scale > 2.220446049250313e-16 else e

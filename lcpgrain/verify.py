@@ -19,7 +19,8 @@ Both are reported; the distance is checked.
 
 Scales (so that certificates are dimensionless and comparable with the Siconos
 error of :mod:`lcpgrain.residual`): cone violations and the velocity residual
-are divided by S = max(||q||, ||r||, ||u||) (the Siconos 4.4 divisor);
+are divided by S = max(||q||, ||r_tilde||, ||u||), the divisor of :func:`lcpgrain.residual.fc3d_error`
+(Siconos 4.4's max(||q||, ||r||, ||u||) applied to the shifted problem; r_tilde = r without cohesion);
 the complementarity sum by R V, an impulse scale R = max(||r_tilde||, ||r||, ||q|| / ||W||)
 times a velocity scale V = max(||q||, ||u_hat||). ||q|| keeps V from vanishing when every
 contact sticks (u = 0), ||q|| / ||W|| (the impulse that changes velocities by ||q||) keeps R
@@ -139,7 +140,7 @@ class Certificate:
     Attributes
     ----------
     primal : float
-        max_a max(||r~_t|| - mu r~_n, -r~_n, 0) / S, r~ = r + c e_n, S = max(||q||, ||r||, ||u||).
+        max_a max(||r~_t|| - mu r~_n, -r~_n, 0) / S, r~ = r + c e_n, S = max(||q||, ||r~||, ||u||).
     dual : float
         max_a dist(u^_a, K_mu*) / S, the Euclidean distance to the dual cone K_{1/mu}
         (the half-space u_n >= 0 when mu = 0).
@@ -221,7 +222,9 @@ def certificates(problem, r, u=None, tol: float = 1e-6) -> Certificate:
         u = np.ascontiguousarray(u, dtype=np.float64).reshape(-1)
         if u.size != 3 * m:
             raise ValueError(f"u has {u.size} entries, expected {3 * m}")
-    S = max(np.linalg.norm(view.q), np.linalg.norm(r), np.linalg.norm(u))
+    rt_ = r.reshape(-1, 3).copy()
+    rt_[:, 0] += view.c
+    S = max(np.linalg.norm(view.q), np.linalg.norm(rt_), np.linalg.norm(u))
     S = S if S > EPS else 1.0
     if u is not u_model:
         vel = float(np.linalg.norm(u - u_model) / S)

@@ -82,6 +82,15 @@ def test_cohesion_is_the_shift_in_b():
     assert res.u[0] == pytest.approx(0.6, abs=1e-8)
 
 
+def test_tiny_friction_keeps_the_cohesion_bound():
+    # regression (found by hypothesis with mu = 1e-129): below mu ~ 1e-16, (mu (r_n + c), r_t) in
+    # SOC alone let r_n reach -2c; the redundant row r_n + c >= 0 keeps the bond law
+    for mu in (1e-30, 1e-12, 1e-3):
+        res = lcpgrain.solve(one_contact([2.0, 0.0, 0.0], mu, c=1.0), method="clarabel", tol=1e-9)
+        assert res.converged, res.message
+        np.testing.assert_allclose(res.r, [-1.0, 0, 0], atol=1e-8)
+
+
 # ---------------------------------------------------------------- options and contract
 
 def test_unknown_and_bad_options_raise():

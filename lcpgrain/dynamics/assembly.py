@@ -18,17 +18,41 @@ body inertia I_body per body, the wall mass per force-driven wall. Its inverse
 is assembled once, block by block (never a dense inverse). This keeps the
 kinetic energy 1/2 v.M v exact across a step (the energy ledger closes without
 an inertia-rotation term). Local form: W = J M^-1 J^T, q = J v_free + w.
+
+Two implementations of the same mathematics:
+
+* ``backend="numba"`` (default): the kernels of
+  :mod:`lcpgrain.dynamics._assembly_kernels` build J's CSR arrays, the free
+  velocity, q, and W directly in 3x3 block-CSR form (grouping the contacts by
+  body: W_ab = sum over the bodies shared by a and b of G_a M_body^-1 G_b^T),
+  from which the ContactProblem's ``split_blocks`` view is pre-filled (NSGS
+  reads it; no bsr conversion). The products are summed in scipy's order: both
+  backends give the same W.
+* ``backend="scipy"``: :func:`contact_jacobian` and sparse products
+  J (M^-1 J^T); the reference the tests compare the kernels with.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import weakref
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 
+from lcpgrain.dynamics import _assembly_kernels as _K
 from lcpgrain.problem import ContactProblem, GlobalContactProblem
 
-__all__ = ["Assembly", "assemble", "world_inertia", "mass_matrix"]
+__all__ = ["Assembly", "assemble", "world_inertia", "mass_matrix", "contact_jacobian", "generalized_velocity",
+           "external_forces", "contact_friction", "gyroscopic", "BACKENDS"]
+
+BACKENDS = ("numba", "scipy")
+"""Implementations of :func:`assemble` (see the module docstring)."""
+
+_BACKEND = "numba"
+"""The backend :func:`assemble` uses when none is given (tests switch it)."""
+
+_INFO = {"title": "lcpgrain NSCD step", "math_info": "u = W r + q"}
+_INT32_MAX = np.iinfo(np.int32).max
 
 
 def world_inertia(R: np.ndarray, I_body: np.ndarray) -> np.ndarray:
@@ -97,19 +121,51 @@ class Assembly:
     f_gyro: np.ndarray
     mu: np.ndarray
     cohesion: np.ndarray | None
+    _blocks: "_ContactBlocks | None" = field(default=None, repr=False, compare=False)
+    """The kernels' per-contact data (numba backend); None: the scipy reference path."""
 
     def select(self, idx: np.ndarray, cohesion=None) -> "Assembly":
-        """The Assembly of the contacts ``idx`` only (rows of J, w and mu)."""
-        rows = (3 * np.asarray(idx)[:, None] + np.arange(3)[None, :]).ravel()
-        return Assembly(self.J[rows], self.Minv, self.w[rows], self.w_walls[rows], self.v_free, self.f_ext,
-                        self.f_gyro, self.mu[idx], cohesion)
+        """The Assembly of the contacts ``idx`` (integer indices) only (rows of J, w and mu)."""
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        rows = (3 * idx[:, None] + np.arange(3)[None, :]).ravel()
+        if self._blocks is None:
+            return Assembly(self.J[rows], self.Minv, self.w[rows], self.w_walls[rows], self.v_free, self.f_ext,
+                            self.f_gyro, self.mu[idx], cohesion)
+        blocks = self._blocks.take(idx)
+        return Assembly(blocks.jacobian(), self.Minv, self.w[rows], self.w_walls[rows], self.v_free, self.f_ext,
+                        self.f_gyro, self.mu[idx], cohesion, _blocks=blocks)
 
     def local(self, ids=None) -> ContactProblem:
-        """W = J M^-1 J^T, q = J v_free + w (sparse)."""
-        W = (self.J @ (self.Minv @ self.J.T)).tocsr()
-        q = self.J @ self.v_free + self.w
-        return ContactProblem(W, q, self.mu, self.cohesion, ids=ids,
-                              info={"title": "lcpgrain NSCD step", "math_info": "u = W r + q"})
+        """W = J M^-1 J^T, q = J v_free + w (sparse).
+
+        With the numba backend W is built in 3x3 block-CSR form by the kernels and
+        the problem's ``blocks`` and ``split_blocks`` views come pre-filled; the
+        problem is validated as any other (finite values, shapes, mu, cohesion).
+        """
+        if self._blocks is None:
+            W = (self.J @ (self.Minv @ self.J.T)).tocsr()
+            q = self.J @ self.v_free + self.w
+            return ContactProblem(W, q, self.mu, self.cohesion, ids=ids, info=dict(_INFO))
+        return self._blocks.local(self.v_free, self.w, self.mu, self.cohesion, ids)
+
+    def relative_velocity(self, v: np.ndarray) -> np.ndarray:
+        """u = J v + w (3m,) for generalized velocities v (ndof,)."""
+        if self._blocks is None:
+            return self.J @ v + self.w
+        u = np.empty(self.w.size)
+        B = self._blocks
+        _K._relative_velocity(B.node, B.G, B.n, np.ascontiguousarray(v, dtype=np.float64), self.w, u)
+        return u
+
+    def velocity(self, r: np.ndarray) -> np.ndarray:
+        """v+ = v_free + M^-1 J^T r (ndof,) for reactions r (3m,)."""
+        if self._blocks is None:
+            return self.v_free + self.Minv @ (self.J.T @ r)
+        B = self._blocks
+        out = np.empty(self.v_free.size)
+        _K._impulse_velocity(B.node, B.G, B.n, B.data.inv_mass, B.data.inv_inertia, B.data.fw_inv_mass,
+                             np.ascontiguousarray(r, dtype=np.float64), self.v_free, out)
+        return out
 
     def global_form(self, M: sp.csr_matrix, ids=None) -> GlobalContactProblem:
         """M v+ = M v_free + H r, u = H^T v+ + w."""
@@ -128,8 +184,12 @@ def generalized_velocity(model, state) -> np.ndarray:
     return V
 
 
-def contact_jacobian(model, state, contacts) -> tuple[sp.csr_matrix, np.ndarray]:
-    """J = H^T (3m, ndof) and the velocity-wall term w (3m,) for ``contacts``."""
+def contact_jacobian(model, state, contacts) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+    """J = H^T (3m, ndof), w (3m,) and its velocity-driven walls' part w_walls (3m,) for ``contacts``.
+
+    The scipy reference implementation (the numba backend builds the same J in
+    :func:`lcpgrain.dynamics._assembly_kernels._jacobian_fill`).
+    """
     n = model.n
     m = len(contacts)
     F = contacts.frames()  # (m, 3, 3) rows n, t1, t2
@@ -205,8 +265,30 @@ def contact_friction(model, contacts) -> np.ndarray:
     return mu
 
 
-def assemble(model, state, contacts, cohesion=None, Minv=None, gyro: bool = True) -> Assembly:
-    """The Assembly of ``contacts`` at ``state`` (see module docstring)."""
+def assemble(model, state, contacts, cohesion=None, Minv=None, gyro: bool = True, *,
+             backend: str | None = None) -> Assembly:
+    """The Assembly of ``contacts`` at ``state`` (see module docstring).
+
+    Parameters
+    ----------
+    model : Model
+    state : State
+    contacts : Contacts
+    cohesion : (m,) N s or None
+    Minv : sparse, optional
+        The model's inverse mass matrix (``model.Minv`` when omitted). The numba
+        backend uses the model's per-body mass data; given any other matrix, the
+        scipy path is taken so that this very matrix is used.
+    gyro : bool
+        Include the explicit gyroscopic pseudo-torque in the free velocity.
+    backend : {"numba", "scipy"}, optional
+        Default: the module's ``_BACKEND`` ("numba").
+    """
+    backend = _BACKEND if backend is None else backend
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "numba" and (Minv is None or Minv is model.Minv):
+        return _assemble_kernels(model, state, contacts, cohesion, gyro)
     J, w, w_walls = contact_jacobian(model, state, contacts)
     if Minv is None:
         Minv = mass_matrix(model, inverse=True)
@@ -216,3 +298,147 @@ def assemble(model, state, contacts, cohesion=None, Minv=None, gyro: bool = True
     v_free = v0 + model.dt * (Minv @ (f + fg))
     mu = contact_friction(model, contacts)
     return Assembly(J, Minv, w, w_walls, v_free, f, fg, mu, cohesion)
+
+
+# ------------------------------------------------------------------ numba backend
+@dataclass(frozen=True, eq=False)
+class _ModelData:
+    """Per-model constants of the kernels (arrays, contiguous)."""
+
+    n: int
+    ndof: int
+    mass: np.ndarray
+    inertia: np.ndarray
+    inv_inertia: np.ndarray
+    inv_mass: np.ndarray
+    wall_mode: np.ndarray
+    wall_normal: np.ndarray
+    wall_dof: np.ndarray
+    wall_mu: np.ndarray
+    fw_index: np.ndarray
+    fw_force: np.ndarray
+    fw_mass: np.ndarray
+    fw_inv_mass: np.ndarray
+    key: tuple
+
+
+_MODEL_DATA: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_MODES = {"fixed": _K.WALL_FIXED, "velocity": _K.WALL_VELOCITY, "force": _K.WALL_FORCE}
+
+
+def _model_data(model) -> _ModelData:
+    """The kernels' constants of ``model``, built once per model (and again if its arrays are replaced)."""
+    key = (id(model.mass), id(model.inertia), id(model.inv_inertia), model.walls, model.mu_wall)
+    d = _MODEL_DATA.get(model)
+    if d is not None and d.key == key:
+        return d
+    walls = model.walls
+    fw = [k for k, w in enumerate(walls) if w.mode == "force"]
+    dof = np.full(len(walls), -1, dtype=np.int64)
+    dof[fw] = np.arange(len(fw))
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    fw_mass = f64([walls[k].mass for k in fw]).reshape(-1)
+    inv_inertia = f64(model.inv_inertia)
+    d = _ModelData(
+        n=model.n, ndof=model.ndof, mass=f64(model.mass), inertia=f64(model.inertia),
+        inv_inertia=inv_inertia, inv_mass=1.0 / f64(model.mass),
+        wall_mode=np.array([_MODES[w.mode] for w in walls], dtype=np.int64).reshape(-1),
+        wall_normal=f64([w.normal for w in walls]).reshape(-1, 3), wall_dof=dof,
+        wall_mu=f64([model.mu_wall if w.mu is None else w.mu for w in walls]).reshape(-1),
+        fw_index=np.array(fw, dtype=np.int64).reshape(-1), fw_force=f64([walls[k].force for k in fw]).reshape(-1),
+        fw_mass=fw_mass, fw_inv_mass=1.0 / fw_mass, key=key)
+    _MODEL_DATA[model] = d
+    return d
+
+
+def _index_dtype(*sizes) -> type:
+    """int32 when every size fits (scipy keeps int32 index arrays without a copy), else int64."""
+    return np.int32 if max(sizes, default=0) < _INT32_MAX else np.int64
+
+
+@dataclass(frozen=True, eq=False)
+class _ContactBlocks:
+    """Per-contact slots and J blocks (see :mod:`lcpgrain.dynamics._assembly_kernels`).
+
+    Attributes
+    ----------
+    node : (m, 2) int64
+        Slot 0: body A; slot 1: body B, n + rank of a force-driven wall, or -1.
+    G : (m, 2, 3, 6) float64
+        J's block of each slot.
+    data : _ModelData
+    """
+
+    node: np.ndarray
+    G: np.ndarray
+    data: _ModelData
+
+    @property
+    def n(self) -> int:
+        return self.data.n
+
+    @property
+    def m(self) -> int:
+        return self.node.shape[0]
+
+    def take(self, idx: np.ndarray) -> "_ContactBlocks":
+        """The contacts ``idx`` only."""
+        return _ContactBlocks(self.node[idx], self.G[idx], self.data)
+
+    def jacobian(self) -> sp.csr_matrix:
+        """J (3m, ndof) CSR, columns sorted in each row."""
+        m, ndof = self.m, self.data.ndof
+        nnz = _K._jacobian_nnz(self.node, self.n)
+        it = _index_dtype(nnz, ndof, 3 * m)
+        indptr = np.empty(3 * m + 1, dtype=it)
+        indices = np.empty(nnz, dtype=it)
+        vals = np.empty(nnz)
+        _K._jacobian_fill(self.node, self.G, self.n, indptr, indices, vals)
+        J = sp.csr_matrix((vals, indices, indptr), shape=(3 * m, ndof))
+        J.has_canonical_format = True
+        return J
+
+    def local(self, v_free, w, mu, cohesion, ids) -> ContactProblem:
+        """The ContactProblem, with its ``blocks`` and ``split_blocks`` pre-filled."""
+        m, d = self.m, self.data
+        q = np.empty(3 * m)
+        _K._relative_velocity(self.node, self.G, self.n, v_free, w, q)
+        X = _K._minv_jt(self.node, self.G, self.n, d.inv_mass, d.inv_inertia, d.fw_inv_mass)
+        indptr, indices = _K._delassus_pattern(self.node, d.n + d.fw_index.size)
+        nb = indices.size
+        it = _index_dtype(9 * nb, 3 * m)
+        off_indptr = np.empty(m + 1, dtype=np.int64)
+        off_indices = np.empty(nb - m, dtype=np.int64)
+        off_data = np.empty((nb - m, 3, 3))
+        dblocks = np.empty((m, 3, 3))
+        w_indptr = np.empty(3 * m + 1, dtype=it)
+        w_indices = np.empty(9 * nb, dtype=it)
+        w_data = np.empty(9 * nb)
+        _K._delassus_fill(self.node, self.G, X, self.n, indptr, indices, off_indptr, off_indices, off_data, dblocks,
+                          w_indptr, w_indices, w_data)
+        W = sp.csr_matrix((w_data, w_indices, w_indptr), shape=(3 * m, 3 * m))
+        W.has_canonical_format = True
+        P = ContactProblem(W, q, mu, cohesion, ids=ids, info=dict(_INFO))
+        # problem.py's cached view that NSGS reads, from the kernels (same content as its bsr route);
+        # ``blocks`` (diagonal included) is left to problem.py: nothing reads it per step
+        P.__dict__["split_blocks"] = (off_indptr, off_indices, off_data, dblocks, np.ones(m, dtype=bool))
+        return P
+
+
+def _f64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _assemble_kernels(model, state, contacts, cohesion, gyro) -> Assembly:
+    """:func:`assemble` with the numba kernels (same mathematics as the scipy path)."""
+    d = _model_data(model)
+    wv = _f64(state.wall_velocity).reshape(-1, 3)
+    node, G, w, w_walls, mu = _K._contact_blocks(
+        np.ascontiguousarray(contacts.body_a, dtype=np.int64), np.ascontiguousarray(contacts.body_b, dtype=np.int64),
+        _f64(contacts.point), _f64(contacts.normal), _f64(contacts.t1), _f64(contacts.t2), _f64(state.x),
+        _f64(state.R), d.n, d.wall_mode, wv, d.wall_normal, d.wall_dof, d.wall_mu, float(model.mu))
+    _, f, fg, v_free = _K._free_velocity(_f64(state.v), _f64(state.R), _f64(state.w), d.mass, d.inertia,
+                                         d.inv_inertia, _f64(model.gravity), wv, d.wall_normal, d.fw_index,
+                                         d.fw_force, d.fw_mass, float(model.dt), bool(gyro))
+    blocks = _ContactBlocks(node, G, d)
+    return Assembly(blocks.jacobian(), model.Minv, w, w_walls, v_free, f, fg, mu, cohesion, _blocks=blocks)

@@ -7,17 +7,23 @@ Pipeline
 --------
 1. World geometry: vertices x = R x_b + p, face normals R n_b and offsets, and an
    axis-aligned box (AABB) per body inflated by ``alert / 2 + 2 slop``.
-2. Broad phase: bodies binned by the lower corner of their box in a uniform grid of
-   cell size = the largest box extent; each occupied cell is tested against itself and
-   its 13 "forward" neighbours (each pair once), box against box (Ericson 2005,
-   Real-Time Collision Detection, 7.1). Below ``all_pairs_below`` bodies: all pairs.
-3. Narrow phase, per candidate pair (a, b), a < b:
+2. Broad phase: a uniform grid of cell size 1.5 x the mean box extent (at least
+   the largest extent / 4); each box is entered in every cell it overlaps and a pair
+   is reported only by the cell holding the lower corner of the two boxes'
+   intersection, so exactly once (Ericson 2005, Real-Time Collision Detection,
+   7.1). Below ``all_pairs_below`` bodies: all pairs, box against box.
+3. Narrow phase, per candidate pair (a, b), a < b, allocation-free scalar code:
 
-   - Separating axis test (Gottschalk, Lin, Manocha 1996; Ericson 2005, 4.4 and 5.2.1)
-     on the face normals of both bodies and the cross products of their edges;
-     separation along an axis = min over b minus max over a. Exit as soon as one axis
-     separates by more than ``alert``. The pair's separation is the largest over the
-     axes tested (negative: penetration depth along that axis).
+   - Separating axis test (Gottschalk, Lin, Manocha 1996; Ericson 2005, 5.2.1) on
+     the face normals of both bodies (separation = min over the other body of
+     n . x - offset) and on the cross products of the edge pairs that build a face of
+     the Minkowski difference (their arcs cross on the Gauss map: Gregorius 2013,
+     "The separating axis test between convex polyhedra", GDC). Exit as soon as one
+     axis separates by more than ``alert``. The pair's separation is the largest over
+     the axes: the exact penetration depth when they overlap, a lower bound of the
+     distance when apart (down to ~0.76 of it near vertex-vertex closest features).
+     Edge axes are skipped when a face axis is within ``tie`` of the distance of the
+     closest vertex pair (they cannot beat it: two tetrahedra sharing a vertex).
    - Face contact (the best face axis is within ``tie`` of the best edge axis): the
      reference face is chosen among the faces whose separation is within ``tie`` of
      the best as the one whose most anti-parallel face on the other body (the incident
@@ -30,9 +36,12 @@ Pipeline
      triangle, largest quadrilateral).
    - Edge contact (an edge axis beats every face axis by more than ``tie``): one point
      at the midpoint of the closest points of the two edges (Ericson 2005, 5.1.9).
-   - If the clipped polygon is empty (a vertex approaching a face from beside it), a
-     single vertex point: the support vertex of the incident body and its closest
-     point on the reference face.
+   - If the clip leaves no point within alert (a vertex approaching a face from
+     beside it, bodies touching at a vertex), a single vertex point: the support
+     vertex of the incident body and its closest point on the reference face.
+
+   Every reported gap is >= the true distance of the bodies when they are apart, so
+   the box culling of step 2 never drops a pair that would give a point.
 4. Walls: every vertex within ``alert`` of a plane is a point.
 
 Conventions
@@ -53,10 +62,13 @@ Conventions
   Normal (from the grain to the wall) = minus the wall's normal (which points into
   the sample side); gap = signed distance of the vertex to the plane.
 - Tolerances are relative to the pair's length scale L = max(radius_a, radius_b)
-  (bounding radii): ``slop = rel_slop * L`` (the reference face is enlarged by it, and
-  clipped points closer than it are merged), ``tie = rel_tie * L``. Nothing is
-  absolute, so the same scene in millimetres or in kilometres gives the same
-  contacts (LMGC90's absolute 1e-8 missed face contacts of 4 cm grains in SI units).
+  (bounding radii): ``slop = rel_slop * L`` (an incident vertex up to slop outside a
+  side of the reference face counts as inside and is kept as it is, crossings are cut
+  on the true side plane, clipped points closer than slop are merged) and
+  ``tie = rel_tie * L``. Nothing is absolute, so the same scene in millimetres or in
+  kilometres gives the same contacts (LMGC90's absolute 1e-8 missed the face contacts
+  of 4 cm grains in SI units). The only absolute numbers are dimensionless (cosines,
+  relative parallelism thresholds).
 - Order: body-body contacts by increasing (a, b), then wall contacts by increasing
   (a, plane), points of a pair in polygon order. Deterministic.
 
@@ -81,15 +93,14 @@ Keys are unique within one call. :func:`decode_key` unpacks them.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import time
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 
 from lcpgrain.dynamics._numba import NJIT, NJIT_PARALLEL, njit, prange
-from lcpgrain.dynamics.shapes import MAX_FEATURES, ShapeTable
+from lcpgrain.dynamics.shapes import ShapeTable
 from lcpgrain.geometry import GeometryError
 
 __all__ = ["Contacts", "Planes", "DetectionOptions", "detect", "broad_phase", "narrow_phase",
@@ -223,6 +234,13 @@ class Contacts:
         KIND_FACE, KIND_VERTEX, KIND_EDGE or KIND_PLANE.
     n_bodies : int
         Number of (non-wall) bodies of the call.
+    stats : dict
+        Candidate pairs and stage timings of the call (not part of the result proper).
+
+    Notes
+    -----
+    The arrays may be views of larger output buffers (no copy is made after the narrow
+    phase); copy them if many steps are kept.
     """
 
     body_a: np.ndarray
@@ -313,17 +331,19 @@ def _world(vertices, vertex_start, face_normals, face_offsets, face_start, pos, 
 
 
 # ---------------------------------------------------------------------- kernels: broad phase
-@njit(**NJIT, inline="always")
+@njit(**NJIT)
 def _overlap(lo, hi, i, j):
     return (lo[i, 0] <= hi[j, 0] and lo[j, 0] <= hi[i, 0] and lo[i, 1] <= hi[j, 1] and lo[j, 1] <= hi[i, 1]
             and lo[i, 2] <= hi[j, 2] and lo[j, 2] <= hi[i, 2])
 
 
-@njit(**NJIT, inline="always")
+@njit(**NJIT)
 def _push(buf, m, i, j):
     if m >= buf.shape[0]:
         nb = np.empty((2 * buf.shape[0] + 16, 2), dtype=np.int64)
-        nb[:m] = buf[:m]
+        for k in range(m):  # explicit loops: slice assignment is slow to compile
+            nb[k, 0] = buf[k, 0]
+            nb[k, 1] = buf[k, 1]
         buf = nb
     if i < j:
         buf[m, 0] = i
@@ -335,28 +355,20 @@ def _push(buf, m, i, j):
 
 
 @njit(**NJIT)
-def _sort_pairs(buf, m, n):
-    keys = np.empty(m, dtype=np.int64)
-    for k in range(m):
-        keys[k] = buf[k, 0] * n + buf[k, 1]
-    keys.sort()
-    out = np.empty((m, 2), dtype=np.int64)
-    for k in range(m):
-        out[k, 0] = keys[k] // n
-        out[k, 1] = keys[k] % n
-    return out
-
-
-@njit(**NJIT)
-def _all_pairs(lo, hi, cull):
+def _all_pairs(lo, hi):
+    """Pairs (i < j) of overlapping boxes by testing all n (n - 1) / 2 pairs, sorted."""
     n = lo.shape[0]
-    buf = np.empty((max(16, n * (n - 1) // 2 if not cull else 4 * n), 2), dtype=np.int64)
+    buf = np.empty((max(16, 4 * n), 2), dtype=np.int64)
     m = 0
     for i in range(n):
         for j in range(i + 1, n):
-            if (not cull) or _overlap(lo, hi, i, j):
+            if _overlap(lo, hi, i, j):
                 buf, m = _push(buf, m, i, j)
-    return buf[:m].copy()
+    out = np.empty((m, 2), dtype=np.int64)
+    for k in range(m):
+        out[k, 0] = buf[k, 0]
+        out[k, 1] = buf[k, 1]
+    return out
 
 
 @njit(**NJIT)
@@ -368,7 +380,9 @@ def _order_pairs(buf, m, n):
     for i in range(n):
         cnt[i + 1] += cnt[i]
     out = np.empty((m, 2), dtype=np.int64)
-    pos = cnt[:n].copy()
+    pos = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        pos[i] = cnt[i]
     for k in range(m):
         i = buf[k, 0]
         out[pos[i], 0] = i
@@ -386,28 +400,31 @@ def _order_pairs(buf, m, n):
 
 
 @njit(**NJIT)
-def _grid_scan(occ, cstart, cend, nocc, dims, e_b, e_box, e_c, buf):
-    """Box tests within each occupied cell; writes up to len(buf) pairs, returns the count."""
+def _grid_scan(cstart, cend, nocc, e_b, e_key, e_box, e_m, buf):
+    """Box tests within each occupied bucket; writes up to len(buf) pairs, returns the count.
+
+    A pair (u, v) is reported by its cell when both entries are in the same cell
+    (e_key, buckets may hold several cells), the cell owns the pair (e_m[u] has bit k
+    set when u's lower-corner cell equals the cell on axis k: owner iff
+    (e_m[u] | e_m[v]) == 7) and the boxes overlap.
+    """
     cap = buf.shape[0]
     m = 0
     for q in range(nocc):
-        c = occ[q]
-        cz = c % dims[2]
-        cy = (c // dims[2]) % dims[1]
-        cx = c // (dims[2] * dims[1])
         s0, s1 = cstart[q], cend[q]
         for u in range(s0, s1):
             la0, la1, la2 = e_box[u, 0], e_box[u, 1], e_box[u, 2]
             ha0, ha1, ha2 = e_box[u, 3], e_box[u, 4], e_box[u, 5]
-            a0, a1, a2 = e_c[u, 0], e_c[u, 1], e_c[u, 2]
+            mu = e_m[u]
+            ku = e_key[u]
             for v in range(u + 1, s1):
-                if (la0 <= e_box[v, 3] and e_box[v, 0] <= ha0 and la1 <= e_box[v, 4] and e_box[v, 1] <= ha1
-                        and la2 <= e_box[v, 5] and e_box[v, 2] <= ha2):
-                    if max(a0, e_c[v, 0]) == cx and max(a1, e_c[v, 1]) == cy and max(a2, e_c[v, 2]) == cz:
-                        if m < cap:
-                            buf[m, 0] = e_b[u]  # e_b[u] < e_b[v]: bodies ascend within a cell
-                            buf[m, 1] = e_b[v]
-                        m += 1
+                if ((mu | e_m[v]) == 7 and la0 <= e_box[v, 3] and e_box[v, 0] <= ha0 and la1 <= e_box[v, 4]
+                        and e_box[v, 1] <= ha1 and la2 <= e_box[v, 5] and e_box[v, 2] <= ha2
+                        and e_key[v] == ku):
+                    if m < cap:
+                        buf[m, 0] = e_b[u]  # e_b[u] < e_b[v]: bodies ascend within a bucket
+                        buf[m, 1] = e_b[v]
+                    m += 1
     return m
 
 
@@ -415,17 +432,21 @@ def _grid_scan(occ, cstart, cend, nocc, dims, e_b, e_box, e_c, buf):
 def _grid_pairs(lo, hi):
     """Pairs (i < j) of overlapping boxes, sorted, by a uniform grid (multi-cell insertion).
 
-    Cell size: 1.5 x the median box extent (at least the largest / 4; measured best on
-    the oedometer benchmark). Each box is entered
-    in every cell it overlaps; a pair is reported only by the cell holding the lower
-    corner of the boxes' intersection (componentwise max of their lower-corner cells),
-    so exactly once (Ericson 2005, 7.1.3-7.1.5). Occupied cells are found by counting
-    sort on the dense cell index (or by sorting the keys when the grid is sparse).
+    Cell size: 1.5 x the mean box extent (at least the largest / 4; measured best on
+    the oedometer benchmark). Each box is entered in every cell it overlaps; a pair
+    is reported only by the cell holding the lower corner of the boxes' intersection
+    (componentwise max of their lower-corner cells), so exactly once (Ericson 2005,
+    7.1.3-7.1.5). Entries are grouped by counting sort on the cell index, or on the
+    cell index modulo 2 x entries + 1 when the grid is much larger than the entries
+    (a spatial hash, Teschner et al. 2003; cells sharing a bucket are told apart).
     """
     n = lo.shape[0]
-    ext = np.empty(n)
-    g0 = np.full(3, np.inf)
-    g1 = np.full(3, -np.inf)
+    g0 = np.empty(3)
+    g1 = np.empty(3)
+    for k in range(3):
+        g0[k] = np.inf
+        g1[k] = -np.inf
+    esum = 0.0
     emax = 0.0
     for i in range(n):
         e = 0.0
@@ -433,18 +454,19 @@ def _grid_pairs(lo, hi):
             e = max(e, hi[i, k] - lo[i, k])
             g0[k] = min(g0[k], lo[i, k])
             g1[k] = max(g1[k], hi[i, k])
-        ext[i] = e
+        esum += e
         emax = max(emax, e)
-    cs = max(1.5 * np.median(ext), 0.25 * emax)
+    cs = max(1.5 * esum / n, 0.25 * emax)
     span = max(g1[0] - g0[0], max(g1[1] - g0[1], g1[2] - g0[2]))
     cs = max(cs, span / 1048576.0)
     if not cs > 0.0:
         cs = 1.0
-    dims = np.empty(3, dtype=np.int64)
-    for k in range(3):
-        dims[k] = int((g1[k] - g0[k]) / cs) + 1
+    d0 = int((g1[0] - g0[0]) / cs) + 1
+    d1 = int((g1[1] - g0[1]) / cs) + 1
+    d2 = int((g1[2] - g0[2]) / cs) + 1
     c0 = np.empty((n, 3), dtype=np.int64)
     c1 = np.empty((n, 3), dtype=np.int64)
+    dims = (d0, d1, d2)
     total = 0
     for i in range(n):
         cnt = 1
@@ -453,98 +475,77 @@ def _grid_pairs(lo, hi):
             c1[i, k] = min(int((hi[i, k] - g0[k]) / cs), dims[k] - 1)
             cnt *= c1[i, k] - c0[i, k] + 1
         total += cnt
+    ncell = d0 * d1 * d2
+    nb = ncell if ncell <= 4 * total + 1024 else 2 * total + 1
     ekey = np.empty(total, dtype=np.int64)
     ebody = np.empty(total, dtype=np.int64)
+    emask = np.empty(total, dtype=np.int64)
+    start = np.zeros(nb + 1, dtype=np.int64)
     t = 0
     for i in range(n):
         for x in range(c0[i, 0], c1[i, 0] + 1):
             for y in range(c0[i, 1], c1[i, 1] + 1):
                 for z in range(c0[i, 2], c1[i, 2] + 1):
-                    ekey[t] = (x * dims[1] + y) * dims[2] + z
+                    key = (x * d1 + y) * d2 + z
+                    ekey[t] = key
                     ebody[t] = i
+                    emask[t] = (c0[i, 0] == x) | ((c0[i, 1] == y) << 1) | ((c0[i, 2] == z) << 2)
+                    start[key % nb + 1] += 1
                     t += 1
-    ncell = dims[0] * dims[1] * dims[2]
-    # group entries by cell, stable (bodies ascending within a cell)
-    if ncell <= 8 * total + 1024:
-        start = np.zeros(ncell + 1, dtype=np.int64)
-        for t in range(total):
-            start[ekey[t] + 1] += 1
-        for c in range(ncell):
-            start[c + 1] += start[c]
-        sb = np.empty(total, dtype=np.int64)
-        pos = start[:ncell].copy()
-        for t in range(total):
-            c = ekey[t]
-            sb[pos[c]] = ebody[t]
-            pos[c] += 1
-        nocc = 0
-        for c in range(ncell):
-            if start[c + 1] - start[c] >= 2:
-                nocc += 1
-        cstart = np.empty(nocc + 1, dtype=np.int64)
-        cend = np.empty(nocc, dtype=np.int64)
-        occ = np.empty(nocc, dtype=np.int64)
-        nocc = 0
-        for c in range(ncell):
-            if start[c + 1] - start[c] >= 2:
-                cstart[nocc] = start[c]
-                cend[nocc] = start[c + 1]
-                occ[nocc] = c
-                nocc += 1
-    else:
-        order = np.argsort(ekey, kind="mergesort")
-        sb = ebody[order]
-        sk = ekey[order]
-        nocc = 0
-        cstart = np.empty(total + 1, dtype=np.int64)
-        cend = np.empty(total, dtype=np.int64)
-        occ = np.empty(total, dtype=np.int64)
-        t = 0
-        while t < total:
-            u = t
-            while u < total and sk[u] == sk[t]:
-                u += 1
-            if u - t >= 2:
-                cstart[nocc] = t
-                cend[nocc] = u
-                occ[nocc] = sk[t]
-                nocc += 1
-            t = u
-    # entries of the occupied cells, copied contiguously (sequential reads in the tests)
+    for c in range(nb):
+        start[c + 1] += start[c]
+    # keep only the buckets with >= 2 entries, contiguous, bodies ascending (stable)
+    pos = np.empty(nb, dtype=np.int64)
+    nocc = 0
     ne = 0
-    for q in range(nocc):
-        ne += cend[q] - cstart[q]
+    for c in range(nb):
+        k = start[c + 1] - start[c]
+        if k >= 2:
+            pos[c] = ne
+            ne += k
+            nocc += 1
+        else:
+            pos[c] = -1
+    cstart = np.empty(nocc, dtype=np.int64)
+    cend = np.empty(nocc, dtype=np.int64)
+    q = 0
+    for c in range(nb):
+        if pos[c] >= 0:
+            cstart[q] = pos[c]
+            cend[q] = pos[c] + start[c + 1] - start[c]
+            q += 1
     e_b = np.empty(ne, dtype=np.int64)
+    e_key = np.empty(ne, dtype=np.int64)
+    e_m = np.empty(ne, dtype=np.int64)
     e_box = np.empty((ne, 6))
-    e_c = np.empty((ne, 3), dtype=np.int64)
-    t = 0
-    for q in range(nocc):
-        s0 = cstart[q]
-        cstart[q] = t
-        for u in range(s0, cend[q]):
-            i = sb[u]
-            e_b[t] = i
-            for k in range(3):
-                e_box[t, k] = lo[i, k]
-                e_box[t, 3 + k] = hi[i, k]
-                e_c[t, k] = c0[i, k]
-            t += 1
-        cend[q] = t
+    for t in range(total):
+        c = ekey[t] % nb
+        u = pos[c]
+        if u < 0:
+            continue
+        pos[c] = u + 1
+        i = ebody[t]
+        e_b[u] = i
+        e_key[u] = ekey[t]
+        e_m[u] = emask[t]
+        for k in range(3):
+            e_box[u, k] = lo[i, k]
+            e_box[u, 3 + k] = hi[i, k]
     buf = np.empty((max(16, 12 * n), 2), dtype=np.int64)
-    m = _grid_scan(occ, cstart, cend, nocc, dims, e_b, e_box, e_c, buf)
+    m = _grid_scan(cstart, cend, nocc, e_b, e_key, e_box, e_m, buf)
     if m > buf.shape[0]:
         buf = np.empty((m, 2), dtype=np.int64)
-        m = _grid_scan(occ, cstart, cend, nocc, dims, e_b, e_box, e_c, buf)
+        m = _grid_scan(cstart, cend, nocc, e_b, e_key, e_box, e_m, buf)
     return _order_pairs(buf, m, n)
 
 
 # ---------------------------------------------------------------------- kernels: narrow phase
-@njit(**NJIT, inline="always")
+@njit(**NJIT)
 def _pack(a, b, side, typ, i1, i2):
     return (a << 43) | (b << 23) | (side << 22) | (typ << 20) | (i1 << 10) | i2
 
 
-@njit(**NJIT, inline="always")
+@njit(**NJIT)
 def _segments_closest(p0x, p0y, p0z, p1x, p1y, p1z, q0x, q0y, q0z, q1x, q1y, q1z):
     """Closest points of segments p0p1, q0q1 (Ericson 2005, 5.1.9): returns (s, t)."""
     d1x, d1y, d1z = p1x - p0x, p1y - p0y, p1z - p0z
@@ -581,22 +582,16 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
     cap = 2 * max_fv + 8
     sep = np.empty(2 * max_faces, dtype=np.float64)
     eg = np.empty((max_edges, 15))
-    px = np.empty(cap)
-    py = np.empty(cap)
-    pz = np.empty(cap)
-    qx = np.empty(cap)
-    qy = np.empty(cap)
-    qz = np.empty(cap)
-    plt = np.empty(cap, dtype=np.int64)
-    pl1 = np.empty(cap, dtype=np.int64)
-    pl2 = np.empty(cap, dtype=np.int64)
-    pet = np.empty(cap, dtype=np.int64)
-    pei = np.empty(cap, dtype=np.int64)
-    qlt = np.empty(cap, dtype=np.int64)
-    ql1 = np.empty(cap, dtype=np.int64)
-    ql2 = np.empty(cap, dtype=np.int64)
-    qet = np.empty(cap, dtype=np.int64)
-    qei = np.empty(cap, dtype=np.int64)
+    PX = np.empty((2, cap))  # clipping buffers: coordinates ...
+    PY = np.empty((2, cap))
+    PZ = np.empty((2, cap))
+    LT = np.empty((2, cap), dtype=np.int64)  # ... label (type, i1, i2) of the point's origin ...
+    L1 = np.empty((2, cap), dtype=np.int64)
+    L2 = np.empty((2, cap), dtype=np.int64)
+    ET = np.empty((2, cap), dtype=np.int64)  # ... and of its outgoing edge (0 incident edge, 1 side)
+    EI = np.empty((2, cap), dtype=np.int64)
+    dd = np.empty(cap)  # signed distances to the current side plane
+    GP = np.empty(cap)  # gaps of the clipped points
     sx = np.empty(max_fv)
     sy = np.empty(max_fv)
     sz = np.empty(max_fv)
@@ -826,133 +821,134 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
             sx[k] = cx * inv
             sy[k] = cy * inv
             sz[k] = cz * inv
-            so[k] = sx[k] * vw[v0, 0] + sy[k] * vw[v0, 1] + sz[k] * vw[v0, 2] + slop
-        # incident polygon with feature labels
+            so[k] = sx[k] * vw[v0, 0] + sy[k] * vw[v0, 1] + sz[k] * vw[v0, 2]
+        # incident polygon with feature labels (ping-pong buffers [cur] -> [1 - cur])
+        cur = 0
         il0, il1 = face_loop_start[inc], face_loop_start[inc + 1]
         npoly = il1 - il0
         for k in range(npoly):
             v = face_vertices[il0 + k]
-            px[k] = vw[v, 0]
-            py[k] = vw[v, 1]
-            pz[k] = vw[v, 2]
-            plt[k] = 0
-            pl1[k] = v - iv0
-            pl2[k] = ref - face_start[rb]
-            pet[k] = 0  # outgoing edge: an incident edge
-            pei[k] = face_edges[il0 + k] - ie0
+            PX[0, k] = vw[v, 0]
+            PY[0, k] = vw[v, 1]
+            PZ[0, k] = vw[v, 2]
+            LT[0, k] = 0
+            L1[0, k] = v - iv0
+            L2[0, k] = ref - face_start[rb]
+            ET[0, k] = 0  # outgoing edge: an incident edge
+            EI[0, k] = face_edges[il0 + k] - ie0
         inc_local = inc - face_start[ib]
-        # Sutherland-Hodgman against each side plane, ping-ponging p -> q -> p
+        # Sutherland-Hodgman against each side plane, ping-ponging the two buffers
         for k in range(nr):
             if npoly == 0:
                 break
             nq = 0
+            dst = 1 - cur
+            for i in range(npoly):
+                dd[i] = sx[k] * PX[cur, i] + sy[k] * PY[cur, i] + sz[k] * PZ[cur, i] - so[k]
             for i in range(npoly):
                 j = i + 1
                 if j == npoly:
                     j = 0
-                di = sx[k] * px[i] + sy[k] * py[i] + sz[k] * pz[i] - so[k]
-                dj = sx[k] * px[j] + sy[k] * py[j] + sz[k] * pz[j] - so[k]
-                if di <= 0.0:
-                    qx[nq] = px[i]
-                    qy[nq] = py[i]
-                    qz[nq] = pz[i]
-                    qlt[nq] = plt[i]
-                    ql1[nq] = pl1[i]
-                    ql2[nq] = pl2[i]
-                    qet[nq] = pet[i]
-                    qei[nq] = pei[i]
+                di = dd[i]
+                dj = dd[j]
+                # inside: within slop of the side plane; crossings are cut on the plane itself
+                if di <= slop:
+                    PX[dst, nq] = PX[cur, i]
+                    PY[dst, nq] = PY[cur, i]
+                    PZ[dst, nq] = PZ[cur, i]
+                    LT[dst, nq] = LT[cur, i]
+                    L1[dst, nq] = L1[cur, i]
+                    L2[dst, nq] = L2[cur, i]
+                    ET[dst, nq] = ET[cur, i]
+                    EI[dst, nq] = EI[cur, i]
                     nq += 1
-                if (di <= 0.0) != (dj <= 0.0):
+                    if dj > slop and di >= 0.0:
+                        ET[dst, nq - 1] = 1  # i itself is the exit: the boundary runs along side k
+                        EI[dst, nq - 1] = k
+                        continue
+                if (di <= slop) != (dj <= slop) and (di < 0.0 or dj < 0.0):
                     t = di / (di - dj)
-                    qx[nq] = px[i] + t * (px[j] - px[i])
-                    qy[nq] = py[i] + t * (py[j] - py[i])
-                    qz[nq] = pz[i] + t * (pz[j] - pz[i])
-                    if pet[i] == 0:  # incident edge crossing side k
-                        qlt[nq] = 2
-                        ql1[nq] = face_edges[rl0 + k] - re0
-                        ql2[nq] = pei[i]
-                    else:  # along side pei[i], meeting side k: a reference vertex
-                        kk = pei[i]
+                    PX[dst, nq] = PX[cur, i] + t * (PX[cur, j] - PX[cur, i])
+                    PY[dst, nq] = PY[cur, i] + t * (PY[cur, j] - PY[cur, i])
+                    PZ[dst, nq] = PZ[cur, i] + t * (PZ[cur, j] - PZ[cur, i])
+                    if ET[cur, i] == 0:  # incident edge crossing side k
+                        LT[dst, nq] = 2
+                        L1[dst, nq] = face_edges[rl0 + k] - re0
+                        L2[dst, nq] = EI[cur, i]
+                    else:  # along side EI[cur, i], meeting side k: a reference vertex
+                        kk = EI[cur, i]
                         if k == (kk + 1) % nr:
                             vv = face_vertices[rl0 + k]
                         elif kk == (k + 1) % nr:
                             vv = face_vertices[rl0 + kk]
                         else:
                             vv = face_vertices[rl0 + k]
-                        qlt[nq] = 1
-                        ql1[nq] = vv - rv0
-                        ql2[nq] = inc_local
-                    if di <= 0.0:  # leaving: the next segment runs along side k
-                        qet[nq] = 1
-                        qei[nq] = k
+                        LT[dst, nq] = 1
+                        L1[dst, nq] = vv - rv0
+                        L2[dst, nq] = inc_local
+                    if di <= slop:  # leaving: the next segment runs along side k
+                        ET[dst, nq] = 1
+                        EI[dst, nq] = k
                     else:  # entering: continues along i's outgoing edge
-                        qet[nq] = pet[i]
-                        qei[nq] = pei[i]
+                        ET[dst, nq] = ET[cur, i]
+                        EI[dst, nq] = EI[cur, i]
                     nq += 1
-            # swap buffers
-            px, qx = qx, px
-            py, qy = qy, py
-            pz, qz = qz, pz
-            plt, qlt = qlt, plt
-            pl1, ql1 = ql1, pl1
-            pl2, ql2 = ql2, pl2
-            pet, qet = qet, pet
-            pei, qei = qei, pei
+            cur = dst
             npoly = nq
         # merge points closer than slop (keep the lower label type)
         if npoly > 1:
             s2 = slop * slop
             nk = 1
             for i in range(1, npoly):
-                dx = px[i] - px[nk - 1]
-                dy = py[i] - py[nk - 1]
-                dz = pz[i] - pz[nk - 1]
+                dx = PX[cur, i] - PX[cur, nk - 1]
+                dy = PY[cur, i] - PY[cur, nk - 1]
+                dz = PZ[cur, i] - PZ[cur, nk - 1]
                 if dx * dx + dy * dy + dz * dz <= s2:
-                    if plt[i] < plt[nk - 1]:
-                        plt[nk - 1] = plt[i]
-                        pl1[nk - 1] = pl1[i]
-                        pl2[nk - 1] = pl2[i]
-                        px[nk - 1] = px[i]
-                        py[nk - 1] = py[i]
-                        pz[nk - 1] = pz[i]
+                    if LT[cur, i] < LT[cur, nk - 1]:
+                        LT[cur, nk - 1] = LT[cur, i]
+                        L1[cur, nk - 1] = L1[cur, i]
+                        L2[cur, nk - 1] = L2[cur, i]
+                        PX[cur, nk - 1] = PX[cur, i]
+                        PY[cur, nk - 1] = PY[cur, i]
+                        PZ[cur, nk - 1] = PZ[cur, i]
                     continue
-                px[nk] = px[i]
-                py[nk] = py[i]
-                pz[nk] = pz[i]
-                plt[nk] = plt[i]
-                pl1[nk] = pl1[i]
-                pl2[nk] = pl2[i]
+                PX[cur, nk] = PX[cur, i]
+                PY[cur, nk] = PY[cur, i]
+                PZ[cur, nk] = PZ[cur, i]
+                LT[cur, nk] = LT[cur, i]
+                L1[cur, nk] = L1[cur, i]
+                L2[cur, nk] = L2[cur, i]
                 nk += 1
             if nk > 1:
-                dx = px[nk - 1] - px[0]
-                dy = py[nk - 1] - py[0]
-                dz = pz[nk - 1] - pz[0]
+                dx = PX[cur, nk - 1] - PX[cur, 0]
+                dy = PY[cur, nk - 1] - PY[cur, 0]
+                dz = PZ[cur, nk - 1] - PZ[cur, 0]
                 if dx * dx + dy * dy + dz * dz <= s2:
-                    if plt[nk - 1] < plt[0]:
-                        plt[0] = plt[nk - 1]
-                        pl1[0] = pl1[nk - 1]
-                        pl2[0] = pl2[nk - 1]
-                        px[0] = px[nk - 1]
-                        py[0] = py[nk - 1]
-                        pz[0] = pz[nk - 1]
+                    if LT[cur, nk - 1] < LT[cur, 0]:
+                        LT[cur, 0] = LT[cur, nk - 1]
+                        L1[cur, 0] = L1[cur, nk - 1]
+                        L2[cur, 0] = L2[cur, nk - 1]
+                        PX[cur, 0] = PX[cur, nk - 1]
+                        PY[cur, 0] = PY[cur, nk - 1]
+                        PZ[cur, 0] = PZ[cur, nk - 1]
                     nk -= 1
             npoly = nk
         sgn = 1.0 if ref_on_b == 0 else -1.0
         # ---- gaps, area, selection
         area = 0.0
         for i in range(1, npoly - 1):
-            ux = px[i] - px[0]
-            uy = py[i] - py[0]
-            uz = pz[i] - pz[0]
-            wx = px[i + 1] - px[0]
-            wy = py[i + 1] - py[0]
-            wz = pz[i + 1] - pz[0]
+            ux = PX[cur, i] - PX[cur, 0]
+            uy = PY[cur, i] - PY[cur, 0]
+            uz = PZ[cur, i] - PZ[cur, 0]
+            wx = PX[cur, i + 1] - PX[cur, 0]
+            wy = PY[cur, i + 1] - PY[cur, 0]
+            wz = PZ[cur, i + 1] - PZ[cur, 0]
             area += nfx * (uy * wz - uz * wy) + nfy * (uz * wx - ux * wz) + nfz * (ux * wy - uy * wx)
         area = 0.5 * abs(area)
         nkeep = 0
         for i in range(npoly):
-            g = nfx * px[i] + nfy * py[i] + nfz * pz[i] - dref
-            qx[i] = g  # reuse q buffers: gap per point
+            g = nfx * PX[cur, i] + nfy * PY[cur, i] + nfz * PZ[cur, i] - dref
+            GP[i] = g
             if g <= alert:
                 keep[nkeep] = i
                 nkeep += 1
@@ -1017,23 +1013,23 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
             k1 = keep[0]
             for t_ in range(nkeep):
                 i = keep[t_]
-                if qx[i] < qx[k1] - tie:
+                if GP[i] < GP[k1] - tie:
                     k1 = i
             k2 = -1
             dbest = -1.0
             for t_ in range(nkeep):
                 i = keep[t_]
-                d2 = (px[i] - px[k1]) ** 2 + (py[i] - py[k1]) ** 2 + (pz[i] - pz[k1]) ** 2
+                d2 = (PX[cur, i] - PX[cur, k1]) ** 2 + (PY[cur, i] - PY[cur, k1]) ** 2 + (PZ[cur, i] - PZ[cur, k1]) ** 2
                 if d2 > dbest:
                     dbest = d2
                     k2 = i
-            ux, uy, uz = px[k2] - px[k1], py[k2] - py[k1], pz[k2] - pz[k1]
+            ux, uy, uz = PX[cur, k2] - PX[cur, k1], PY[cur, k2] - PY[cur, k1], PZ[cur, k2] - PZ[cur, k1]
             k3 = -1
             abest = -1.0
             a3 = 0.0
             for t_ in range(nkeep):
                 i = keep[t_]
-                wx, wy, wz = px[i] - px[k1], py[i] - py[k1], pz[i] - pz[k1]
+                wx, wy, wz = PX[cur, i] - PX[cur, k1], PY[cur, i] - PY[cur, k1], PZ[cur, i] - PZ[cur, k1]
                 sa = nfx * (uy * wz - uz * wy) + nfy * (uz * wx - ux * wz) + nfz * (ux * wy - uy * wx)
                 if abs(sa) > abest:
                     abest = abs(sa)
@@ -1048,8 +1044,8 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
                     continue
                 emin = np.inf
                 for (e0, e1) in ((k1, k2), (k2, k3), (k3, k1)):
-                    ux2, uy2, uz2 = px[e1] - px[e0], py[e1] - py[e0], pz[e1] - pz[e0]
-                    wx, wy, wz = px[i] - px[e0], py[i] - py[e0], pz[i] - pz[e0]
+                    ux2, uy2, uz2 = PX[cur, e1] - PX[cur, e0], PY[cur, e1] - PY[cur, e0], PZ[cur, e1] - PZ[cur, e0]
+                    wx, wy, wz = PX[cur, i] - PX[cur, e0], PY[cur, i] - PY[cur, e0], PZ[cur, i] - PZ[cur, e0]
                     sa = orient * (nfx * (uy2 * wz - uz2 * wy) + nfy * (uz2 * wx - ux2 * wz)
                                    + nfz * (ux2 * wy - uy2 * wx))
                     if sa < emin:
@@ -1067,19 +1063,19 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
         per = area / nkeep if face else 0.0
         for t_ in range(nkeep):
             i = keep[t_]
-            g = qx[i]
+            g = GP[i]
             o_a[m] = a
             o_b[m] = b
-            o_p[m, 0] = px[i] - 0.5 * g * nfx
-            o_p[m, 1] = py[i] - 0.5 * g * nfy
-            o_p[m, 2] = pz[i] - 0.5 * g * nfz
+            o_p[m, 0] = PX[cur, i] - 0.5 * g * nfx
+            o_p[m, 1] = PY[cur, i] - 0.5 * g * nfy
+            o_p[m, 2] = PZ[cur, i] - 0.5 * g * nfz
             o_n[m, 0] = sgn * nfx
             o_n[m, 1] = sgn * nfy
             o_n[m, 2] = sgn * nfz
             _basis(o_n, o_t1, o_t2, m)
             o_g[m] = g
             o_area[m] = per
-            o_key[m] = _pack(a, b, ref_on_b, plt[i], pl1[i], pl2[i])
+            o_key[m] = _pack(a, b, ref_on_b, LT[cur, i], L1[cur, i], L2[cur, i])
             o_kind[m] = 0 if face else 1
             m += 1
     return m
@@ -1119,7 +1115,7 @@ def _compact(bounds, dest, a, b, p, n, t1, t2, g, ar, key, kind, a2, b2, p2, n2,
                 t22[j, d] = t2[k, d]
 
 
-@njit(**NJIT, inline="always")
+@njit(**NJIT)
 def _basis(n, t1, t2, m):
     """Row m of t1, t2 from the unit normal n[m] (Duff et al. 2017): (n, t1, t2) right-handed."""
     x, y, z = n[m, 0], n[m, 1], n[m, 2]
@@ -1135,18 +1131,11 @@ def _basis(n, t1, t2, m):
 
 
 @njit(**NJIT)
-def _planes_kernel(pos, radius, vw, nw, face_start, face_loop_start, face_vertices, face_areas, vertex_start,
-                   n_bodies, ppts, pnrm, alert, cos_face):
+def _planes_kernel(fill, pos, radius, vw, nw, face_start, face_loop_start, face_vertices, face_areas, vertex_start,
+                   n_bodies, ppts, pnrm, alert, cos_face, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key):
+    """Wall points: counts them (fill False) or writes them (fill True); returns the count."""
     nb = pos.shape[0]
     npl = ppts.shape[0]
-    cap = 64
-    o_a = np.empty(cap, dtype=np.int64)
-    o_b = np.empty(cap, dtype=np.int64)
-    o_p = np.empty((cap, 3))
-    o_n = np.empty((cap, 3))
-    o_g = np.empty(cap)
-    o_area = np.empty(cap)
-    o_key = np.empty(cap, dtype=np.int64)
     m = 0
     for b in range(nb):
         for k in range(npl):
@@ -1155,7 +1144,12 @@ def _planes_kernel(pos, radius, vw, nw, face_start, face_loop_start, face_vertic
             dc = nx * (pos[b, 0] - qx) + ny * (pos[b, 1] - qy) + nz * (pos[b, 2] - qz)
             if dc - radius[b] > alert:
                 continue
-            # face lying flat on the plane?
+            if not fill:
+                for v in range(vertex_start[b], vertex_start[b + 1]):
+                    if nx * (vw[v, 0] - qx) + ny * (vw[v, 1] - qy) + nz * (vw[v, 2] - qz) <= alert:
+                        m += 1
+                continue
+            # a face lying flat on the plane shares its area among its vertices within alert
             fbest = -1
             al = -np.inf
             for f in range(face_start[b], face_start[b + 1]):
@@ -1175,15 +1169,6 @@ def _planes_kernel(pos, radius, vw, nw, face_start, face_loop_start, face_vertic
                 g = nx * (vw[v, 0] - qx) + ny * (vw[v, 1] - qy) + nz * (vw[v, 2] - qz)
                 if g > alert:
                     continue
-                if m >= cap:
-                    cap = 2 * cap
-                    o_a = _grow_i(o_a, cap)
-                    o_b = _grow_i(o_b, cap)
-                    o_key = _grow_i(o_key, cap)
-                    o_g = _grow_f(o_g, cap)
-                    o_area = _grow_f(o_area, cap)
-                    o_p = _grow_f3(o_p, cap)
-                    o_n = _grow_f3(o_n, cap)
                 ar = 0.0
                 if flat and nin > 0:
                     for t in range(face_loop_start[fbest], face_loop_start[fbest + 1]):
@@ -1197,32 +1182,12 @@ def _planes_kernel(pos, radius, vw, nw, face_start, face_loop_start, face_vertic
                 o_n[m, 0] = -nx
                 o_n[m, 1] = -ny
                 o_n[m, 2] = -nz
+                _basis(o_n, o_t1, o_t2, m)
                 o_g[m] = g
                 o_area[m] = ar
                 o_key[m] = _pack(b, n_bodies + k, 0, 0, v - vertex_start[b], 0)
                 m += 1
-    return o_a[:m], o_b[:m], o_p[:m], o_n[:m], o_g[:m], o_area[:m], o_key[:m]
-
-
-@njit(**NJIT)
-def _grow_i(x, cap):
-    y = np.empty(cap, dtype=np.int64)
-    y[:x.shape[0]] = x
-    return y
-
-
-@njit(**NJIT)
-def _grow_f(x, cap):
-    y = np.empty(cap)
-    y[:x.shape[0]] = x
-    return y
-
-
-@njit(**NJIT)
-def _grow_f3(x, cap):
-    y = np.empty((cap, 3))
-    y[:x.shape[0]] = x
-    return y
+    return m
 
 
 @njit(**NJIT)
@@ -1298,8 +1263,8 @@ def _world_geometry(shapes: ShapeTable, pos, rot, alert, opts: DetectionOptions)
     return _World(pos, vw, nw, dw, lo, hi)
 
 
-def broad_phase(shapes: ShapeTable, positions, rotations, alert: float, options: DetectionOptions | None = None,
-                _world_cache: _World | None = None) -> np.ndarray:
+def broad_phase(shapes: ShapeTable, positions, rotations, alert: float,
+                options: DetectionOptions | None = None) -> np.ndarray:
     """Candidate body pairs whose boxes, inflated by alert / 2 (+ slop), overlap.
 
     Parameters
@@ -1318,8 +1283,7 @@ def broad_phase(shapes: ShapeTable, positions, rotations, alert: float, options:
     """
     opts = options or DetectionOptions()
     pos, rot, alert = _check_pose(shapes, positions, rotations, alert)
-    w = _world_cache or _world_geometry(shapes, pos, rot, alert, opts)
-    return _broad(w, shapes.n_bodies, opts)
+    return _broad(_world_geometry(shapes, pos, rot, alert, opts), shapes.n_bodies, opts)
 
 
 def _broad(w: _World, n: int, opts: DetectionOptions) -> np.ndarray:
@@ -1329,7 +1293,7 @@ def _broad(w: _World, n: int, opts: DetectionOptions) -> np.ndarray:
     if n < 2:
         return np.zeros((0, 2), dtype=np.int64)
     if mode == "all":
-        return _all_pairs(w.lo, w.hi, True)
+        return _all_pairs(w.lo, w.hi)
     return _grid_pairs(w.lo, w.hi)
 
 
@@ -1358,7 +1322,7 @@ def _filter_pairs(pairs, keys, n_total):
 
 
 def narrow_phase(shapes: ShapeTable, positions, rotations, alert: float, pairs,
-                 options: DetectionOptions | None = None, _world_cache: _World | None = None) -> Contacts:
+                 options: DetectionOptions | None = None) -> Contacts:
     """Contact points of the given body pairs (no walls).
 
     Parameters
@@ -1378,8 +1342,7 @@ def narrow_phase(shapes: ShapeTable, positions, rotations, alert: float, pairs,
     n = shapes.n_bodies
     if pairs.size and (pairs.min() < 0 or pairs.max() >= n or np.any(pairs[:, 0] >= pairs[:, 1])):
         raise GeometryError(f"pairs must be (i, j) with 0 <= i < j < {n}")
-    w = _world_cache or _world_geometry(shapes, pos, rot, alert, opts)
-    return _narrow(shapes, w, pairs, alert, opts)
+    return _narrow(shapes, _world_geometry(shapes, pos, rot, alert, opts), pairs, alert, opts)
 
 
 def _narrow(shapes: ShapeTable, w: _World, pairs: np.ndarray, alert: float, opts: DetectionOptions) -> Contacts:
@@ -1410,13 +1373,14 @@ def _narrow(shapes: ShapeTable, w: _World, pairs: np.ndarray, alert: float, opts
 
 
 def _plane_contacts(shapes: ShapeTable, w: _World, pos, planes: Planes, alert, opts) -> Contacts:
-    a, b, p, nrm, g, ar, key = _planes_kernel(pos, shapes.radius, w.vertices, w.normals, shapes.face_start,
-                                              shapes.face_loop_start, shapes.face_vertices, shapes.face_areas,
-                                              shapes.vertex_start, shapes.n_bodies, planes.points,
-                                              planes.normals, alert, float(np.cos(opts.face_angle)))
-    t1, t2 = contact_frames(nrm)
-    return Contacts(a, b, p, nrm, t1, t2, g, ar, key, np.full(a.shape[0], KIND_PLANE, dtype=np.int8),
-                    shapes.n_bodies)
+    args = (pos, shapes.radius, w.vertices, w.normals, shapes.face_start, shapes.face_loop_start,
+            shapes.face_vertices, shapes.face_areas, shapes.vertex_start, shapes.n_bodies, planes.points,
+            planes.normals, alert, float(np.cos(opts.face_angle)))
+    m = _planes_kernel(False, *args, *_alloc(0)[:9])
+    out = _alloc(m)
+    _planes_kernel(True, *args, *out[:9])
+    out[9][:] = KIND_PLANE
+    return Contacts(*out, n_bodies=shapes.n_bodies)
 
 
 def _concat(parts, n_bodies, stats) -> Contacts:

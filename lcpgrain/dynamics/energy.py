@@ -40,9 +40,11 @@ g = -W x I W (body frame) adds h g . v_bar to the right of (1): it is no externa
 work, so the ledger reports it apart as W_gyro (O(h^2) per step; zero without
 rotation). Hence
 
-    W_ext = dK + E_fric + E_shock + E_rupt + E_drift,   E_drift = -W_gyro + residual,
+    W_ext = dK + E_fric + E_shock + E_rupt + E_drift,   E_drift = -W_gyro - W_stab + residual,
 
-the residual being what the solver leaves of complementarity. -r . w is the
+the residual being what the solver leaves of complementarity, and W_stab =
+-r . w_bond the work of the bonds' drift correction (:mod:`lcpgrain.dynamics.bonds`;
+zero without bonds; as small as the drift it corrects). -r . w is the
 work of the velocity-driven walls on the sample (the impulse on the sample,
 -F^T r, times the wall velocity). Cohesion c (N s) times a velocity gives J.
 
@@ -72,6 +74,7 @@ class StepEnergy:
     E_rupt: float = 0.0
     E_drift: float = 0.0
     W_gyro: float = 0.0
+    W_stab: float = 0.0
     W_walls: float = 0.0
 
     def as_dict(self) -> dict:
@@ -126,7 +129,7 @@ def kinetic_energy(model, V: np.ndarray) -> float:
 
 
 def step_energy(*, h, f, f_gyro, v_minus, v_plus, r, u_minus, u_plus, mu, c, w_walls, K_minus, K_plus,
-                dU_gravity) -> StepEnergy:
+                dU_gravity, w_stab=None) -> StepEnergy:
     """The terms of the module docstring for one step.
 
     Parameters
@@ -140,6 +143,7 @@ def step_energy(*, h, f, f_gyro, v_minus, v_plus, r, u_minus, u_plus, mu, c, w_w
     mu : (m,)
     c : (m,) N s or None
     w_walls : (3m,) m/s, velocity-driven walls' part of w
+    w_stab : (3m,) m/s or None, the bonds' drift-correction part of w
     K_minus, K_plus : float, J
     dU_gravity : float, J
     """
@@ -155,5 +159,6 @@ def step_energy(*, h, f, f_gyro, v_minus, v_plus, r, u_minus, u_plus, mu, c, w_w
     dK = K_plus - K_minus
     E_drift = W_ext - dK - E_fric - E_shock - E_rupt
     W_gyro = float(h * f_gyro @ v_bar)
+    W_stab = 0.0 if w_stab is None else float(-r @ w_stab)
     return StepEnergy(W_ext=W_ext, dK=dK, dU_gravity=dU_gravity, E_fric=E_fric, E_shock=E_shock, E_rupt=E_rupt,
-                      E_drift=E_drift, W_gyro=W_gyro, W_walls=W_walls)
+                      E_drift=E_drift, W_gyro=W_gyro, W_stab=W_stab, W_walls=W_walls)

@@ -201,6 +201,11 @@ def make_model_from(model: Model) -> Model:
             raise ModelError(f"model field '{name}' must be >= 0, got {v!r}")
     if not (np.isfinite(model.alert) and model.alert >= 0):
         raise ModelError(f"model field 'alert' must be >= 0, got {model.alert!r}")
+    if model.bonds is not None:
+        if abs(model.bonds.dt - model.dt) > 1e-15 * model.dt:
+            raise ModelError(f"bonds were built for dt = {model.bonds.dt!r} s, the model has dt = {model.dt!r} s")
+        if model.bonds.n_bodies != n:
+            raise ModelError(f"bonds were built for {model.bonds.n_bodies} bodies, the model has {n}")
     g = np.asarray(model.gravity, dtype=float).reshape(-1)
     if g.size != 3 or not np.all(np.isfinite(g)):
         raise ModelError(f"model field 'gravity' must be 3 finite components, got {model.gravity!r}")

@@ -110,14 +110,24 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     Minv = model.Minv
     v_minus = generalized_velocity(model, state)
     bonded = None
+    w_bond_all = None
     if model.bonds is not None:
-        bonded, cohesion_all = model.bonds.match(contacts, state)
+        bonded, cohesion_all, w_bond_all = model.bonds.match(contacts, state)
     # Moreau's index set on the predicted gap (bonded contacts always in)
     asm_all = assemble(model, state, contacts, None, Minv, gyro=model.gyroscopic)
     u_minus_all = asm_all.J @ v_minus + asm_all.w
     g_pred = contacts.gap + h * (1.0 - theta) * u_minus_all[0::3]
     active = g_pred <= model.gap_tol
     if bonded is not None:
+        # inside an intact fragment the tetrahedra move as one body: their unbonded
+        # contacts (shared edges and vertices, e.g. every tetrahedron of a star split
+        # touches every other at the centroid) are redundant with the bonds and, with
+        # arbitrary normals, can contradict the bonds' drift correction: leave them out
+        _, label = model.bonds.fragments(state.bond_state)
+        grains = contacts.body_b < n
+        same = np.zeros(len(contacts), dtype=bool)
+        same[grains] = label[contacts.body_a[grains]] == label[contacts.body_b[grains]]
+        active &= ~same
         active |= bonded
     idx = np.flatnonzero(active)
     act = contacts.select(idx)
@@ -131,6 +141,11 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     else:
         asm = asm_all.select(idx, cohesion)
         u_minus = u_minus_all[(3 * idx[:, None] + np.arange(3)[None, :]).ravel()]
+    w_stab = None
+    if w_bond_all is not None and bonded.any():
+        w_stab = w_bond_all[idx].reshape(-1)
+        asm.w = asm.w + w_stab
+        u_minus = u_minus + w_stab
     t2 = time.perf_counter()
     times["assemble"] = t2 - t1
     m = len(act)
@@ -173,7 +188,8 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     new.keys = act.key[order] if m else np.zeros(0, dtype=np.int64)
     new.r_prev = r.reshape(-1, 3)[order] if m else np.zeros((0, 3))
     if model.bonds is not None:
-        new.bond_state = model.bonds.update(state.bond_state, act, r.reshape(-1, 3), cohesion, bonded[idx])
+        new.bond_state = model.bonds.update(state.bond_state, act, r.reshape(-1, 3), cohesion, bonded[idx],
+                                            asm.mu, new.step)
     t4 = time.perf_counter()
     times["update"] = t4 - t3
     # ledger
@@ -184,7 +200,7 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     dU = float(-np.sum(model.mass[:, None] * model.gravity[None, :] * (new.x - state.x)))
     energy = step_energy(h=h, f=asm.f_ext, f_gyro=asm.f_gyro, v_minus=v_minus, v_plus=v_plus, r=r,
                          u_minus=u_minus, u_plus=u_plus, mu=asm.mu, c=cohesion, w_walls=asm.w_walls,
-                         K_minus=K_minus, K_plus=K_plus, dU_gravity=dU)
+                         K_minus=K_minus, K_plus=K_plus, dU_gravity=dU, w_stab=w_stab)
     # impulse on each wall: + F^T r for the contacts whose body_b is the wall
     wall_imp = np.zeros((len(model.walls), 3))
     if m and model.walls:

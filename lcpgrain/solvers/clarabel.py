@@ -7,16 +7,19 @@ For a fixed s (one scalar per contact), the convex second-order cone program
 has the optimality conditions u_hat = W r + q + s e_n in K_mu*, (r + c e_n) . u_hat = 0,
 i.e. exactly the cohesive Coulomb law of :mod:`lcpgrain.problem` when
 s_a = mu_a ||u_t,a|| (De Saxcé's modified velocity). The outer fixed point
-s <- mu ||u_t(r(s))|| (Acary, Cadoux, Lemaréchal, Malick 2011) is iterated, each SOCP
-starting from the previous s, until the Siconos error (:func:`lcpgrain.residual.fc3d_error`)
-is below ``tol`` or stops decreasing. mu = 0 everywhere: one convex QP, exact.
+s <- mu ||u_t(r(s))|| (Acary, Cadoux, Lemaréchal, Malick 2011) is iterated from the previous
+s (from r0 when given), with safeguarded Anderson acceleration (:class:`_Anderson`), until
+the Siconos error (:func:`lcpgrain.residual.fc3d_error`) is below ``tol``, or s is stationary
+(the error is then the accuracy floor of the SOCP solves), or the error stops decreasing.
+mu = 0 everywhere: one convex QP, exact.
 
 Clarabel's native form is  min 1/2 x^T P x + g^T x  s.t.  A x + z = b,  z in K, with its
 second-order cone SOC = {(t, y) : t >= ||y||}. Since ||x_t|| <= mu x_n  <=>  (mu x_n, x_t) in SOC,
 
     local:  x = scaled r (frictionless contacts carry no tangential variable),
             z_a = (mu_a (r_n + c_a), r_t1, r_t2) in SOC(3),   z_a = r_n + c_a >= 0 if mu_a = 0
-            (and, redundant but needed in floating point, also if 0 < mu_a < MU_SMALL = 0.01).
+            (and, redundant but needed in floating point, also if 0 < mu_a < MU_SMALL = 0.01);
+            the cohesion is the shift in b.
 
 Global form (M v = f + H r, u = H^T v + w; never condensed): the Lagrangian dual
 of the local SOCP,
@@ -25,32 +28,41 @@ of the local SOCP,
 
 with C = c e_n the cohesion shift. Its KKT conditions are M v = f - H C + H lambda,
 lambda in K_mu (the multiplier of the cone constraint), lambda ⟂ u_hat = H^T v + w + s e_n:
-the global problem with r = lambda - c e_n. It is posed in delta = v - v_free'
-(M v_free' = f - H C), min 1/2 delta^T M delta s.t. H^T delta + q' + s e_n in K_mu*: the same
-problem without the constant 1/2 f^T M^-1 f, which otherwise dominates the objective and makes
-Clarabel's relative duality gap far too loose (seen on Spheres: error 2e-5 instead of 3e-7). Since y in K_mu* <=> (y_n, mu y_t) in SOC, the
+the global problem with r = lambda - c e_n. Since y in K_mu* <=> (y_n, mu y_t) in SOC, the
 slack is z_a = (u_hat_n, mu u_hat_t) and lambda_a = (z_n, mu z_t) from Clarabel's dual z.
-Sizes: n variables, nnz(M) + nnz(H) entries, so a large scene does not densify;
-``form="auto"`` picks it when nnz(W) (estimated structurally) exceeds
-``global_ratio * (nnz(M) + nnz(H))``.
+It is posed in delta = v - v_free' (M v_free' = f - H C):
+min 1/2 delta^T M delta s.t. H^T delta + q' + s e_n in K_mu*, the same problem without the
+constant 1/2 f^T M^-1 f, which otherwise dominates the objective and makes Clarabel's relative
+duality gap far too loose (seen on Spheres: error 2e-5 instead of 3e-7). Sizes: n variables,
+nnz(M) + nnz(H) entries, so a large scene does not densify; ``form="auto"`` picks it when
+nnz(W) (estimated structurally) exceeds ``global_ratio * (nnz(M) + nnz(H))``.
 
 Scaling (Clarabel reaches tight tolerances only on O(1) data): local, W' = W / alpha
 (alpha = max|W|), q' = q / beta (beta = ||q||), r = (beta / alpha) r'; global, M' = M / alpha
-(alpha = max|M|), H' = H / h with h = sqrt(alpha ||W||_2) (so that the condensed scaled operator
-has norm 1; ||W||_2 by power iteration), velocities / beta, v = (beta / h) v',
-r = (alpha beta / h^2) lambda'. Cones are
-invariant under these scalings; the output is in the original units.
+(alpha = max|M|), H' = H / h with h = sqrt(alpha ||W||_2) (so that the condensed scaled
+operator has norm 1; ||W||_2 by power iteration), velocities / beta, v = (beta / h) v',
+r = (alpha beta / h^2) lambda'. Cones are invariant under these scalings; the output is in
+the original units.
+
+Accuracy: an interior point fixes the direction of a sliding contact's r_t through a
+complementarity product, so its error is about sqrt(duality gap): with the default inner
+tolerances (:func:`inner_tolerance`, down to 1e-13) Clarabel alone reaches 1e-8..3e-7 on
+hard problems (Spheres 3e-7, Capsules 2e-8) and <= 4e-8 on small random ones. Tighter
+targets: ``method="clarabel+nsgs"`` (:func:`solve_clarabel_polished`).
 
 A non-symmetric W: P uses the symmetric part W_s = (W + W^T)/2; the skew part W_k is moved
 into the fixed point (q + W_k r) when ``skew="fixed_point"`` (default), so that at the fixed
 point u = W r + q exactly; ``skew="ignore"`` solves (and stops on, records the history of) the
-symmetric problem only, and the result reports its true error. ``info`` reports
-the asymmetry and the final error measured with W_s and with W.
+symmetric problem only, and the result reports its true error. ``info`` reports the asymmetry,
+the error of the result on W_s, and ||W_k r||.
 
 References: Acary V., Cadoux F., Lemaréchal C., Malick J. (2011) A formulation of the linear
 discrete Coulomb friction problem via convex optimization, ZAMM 91(2) 155-175;
 Goulart P., Chen Y. (2024) Clarabel: an interior-point solver for conic programs with quadratic
-objectives, arXiv:2405.12762; De Saxcé G., Feng Z.-Q. (1991) Mech. Struct. Mach. 19.
+objectives, arXiv:2405.12762; Walker H., Ni P. (2011) Anderson acceleration for fixed-point
+iterations, SIAM J. Numer. Anal. 49(4); Zhang J., O'Donoghue B., Boyd S. (2020) Globally
+convergent type-I Anderson acceleration for nonsmooth fixed-point iterations, SIAM J. Optim.
+30(4); De Saxcé G., Feng Z.-Q. (1991) Mech. Struct. Mach. 19.
 """
 from __future__ import annotations
 
@@ -92,7 +104,7 @@ class Options:
         "auto" picks the global form when nnz(W) > global_ratio * (nnz(M) + nnz(H)).
     tol_gap_abs, tol_gap_rel, tol_feas : float or None
         Clarabel's stopping tolerances for each SOCP (on the scaled problem). None (default):
-        :func:`inner_tolerance` of the target, 1e-4 tol within [1e-13, 1e-10]. When Clarabel
+        :func:`inner_tolerance` of the target, 10 tol^2 within [1e-13, 1e-10]. When Clarabel
         fails at them (InsufficientProgress, NumericalError) they are loosened 10x for good, up
         to 1e-8; an "AlmostSolved" step is compared with the 10x looser solve and the smaller
         fc3d error kept (``info["clarabel_retries"]``).
@@ -174,10 +186,11 @@ def inner_tolerance(tol: float) -> float:
 
     An interior point is accurate to about sqrt(gap) on sliding contacts (the direction of
     r_t is fixed by a complementarity product): measured, inner 1e-10 floors the error near
-    3e-7..1e-6, 1e-13 near 1e-8..3e-7. So 1e-4 tol, within [1e-13, 1e-10]: tol = 1e-6 asks
-    1e-10 (1.5-2x faster than 1e-13, with no "AlmostSolved" retries), tol <= 1e-9 asks 1e-13.
+    3e-7..1e-6, 1e-13 near 1e-8..3e-7. So 10 tol^2, within [1e-13, 1e-10]: tol = 1e-6 asks
+    1e-11 (faster than 1e-13: fewer "AlmostSolved" retries), tol <= 1e-7 asks 1e-13. On 3000
+    random small problems at tol 1e-7, inner 1e-11 / 1e-12 / 1e-13 left 169 / 11 / 5 unsolved.
     """
-    return float(min(1e-10, max(1e-13, 1e-4 * float(tol))))
+    return float(min(1e-10, max(1e-13, 10.0 * float(tol) ** 2)))
 
 
 #: default outer steps (SOCP solves) when max_iter is None
@@ -271,9 +284,9 @@ class _LocalSOCP:
         self.P = sp.triu(Pk, format="csc")
         # constraint rows: one NonnegativeCone with the normals of the frictionless contacts and,
         # redundant in exact arithmetic, of the frictional ones with mu < MU_SMALL (in
-        # (mu (r_n + c), r_t) in SOC a violation of r_n + c >= 0 is seen multiplied by mu: with
-        # mu = 1e-12 it is lost; the row is not added for larger mu, where it makes the
-        # multipliers degenerate: Box_Stacks reached 2e-9 with it, 2e-10 without);
+        # (mu (r_n + c), r_t) in SOC a violation of r_n + c >= 0 is seen multiplied by mu: below
+        # mu ~ 1e-16 it is lost, r_n = -2c came out; the row is not added for larger mu, where it
+        # makes the multipliers degenerate: Box_Stacks (mu 0.3) reached 2e-9 with it, 2e-10 without);
         # then one SOC(3) block per frictional contact.
         nfr = self.fr.size
         nn = np.concatenate([self.fl, self.fr[mu[self.fr] < MU_SMALL]])
@@ -477,7 +490,9 @@ def solve_clarabel(problem, *, tol, max_iter, r0, time_limit, history, **options
     r0 : (3m,) array or None
         Warm start: s starts at mu ||u_t(r0)|| (else 0).
     time_limit : float or None
-        Seconds; Clarabel is stopped by callback at the deadline and the best iterate returned.
+        Seconds; checked by a Clarabel termination callback at every interior-point iteration
+        and between outer steps, the best iterate so far returned (status "time_limit"). The
+        set-up and one interior-point iteration (a KKT factorisation) cannot be interrupted.
     history : bool
         Record (seconds since start, error) after every outer step.
     **options
@@ -486,10 +501,13 @@ def solve_clarabel(problem, *, tol, max_iter, r0, time_limit, history, **options
     Returns
     -------
     SolveResult
-        ``info`` holds: "form" and "form_reason", "scale" (alpha, beta), "asymmetry",
-        "outer" (per outer step: Clarabel status, iterations, solve time, error, change of s),
-        "clarabel_settings", and for a non-symmetric W "error_symmetric_part" and
-        "skew_residual" (||W_k r|| / max(||q||, ||r||, ||u||)).
+        ``info`` holds: "form" and "form_reason", "stop_reason", "scale" (alpha, beta; h and
+        ||W|| in the global form), "variables", "cones", "asymmetry", "outer" (per outer step:
+        Clarabel's status and iterations, its solve time, the tolerance factor used, the error,
+        the change of s), "clarabel_settings" (the inner tolerances used), "clarabel_iterations",
+        "clarabel_retries", "anderson_rejected", "anderson_off_at", and for a non-symmetric W
+        "error_symmetric_part" (error of r on W_s), "skew_residual" (||W_k r|| / max(||q||, ||r||,
+        ||u||)) and "skew".
     """
     t0 = time.perf_counter()
     opts = make_options(Options, "clarabel", options)
@@ -571,7 +589,8 @@ def solve_clarabel(problem, *, tol, max_iter, r0, time_limit, history, **options
         # Clarabel did not reach the tolerances. A failure (InsufficientProgress, NumericalError, ...)
         # moves to 10x looser ones for good; "AlmostSolved" is compared, for this step only, with the
         # solve at 10x looser tolerances and the one with the smaller fc3d error is kept.
-        while cand[0] not in ("Solved", "MaxTime") and cand[0] not in _INFEASIBLE and used < max_rung:
+        while cand[0] not in ("Solved", "MaxTime", "CallbackTerminated") and cand[0] not in _INFEASIBLE \
+                and used < max_rung:
             alt = _attempt(used + 1, d)
             retries.append({"step": k, "status": cand[0], "error": float(cand[4]), "tol_factor": 10.0 ** used,
                             "retry_status": alt[0], "retry_error": float(alt[4])})
@@ -605,7 +624,7 @@ def solve_clarabel(problem, *, tol, max_iter, r0, time_limit, history, **options
         if err <= tol:
             status = "converged"
             break
-        if cstat == "MaxTime" or (deadline is not None and time.perf_counter() > deadline):
+        if cstat in ("MaxTime", "CallbackTerminated") or (deadline is not None and time.perf_counter() > deadline):
             status, stop = "time_limit", "time limit"
             break
         if cstat in _INFEASIBLE:
@@ -643,6 +662,9 @@ def solve_clarabel(problem, *, tol, max_iter, r0, time_limit, history, **options
         u_best = loop_view.velocity(r)
     if status == "converged":
         stop = "error <= tol"
+        if loop_view is not view:
+            status, stop = "stalled", ("the symmetric part W_s is solved to tol (skew='ignore'); the rest of "
+                                       "the error is what W's skew part costs")
     info = {"form": form, "form_reason": reason, "outer": outer, "stop_reason": stop,
             "scale": {"alpha": socp.alpha, "beta": socp.beta,
                       **({"h": socp.h, "norm_W": socp.omega} if form == "global" else {})},

@@ -100,6 +100,10 @@ __all__ = ["Options", "solve_newton", "DEFAULT_MAX_ITER"]
 
 #: Newton steps (linear solves) when ``max_iter`` is None.
 DEFAULT_MAX_ITER = 200
+import os
+_CRAWL = float(os.environ.get('NW_CRAWL', '0'))
+_ACC = int(os.environ.get('NW_ACC', '0'))
+_NUP = int(os.environ.get('NW_NUP', '0'))
 
 _PERMC = ("MMD_AT_PLUS_A", "COLAMD", "MMD_ATA", "NATURAL")
 
@@ -160,10 +164,12 @@ class Options:
     max_backtracks : int
         Line-search trials before the step counts as failed.
     stall_window : int
-        Status "stalled" when the best error has not dropped by ``stall_factor``
-        over this many Newton steps.
+        Status "stalled" when the best error met has not dropped below
+        ``stall_factor`` times its value ``stall_window`` steps earlier.
     stall_factor : float
-        Required improvement of the best error over ``stall_window`` steps, in (0, 1].
+        In (0, 1]; the default 1 stops only when the best error has not improved
+        at all over the window (on hard problems the error wanders for hundreds of
+        steps before the end game, so a stricter factor gives up too early).
     permc_spec : str
         SuperLU column ordering: "MMD_AT_PLUS_A" (default), "COLAMD", "MMD_ATA", "NATURAL".
     pivot_threshold : float
@@ -184,8 +190,8 @@ class Options:
     armijo: float = 1e-4
     backtrack: float = 0.5
     max_backtracks: int = 30
-    stall_window: int = 50
-    stall_factor: float = 0.5
+    stall_window: int = 100
+    stall_factor: float = 1.0
     permc_spec: str = "MMD_AT_PLUS_A"
     pivot_threshold: float = 0.1
 
@@ -220,7 +226,7 @@ class Options:
 
 @njit
 def _ac_residual(r, u, c, mu, rho_n, rho_t, phi):
-    """Alart-Curnier residual Phi(r, u) into ``phi`` (3m,); returns ||Phi||^2."""
+    """Alart-Curnier residual Phi(r, u) into ``phi`` (3m,); returns the merit ||Phi||^2."""
     m = mu.shape[0]
     s = 0.0
     for a in range(m):
@@ -253,7 +259,7 @@ def _ac_residual(r, u, c, mu, rho_n, rho_t, phi):
 def _ac_jacobian(r, u, c, mu, rho_n, rho_t, phi, A, B):
     """Phi into ``phi`` and one generalised Jacobian: dPhi_a = A_a dr_a + B_a du_a.
 
-    A, B : (m, 3, 3) output blocks. Returns ||Phi||^2.
+    A, B : (m, 3, 3) output blocks. Returns the merit ||Phi||^2.
     """
     m = mu.shape[0]
     s = 0.0
@@ -399,20 +405,23 @@ class _Structure:
 
     def __init__(self, W: sp.csr_matrix, m: int, permc_spec: str, pivot_threshold: float):
         n = 3 * m
-        d = W.diagonal()
-        shift = 1.0 + 2.0 * float(np.abs(d).max(initial=0.0))
-        # adding shift * I guarantees every diagonal block is stored (no cancellation)
-        Wb = sp.bsr_matrix((W + shift * sp.eye(n, format="csr")).tocsr(), blocksize=(3, 3))
+        # explicit zeros on the diagonal (exact: W_ii + 0.0 == W_ii) so that every
+        # diagonal block is stored; coo -> csr -> bsr keeps explicit zeros
+        C = W.tocoo()
+        diag = np.arange(n)
+        Wd = sp.coo_matrix((np.concatenate([C.data, np.zeros(n)]),
+                            (np.concatenate([C.row, diag]), np.concatenate([C.col, diag]))), shape=(n, n)).tocsr()
+        Wb = sp.bsr_matrix(Wd, blocksize=(3, 3))
         Wb.sort_indices()
         self.bptr = Wb.indptr.astype(np.int64)
         self.bind = Wb.indices.astype(np.int64)
-        data = np.array(Wb.data, dtype=np.float64)
         rows = np.repeat(np.arange(m), np.diff(self.bptr))
         on = np.flatnonzero(self.bind == rows)
         self.bdiag = np.full(m, -1, dtype=np.int64)
         self.bdiag[rows[on]] = on
-        data[on] -= shift * np.eye(3)
-        self.bdata = np.ascontiguousarray(data)
+        if (self.bdiag < 0).any():  # not expected from scipy; J_s needs every diagonal block
+            raise RuntimeError("newton: a diagonal block of W was dropped by the block conversion")
+        self.bdata = np.ascontiguousarray(Wb.data, dtype=np.float64)
         self.diag_blocks = self.bdata[self.bdiag]  # (m, 3, 3) W_aa
         nnz_max = 9 * self.bind.size
         self.indptr = np.zeros(n + 1, dtype=np.int32)
@@ -478,7 +487,9 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
         Wall seconds, checked before each step; the best iterate so far is
         returned with status "time_limit".
     history : bool
-        Record (seconds since start, error) at the start and after every step.
+        Record (seconds since start, error) at the start and after every step: the
+        error of the iterate held after the step (the centre's after a rejected step),
+        so ``len(history) == iterations + 1``.
     **options
         See :class:`Options`; unknown names raise :class:`SolverOptionError`.
 
@@ -551,6 +562,9 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
         sig = s * inv_rho
         psi_s = _ac_jacobian(r, u + sig * (r - x), c, mu, rho_n, rho_t, phi, A, B)
         failed = False
+        crawl = False
+        if inner == 0:
+            n_up = 0
         try:
             d, nr = st.direction(A, B, sig, phi)
             max_system = max(max_system, nr)
@@ -575,9 +589,13 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
                 if not psi_t <= (1.0 - 2.0 * opt.armijo * t) * psi_s:
                     n_ls_fail += 1
                     failed = True
+                elif t < _CRAWL:
+                    crawl = True
             elif not math.isfinite(psi_t) or (inner >= 1 and psi_t >= psi_prev):
-                n_watchdog += 1  # a full step after the first must lower psi_s
-                failed = True
+                n_up += 1
+                if n_up > _NUP or not math.isfinite(psi_t):
+                    n_watchdog += 1  # a full step after the first must lower psi_s
+                    failed = True
         if not failed:
             r = rt
             u = W @ r + q  # a fresh product, no drift from u + t W d
@@ -592,9 +610,15 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
             inner += 1
             psi_prev = psi_t
             solved = psi_t <= opt.inner_eta ** 2 * psi_x
-            if solved or inner >= opt.max_inner:
+            if crawl:
+                n_recentre += 1
+                x, u_x, err_x = r.copy(), u.copy(), err
+                psi_x = psi_prev = _ac_residual(r, u, c, mu, rho_n, rho_t, phi_t)
+                inner = 0
+                s = min(s * opt.prox_increase, opt.prox_max)
+            elif solved or inner >= opt.max_inner:
                 psi_new = _ac_residual(r, u, c, mu, rho_n, rho_t, phi_t)
-                if safe or (solved and psi_new <= psi_x):
+                if safe or (solved and ((_ACC == 0 and psi_new <= psi_x) or (_ACC == 1 and err <= err_x) or (_ACC == 2 and (psi_new <= psi_x or err <= err_x)))):
                     n_recentre += 1
                     if inner <= opt.fast_steps:
                         s *= opt.prox_decrease
@@ -608,6 +632,8 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
                     failed = True
         if failed:  # back to the centre, more regularisation, line search
             r, u, err = x.copy(), u_x.copy(), err_x
+            if history:
+                hist.append((time.perf_counter() - t0, err))
             psi_prev = psi_x
             inner = 0
             safe = True

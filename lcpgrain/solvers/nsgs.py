@@ -29,10 +29,29 @@ Stopping: the full Siconos error (:mod:`lcpgrain.residual`) is computed at
 checkpoints chosen from the observed convergence rate (every sweep at first,
 then about half the predicted remaining sweeps, capped), so it costs a small
 fraction of the sweeps.
+
+Implementation notes (what makes a contact update cost a few tens of ns):
+
+* the whole sweep-and-check loop is one numba call; the local solve works on
+  scalars only (no array in the per-contact path, branch counters in registers),
+  and its rare branches (bracketing, projection) are a separate, non-inlined
+  function;
+* per contact, the diagonal block A = W_aa + sigma I, its inverse (for the stick
+  test), mu and c sit in one contiguous row of 24 doubles;
+* these rows, the block structure and the work arrays are built once per problem
+  object and kept on it (``problem.__dict__``, like a cached property), so a call
+  on a problem already solved allocates only r, u and the result; the problem
+  objects are immutable, which makes the cache safe. A call takes the work arrays
+  off the problem while it runs (a concurrent call on the same problem builds its
+  own);
+* the clock read at checkpoints is ``clock_gettime(CLOCK_MONOTONIC)`` called from
+  the compiled code (the clock of :func:`time.perf_counter` on Linux), not an
+  object-mode callback; from r = 0 the initial velocity is q (no product with W).
 """
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 
@@ -48,7 +67,8 @@ __all__ = ["Options", "ProxOptions", "solve_nsgs", "solve_prox"]
 
 # status codes of the kernel
 _CONVERGED, _MAX_ITER, _TIME_LIMIT, _STALLED = 0, 1, 2, 3
-_STATUS = {0: "converged", 1: "max_iter", 2: "time_limit", 3: "stalled"}
+_STATUS = ("converged", "max_iter", "time_limit", "stalled")
+_LOCAL_NAMES = ("take_off", "stick", "slide_newton", "slide_bracket", "projection", "frictionless")
 
 
 @dataclass
@@ -101,66 +121,114 @@ class ProxOptions(Options):
     shrink: float = 0.5
 
 
-@njit
-def _now():
-    with numba.objmode(t="float64"):
-        t = time.perf_counter()
-    return t
+# ----------------------------------------------------------------------------- clock
+
+def _clock_intrinsic():
+    """``_clock_ns()``: CLOCK_MONOTONIC in ns from compiled code (Linux), or None."""
+    if not sys.platform.startswith("linux") or \
+            time.get_clock_info("perf_counter").implementation != "clock_gettime(CLOCK_MONOTONIC)":
+        return None
+    try:
+        from llvmlite import ir
+        from numba.core import cgutils
+        from numba.extending import intrinsic
+    except ImportError:  # pragma: no cover
+        return None
+
+    @intrinsic
+    def _clock_ns(typingctx):
+        def codegen(context, builder, signature, args):
+            i32 = ir.IntType(32)
+            i64 = ir.IntType(64)
+            ts_t = ir.LiteralStructType([i64, i64])
+            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(i32, [i32, ts_t.as_pointer()]),
+                                                "clock_gettime")
+            ts = cgutils.alloca_once(builder, ts_t)
+            builder.call(fn, [ir.Constant(i32, 1), ts])  # CLOCK_MONOTONIC = 1 on Linux
+            zero = ir.Constant(i32, 0)
+            sec = builder.load(builder.gep(ts, [zero, zero]))
+            nsec = builder.load(builder.gep(ts, [zero, ir.Constant(i32, 1)]))
+            return builder.add(builder.mul(sec, ir.Constant(i64, 1_000_000_000)), nsec)
+
+        return numba.types.int64(), codegen
+
+    return _clock_ns
+
+
+_clock_ns = _clock_intrinsic()
+
+if _clock_ns is not None:
+    @njit
+    def _now():
+        """time.perf_counter() from compiled code, without an object-mode call."""
+        return _clock_ns() * 1e-9
+else:  # pragma: no cover - other platforms: an object-mode callback (about 1 us)
+    @njit
+    def _now():
+        with numba.objmode(t="float64"):
+            t = time.perf_counter()
+        return t
+
+
+# ----------------------------------------------------------------------------- per-contact rows
+
+#: per-contact row: A = W_aa + sigma I (9, row-major) | A^-1 (9) | mu | c | 1.0 if A^-1 exists | pad
+_NP = 24
+_AI, _MU, _C, _OK = 9, 18, 19, 20
 
 
 @njit
-def _inv3(A, out):
-    """Inverse of a 3x3 (Cramer); returns False if singular."""
-    a, b, c = A[0, 0], A[0, 1], A[0, 2]
-    d, e, f = A[1, 0], A[1, 1], A[1, 2]
-    g, h, i = A[2, 0], A[2, 1], A[2, 2]
-    c00 = e * i - f * h
-    c01 = f * g - d * i
-    c02 = d * h - e * g
-    det = a * c00 + b * c01 + c * c02
-    scale = abs(a) + abs(e) + abs(i)
-    if scale == 0.0 or abs(det) <= 1e-14 * scale * scale * scale:
-        return False
-    inv = 1.0 / det
-    out[0, 0] = c00 * inv
-    out[1, 0] = c01 * inv
-    out[2, 0] = c02 * inv
-    out[0, 1] = (c * h - b * i) * inv
-    out[1, 1] = (a * i - c * g) * inv
-    out[2, 1] = (b * g - a * h) * inv
-    out[0, 2] = (b * f - c * e) * inv
-    out[1, 2] = (c * d - a * f) * inv
-    out[2, 2] = (a * e - b * d) * inv
-    return True
-
-
-@njit
-def _prepare(dblocks, has_diag, sigma, Ad, Ainv, ok):
-    """A_a = W_aa + sigma I and their inverses (for the stick test)."""
+def _prepare(dblocks, has_diag, mu, c, sigma, P):
+    """Fill the per-contact rows P (m, _NP) for the regularisation sigma."""
     m = dblocks.shape[0]
     for a in range(m):
         for i in range(3):
             for j in range(3):
-                Ad[a, i, j] = dblocks[a, i, j]
-            Ad[a, i, i] += sigma
-        ok[a] = has_diag[a] and _inv3(Ad[a], Ainv[a])
+                P[a, 3 * i + j] = dblocks[a, i, j]
+            P[a, 4 * i] += sigma
+        A00, A01, A02 = P[a, 0], P[a, 1], P[a, 2]
+        A10, A11, A12 = P[a, 3], P[a, 4], P[a, 5]
+        A20, A21, A22 = P[a, 6], P[a, 7], P[a, 8]
+        c00 = A11 * A22 - A12 * A21
+        c01 = A12 * A20 - A10 * A22
+        c02 = A10 * A21 - A11 * A20
+        det = A00 * c00 + A01 * c01 + A02 * c02
+        scale = abs(A00) + abs(A11) + abs(A22)
+        ok = has_diag[a] and not (scale == 0.0 or abs(det) <= 1e-14 * scale * scale * scale)
+        for k in range(9, _NP):
+            P[a, k] = 0.0
+        if ok:  # Cramer's rule
+            inv = 1.0 / det
+            P[a, 9] = c00 * inv
+            P[a, 12] = c01 * inv
+            P[a, 15] = c02 * inv
+            P[a, 10] = (A02 * A21 - A01 * A22) * inv
+            P[a, 13] = (A00 * A22 - A02 * A20) * inv
+            P[a, 16] = (A01 * A20 - A00 * A21) * inv
+            P[a, 11] = (A01 * A12 - A02 * A11) * inv
+            P[a, 14] = (A02 * A10 - A00 * A12) * inv
+            P[a, 17] = (A00 * A11 - A01 * A10) * inv
+            P[a, _OK] = 1.0
+        P[a, _MU] = mu[a]
+        P[a, _C] = c[a]
 
+
+# ----------------------------------------------------------------------------- local solve
 
 @njit(inline="always")
-def _slide_eval(A, a, b0, b1, b2, mu, c, s):
+def _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, c, s):
     """Sliding branch at direction d = (c, s): D, r_n, g = u_t x d, dg/dtheta, lambda."""
-    A00 = A[a, 0, 0]
-    D = A00 + mu * (A[a, 0, 1] * c + A[a, 0, 2] * s)
+    D = A00 + mu * (A01 * c + A02 * s)
     rn = -b0 / D
-    A1 = A[a, 1, 0] + mu * (A[a, 1, 1] * c + A[a, 1, 2] * s)
-    A2 = A[a, 2, 0] + mu * (A[a, 2, 1] * c + A[a, 2, 2] * s)
+    A1 = A10 + mu * (A11 * c + A12 * s)
+    A2 = A20 + mu * (A21 * c + A22 * s)
     ut1 = rn * A1 + b1
     ut2 = rn * A2 + b2
     g = -ut1 * s + ut2 * c
-    dD = mu * (-A[a, 0, 1] * s + A[a, 0, 2] * c)
+    dD = mu * (-A01 * s + A02 * c)
     drn = b0 * dD / (D * D)
-    dA1 = mu * (-A[a, 1, 1] * s + A[a, 1, 2] * c)
-    dA2 = mu * (-A[a, 2, 1] * s + A[a, 2, 2] * c)
+    dA1 = mu * (-A11 * s + A12 * c)
+    dA2 = mu * (-A21 * s + A22 * c)
     dut1 = drn * A1 + rn * dA1
     dut2 = drn * A2 + rn * dA2
     lam = -(ut1 * c + ut2 * s)
@@ -169,52 +237,75 @@ def _slide_eval(A, a, b0, b1, b2, mu, c, s):
 
 
 @njit
-def _local_projection(A, a, b0, b1, b2, mu, x, iters):
-    """De Saxcé's fixed point x <- P_K(x - rho u_hat), rho from A (fallback)."""
-    rho = 1.0 / (abs(A[a, 0, 0]) + abs(A[a, 1, 1]) + abs(A[a, 2, 2]))
-    x0, x1, x2 = x[0], x[1], x[2]
-    for _ in range(iters):
-        u0 = A[a, 0, 0] * x0 + A[a, 0, 1] * x1 + A[a, 0, 2] * x2 + b0
-        u1 = A[a, 1, 0] * x0 + A[a, 1, 1] * x1 + A[a, 1, 2] * x2 + b1
-        u2 = A[a, 2, 0] * x0 + A[a, 2, 1] * x1 + A[a, 2, 2] * x2 + b2
+def _slide_fallback(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, x0, x1, x2):
+    """When the Newton on the angle fails: bracket g on a ring of angles and bisect
+    where lambda >= 0, else De Saxcé's projection. Returns (x0, x1, x2, branch)."""
+    scale = abs(b0) + abs(b1) + abs(b2)
+    nring = 48
+    prev_th = 0.0
+    prev_g = 0.0
+    prev_valid = False
+    for k in range(nring + 1):
+        t = -math.pi + 2.0 * math.pi * k / nring
+        D, rn, g, dg, lam = _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu,
+                                        math.cos(t), math.sin(t))
+        valid = D > 0.0 and lam >= 0.0
+        if valid and prev_valid and g * prev_g <= 0.0:
+            lo = prev_th
+            hi = t
+            glo = prev_g
+            for _ in range(80):
+                mid = 0.5 * (lo + hi)
+                D, rn, gm, dg, lam = _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu,
+                                                 math.cos(mid), math.sin(mid))
+                if gm * glo <= 0.0:
+                    hi = mid
+                else:
+                    lo = mid
+                    glo = gm
+            th = 0.5 * (lo + hi)
+            c = math.cos(th)
+            s = math.sin(th)
+            D, rn, g, dg, lam = _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, c, s)
+            if D > 0.0 and rn >= 0.0 and lam >= -1e-12 * scale:
+                return rn, mu * rn * c, mu * rn * s, 3
+        prev_th = t
+        prev_g = g
+        prev_valid = valid
+    # De Saxcé's fixed point x <- P_K(x - rho u_hat), rho from A
+    rho = 1.0 / (abs(A00) + abs(A11) + abs(A22))
+    for _ in range(500):
+        u0 = A00 * x0 + A01 * x1 + A02 * x2 + b0
+        u1 = A10 * x0 + A11 * x1 + A12 * x2 + b1
+        u2 = A20 * x0 + A21 * x1 + A22 * x2 + b2
         un = u0 + mu * math.sqrt(u1 * u1 + u2 * u2)
         y0, y1, y2 = _proj_cone(x0 - rho * un, x1 - rho * u1, x2 - rho * u2, mu)
         dx = abs(y0 - x0) + abs(y1 - x1) + abs(y2 - x2)
         x0, x1, x2 = y0, y1, y2
         if dx <= 1e-15 * (abs(x0) + abs(x1) + abs(x2)):
             break
-    x[0], x[1], x[2] = x0, x1, x2
+    return x0, x1, x2, 4
 
 
 @njit(inline="always")
-def _local_solve(A, Ai, okinv, a, b0, b1, b2, mu, x, stats):
-    """Exact solution of the 3x3 Coulomb problem u = A_a x + b; x in/out (warm start).
-
-    ``stats`` counts the branch taken: take-off, stick, slide (Newton),
-    slide (bracketing), projection fallback.
-    """
+def _local_solve(P, a, b0, b1, b2, mu, x0, x1, x2):
+    """Exact solution of the 3x3 Coulomb problem u = A_a x + b; (x0, x1, x2) is the
+    warm start. Returns (x0, x1, x2, branch): 0 take-off, 1 stick, 2 slide (Newton),
+    3 slide (bracketing), 4 projection fallback."""
     if b0 >= 0.0:  # take-off
-        x[0] = 0.0
-        x[1] = 0.0
-        x[2] = 0.0
-        stats[0] += 1
-        return
+        return 0.0, 0.0, 0.0, 0
     # initial sliding direction: the previous reaction's if it was sliding, else the stick one's
-    c = x[1]
-    s = x[2]
+    c = x1
+    s = x2
     nprev = math.sqrt(c * c + s * s)
-    prev_slides = nprev > 0.0 and nprev >= mu * x[0] * (1.0 - 1e-9)
-    if okinv[a]:  # stick
-        s0 = -(Ai[a, 0, 0] * b0 + Ai[a, 0, 1] * b1 + Ai[a, 0, 2] * b2)
-        s1 = -(Ai[a, 1, 0] * b0 + Ai[a, 1, 1] * b1 + Ai[a, 1, 2] * b2)
-        s2 = -(Ai[a, 2, 0] * b0 + Ai[a, 2, 1] * b1 + Ai[a, 2, 2] * b2)
+    prev_slides = nprev > 0.0 and nprev >= mu * x0 * (1.0 - 1e-9)
+    if P[a, _OK] != 0.0:  # stick
+        s0 = -(P[a, 9] * b0 + P[a, 10] * b1 + P[a, 11] * b2)
+        s1 = -(P[a, 12] * b0 + P[a, 13] * b1 + P[a, 14] * b2)
+        s2 = -(P[a, 15] * b0 + P[a, 16] * b1 + P[a, 17] * b2)
         nt = math.sqrt(s1 * s1 + s2 * s2)
         if s0 >= 0.0 and nt <= mu * s0:
-            x[0] = s0
-            x[1] = s1
-            x[2] = s2
-            stats[1] += 1
-            return
+            return s0, s1, s2, 1
         if not prev_slides and nt > 0.0:
             c = s1
             s = s2
@@ -229,19 +320,24 @@ def _local_solve(A, Ai, okinv, a, b0, b1, b2, mu, x, stats):
             nprev = 1.0
     c /= nprev
     s /= nprev
+    A00 = P[a, 0]
+    A01 = P[a, 1]
+    A02 = P[a, 2]
+    A10 = P[a, 3]
+    A11 = P[a, 4]
+    A12 = P[a, 5]
+    A20 = P[a, 6]
+    A21 = P[a, 7]
+    A22 = P[a, 8]
     # slide: scalar Newton on the angle of d = (c, s); the step rotates d by atan(step)
     scale = abs(b0) + abs(b1) + abs(b2)
     for _ in range(30):
-        D, rn, g, dg, lam = _slide_eval(A, a, b0, b1, b2, mu, c, s)
+        D, rn, g, dg, lam = _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, c, s)
         if D <= 0.0:
             break
         if abs(g) <= 1e-13 * scale:
             if lam >= -1e-13 * scale and rn >= 0.0:
-                x[0] = rn
-                x[1] = mu * rn * c
-                x[2] = mu * rn * s
-                stats[2] += 1
-                return
+                return rn, mu * rn * c, mu * rn * s, 2
             break
         if dg == 0.0:
             break
@@ -255,56 +351,23 @@ def _local_solve(A, Ai, okinv, a, b0, b1, b2, mu, x, stats):
         nn = math.sqrt(c2 * c2 + s2 * s2)
         c = c2 / nn
         s = s2 / nn
-    # bracket g on a ring of angles, bisect where lambda >= 0
-    nring = 48
-    prev_th = 0.0
-    prev_g = 0.0
-    prev_valid = False
-    for k in range(nring + 1):
-        t = -math.pi + 2.0 * math.pi * k / nring
-        D, rn, g, dg, lam = _slide_eval(A, a, b0, b1, b2, mu, math.cos(t), math.sin(t))
-        valid = D > 0.0 and lam >= 0.0
-        if valid and prev_valid and g * prev_g <= 0.0:
-            lo = prev_th
-            hi = t
-            glo = prev_g
-            for _ in range(80):
-                mid = 0.5 * (lo + hi)
-                D, rn, gm, dg, lam = _slide_eval(A, a, b0, b1, b2, mu, math.cos(mid), math.sin(mid))
-                if gm * glo <= 0.0:
-                    hi = mid
-                else:
-                    lo = mid
-                    glo = gm
-            th = 0.5 * (lo + hi)
-            c = math.cos(th)
-            s = math.sin(th)
-            D, rn, g, dg, lam = _slide_eval(A, a, b0, b1, b2, mu, c, s)
-            if D > 0.0 and rn >= 0.0 and lam >= -1e-12 * scale:
-                x[0] = rn
-                x[1] = mu * rn * c
-                x[2] = mu * rn * s
-                stats[3] += 1
-                return
-        prev_th = t
-        prev_g = g
-        prev_valid = valid
-    stats[4] += 1
-    _local_projection(A, a, b0, b1, b2, mu, x, 500)
+    return _slide_fallback(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, x0, x1, x2)
 
+
+# ----------------------------------------------------------------------------- sweep and loop
 
 @njit
-def _velocity(indptr, indices, data, dblocks, q, r, u, sigma):
-    """u = (W + sigma I) r + q, W given as off-diagonal block-CSR plus diagonal blocks."""
+def _velocity(indptr, indices, data, P, q, r, u):
+    """u = (W + sigma I) r + q: off-diagonal block-CSR plus the rows' A = W_aa + sigma I."""
     m = indptr.shape[0] - 1
     for a in range(m):
         o = 3 * a
         r0 = r[o]
         r1 = r[o + 1]
         r2 = r[o + 2]
-        u0 = q[o] + (dblocks[a, 0, 0] + sigma) * r0 + dblocks[a, 0, 1] * r1 + dblocks[a, 0, 2] * r2
-        u1 = q[o + 1] + dblocks[a, 1, 0] * r0 + (dblocks[a, 1, 1] + sigma) * r1 + dblocks[a, 1, 2] * r2
-        u2 = q[o + 2] + dblocks[a, 2, 0] * r0 + dblocks[a, 2, 1] * r1 + (dblocks[a, 2, 2] + sigma) * r2
+        u0 = q[o] + P[a, 0] * r0 + P[a, 1] * r1 + P[a, 2] * r2
+        u1 = q[o + 1] + P[a, 3] * r0 + P[a, 4] * r1 + P[a, 5] * r2
+        u2 = q[o + 2] + P[a, 6] * r0 + P[a, 7] * r1 + P[a, 8] * r2
         for k in range(indptr[a], indptr[a + 1]):
             bb = 3 * indices[k]
             r0 = r[bb]
@@ -319,33 +382,42 @@ def _velocity(indptr, indices, data, dblocks, q, r, u, sigma):
 
 
 @njit
-def _sweep(indptr, indices, data, Ad, Ainv, okinv, q, mu, c, has_c, r, omega, reverse, x, stats):
-    """One Gauss-Seidel sweep over contacts; returns sum ||dr_a||^2."""
+def _sweep(indptr, indices, data, P, q, r, omega, reverse, stats):
+    """One Gauss-Seidel sweep over the contacts; adds the branch counts to stats."""
     m = indptr.shape[0] - 1
-    dsum = 0.0
+    relax = omega != 1.0
+    n0 = 0
+    n1 = 0
+    n2 = 0
+    n3 = 0
+    n4 = 0
+    n5 = 0
     for ii in range(m):
         a = m - 1 - ii if reverse else ii
-        mua = mu[a]
-        ca = c[a] if has_c else 0.0
         o = 3 * a
+        k0 = indptr[a]
+        k1 = indptr[a + 1]
+        mua = P[a, _MU]
+        ca = P[a, _C]
         if mua == 0.0:
             # 1-D LCP on the normal row only: no tangential work at all
             b0 = q[o]
-            for k in range(indptr[a], indptr[a + 1]):
+            for k in range(k0, k1):
                 bb = 3 * indices[k]
                 b0 += data[k, 0, 0] * r[bb] + data[k, 0, 1] * r[bb + 1] + data[k, 0, 2] * r[bb + 2]
-            Ann = Ad[a, 0, 0]
+            Ann = P[a, 0]
             bs = b0 - ca * Ann
             xn = -bs / Ann if (bs < 0.0 and Ann > 0.0) else 0.0
-            d0 = omega * (xn - ca - r[o])
-            r[o] += d0
-            dsum += d0 * d0
-            stats[5] += 1
+            if relax:
+                r[o] += omega * (xn - ca - r[o])
+            else:
+                r[o] = xn - ca
+            n5 += 1
             continue
         b0 = q[o]
         b1 = q[o + 1]
         b2 = q[o + 2]
-        for k in range(indptr[a], indptr[a + 1]):
+        for k in range(k0, k1):
             bb = 3 * indices[k]
             r0 = r[bb]
             r1 = r[bb + 1]
@@ -353,79 +425,97 @@ def _sweep(indptr, indices, data, Ad, Ainv, okinv, q, mu, c, has_c, r, omega, re
             b0 += data[k, 0, 0] * r0 + data[k, 0, 1] * r1 + data[k, 0, 2] * r2
             b1 += data[k, 1, 0] * r0 + data[k, 1, 1] * r1 + data[k, 1, 2] * r2
             b2 += data[k, 2, 0] * r0 + data[k, 2, 1] * r1 + data[k, 2, 2] * r2
+        x0 = r[o]
+        x1 = r[o + 1]
+        x2 = r[o + 2]
         if ca != 0.0:
-            b0 -= ca * Ad[a, 0, 0]
-            b1 -= ca * Ad[a, 1, 0]
-            b2 -= ca * Ad[a, 2, 0]
-        x[0] = r[o] + ca
-        x[1] = r[o + 1]
-        x[2] = r[o + 2]
-        _local_solve(Ad, Ainv, okinv, a, b0, b1, b2, mua, x, stats)
-        d0 = omega * (x[0] - ca - r[o])
-        d1 = omega * (x[1] - r[o + 1])
-        d2 = omega * (x[2] - r[o + 2])
-        r[o] += d0
-        r[o + 1] += d1
-        r[o + 2] += d2
-        dsum += d0 * d0 + d1 * d1 + d2 * d2
-    return dsum
+            b0 -= ca * P[a, 0]
+            b1 -= ca * P[a, 3]
+            b2 -= ca * P[a, 6]
+            x0 += ca
+        y0, y1, y2, kind = _local_solve(P, a, b0, b1, b2, mua, x0, x1, x2)
+        if kind == 1:
+            n1 += 1
+        elif kind == 0:
+            n0 += 1
+        elif kind == 2:
+            n2 += 1
+        elif kind == 3:
+            n3 += 1
+        else:
+            n4 += 1
+        if relax:
+            r[o] += omega * (y0 - ca - r[o])
+            r[o + 1] += omega * (y1 - r[o + 1])
+            r[o + 2] += omega * (y2 - r[o + 2])
+        else:
+            r[o] = y0 - ca
+            r[o + 1] = y1
+            r[o + 2] = y2
+    stats[0] += n0
+    stats[1] += n1
+    stats[2] += n2
+    stats[3] += n3
+    stats[4] += n4
+    stats[5] += n5
 
 
 @njit
-def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma, r, u, omega, order,
-               tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, t0, time_limit, hist_t, hist_e, hist_s,
-               rbest, stats):
-    """Sweeps with checkpoints; returns (sweeps, n_hist, status, best_error)."""
-    m = indptr.shape[0] - 1
-    Ad = np.empty((m, 3, 3))
-    Ainv = np.empty((m, 3, 3))
-    okinv = np.empty(m, dtype=np.bool_)
-    _prepare(dblocks, has_diag, sigma, Ad, Ainv, okinv)
-    x = np.empty(3)
+def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, order,
+               tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, t0, time_limit,
+               ht, he, hs, rbest, stats):
+    """Sweeps with checkpoints; returns (sweeps, n_hist, status, error, error_q).
+
+    On return, u = (W + sigma I) r + q for the returned r (the best iterate met
+    when not converged). ``r_zero``: r is 0 on entry, hence u = q.
+    """
+    for i in range(stats.shape[0]):
+        stats[i] = 0
+    nh_max = ht.shape[0]
     nh = 0
     sweeps = 0
     status = _MAX_ITER
     next_check = 1
-    last_err = -1.0
     last_check = 0
-    best = np.inf
     best_at = 0
-    halve_ref = np.inf
     halve_at = 0
     # initial error
-    _velocity(indptr, indices, data, dblocks, q, r, u, sigma)
+    if r_zero:
+        u[:] = q
+    else:
+        _velocity(indptr, indices, data, P, q, r, u)
     err, errq = _errors(r, u, q, mu, c, has_c)
-    hist_t[nh] = _now() - t0
-    hist_e[nh] = err
-    hist_s[nh] = 0
-    nh += 1
-    best = err
-    rbest[:] = r
-    halve_ref = err
+    ht[0] = _now() - t0
+    he[0] = err
+    hs[0] = 0
+    nh = 1
     if err <= tol:
         return 0, nh, _CONVERGED, err, errq
+    best = err
+    best_at = 0
+    rbest[:] = r
+    halve_ref = err
     last_err = err
     while sweeps < max_sweeps:
         reverse = order == 1 or (order == 2 and (sweeps % 2 == 1))
-        _sweep(indptr, indices, data, Ad, Ainv, okinv, q, mu, c, has_c, r, omega, reverse, x, stats)
+        _sweep(indptr, indices, data, P, q, r, omega, reverse, stats)
         sweeps += 1
         if sweeps < next_check and sweeps < max_sweeps:
             continue
-        _velocity(indptr, indices, data, dblocks, q, r, u, sigma)
-        err, _ = _errors(r, u, q, mu, c, has_c)
+        _velocity(indptr, indices, data, P, q, r, u)
+        err, errq = _errors(r, u, q, mu, c, has_c)
         t = _now() - t0
-        if nh < hist_t.shape[0]:
-            hist_t[nh] = t
-            hist_e[nh] = err
-            hist_s[nh] = sweeps
+        if nh < nh_max:
+            ht[nh] = t
+            he[nh] = err
+            hs[nh] = sweeps
             nh += 1
         if err < best:
             best = err
             best_at = sweeps
             rbest[:] = r
         if err <= tol:
-            status = _CONVERGED
-            break
+            return sweeps, nh, _CONVERGED, err, errq
         if time_limit > 0.0 and t >= time_limit:
             status = _TIME_LIMIT
             break
@@ -437,10 +527,10 @@ def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma,
             break
         if predict_sweeps > 0 and sweeps >= 50:
             j = nh - 1
-            while j > 0 and hist_s[j] > sweeps // 2:
+            while j > 0 and hs[j] > sweeps // 2:
                 j -= 1
-            if hist_s[j] < sweeps and hist_e[j] > 0.0 and err > 0.0:
-                rate = (err / hist_e[j]) ** (1.0 / (sweeps - hist_s[j]))
+            if hs[j] < sweeps and he[j] > 0.0 and err > 0.0:
+                rate = (err / he[j]) ** (1.0 / (sweeps - hs[j]))
                 if rate >= 1.0 or math.log(tol / err) / math.log(rate) > predict_sweeps:
                     status = _STALLED
                     break
@@ -459,49 +549,99 @@ def _nsgs_loop(indptr, indices, data, dblocks, has_diag, q, mu, c, has_c, sigma,
         last_err = err
         last_check = sweeps
         next_check = sweeps + step
-    if status != _CONVERGED and best < err:
+    if best < err:
         r[:] = rbest
-        _velocity(indptr, indices, data, dblocks, q, r, u, sigma)
-        err, errq = _errors(r, u, q, mu, c, has_c)
-    else:
+        _velocity(indptr, indices, data, P, q, r, u)
         err, errq = _errors(r, u, q, mu, c, has_c)
     return sweeps, nh, status, err, errq
 
 
+# ----------------------------------------------------------------------------- Python side
+
 _ORDERS = {"natural": 0, "reverse": 1, "symmetric": 2}
+_WORK_KEY = "_lcpgrain_nsgs_work"
+_NH = 4098   # history rows kept by the kernel (the checkpoints after the 4097th are not recorded)
 
 
-def _run(problem, *, tol, max_sweeps, r, opts, t0, time_limit, sigma=0.0, rk=None):
-    indptr, indices, data, dblocks, has_diag = problem.split_blocks
-    m = problem.m
-    if not has_diag.all():
-        a = int(np.flatnonzero(~has_diag)[0])
-        from lcpgrain.problem import ProblemError
-        raise ProblemError(f"{problem.source + ': ' if problem.source else ''}W has no diagonal block "
-                           f"for contact {a}: the contact has no mass behind it")
+class _Work:
+    """What NSGS needs of a problem besides q and r, built once per problem object."""
+
+    __slots__ = ("indptr", "indices", "data", "dblocks", "has_diag", "mu", "c", "has_c", "P", "sigma_P",
+                 "sigma", "rbest", "ht", "he", "hs", "stats")
+
+    def __init__(self, problem):
+        indptr, indices, data, dblocks, has_diag = problem.split_blocks
+        if not has_diag.all():
+            a = int(np.flatnonzero(~has_diag)[0])
+            from lcpgrain.problem import ProblemError
+            raise ProblemError(f"{problem.source + ': ' if problem.source else ''}W has no diagonal block "
+                               f"for contact {a}: the contact has no mass behind it")
+        m = problem.m
+        self.indptr, self.indices, self.data, self.dblocks, self.has_diag = indptr, indices, data, dblocks, has_diag
+        self.mu = problem.mu
+        self.has_c = problem.cohesion is not None
+        self.c = problem.cohesion if self.has_c else np.zeros(m)
+        self.P = np.empty((m, _NP))
+        _prepare(dblocks, has_diag, self.mu, self.c, 0.0, self.P)
+        self.sigma_P = None
+        self.sigma = None
+        self.rbest = np.empty(3 * m)
+        self.ht = np.empty(_NH)
+        self.he = np.empty(_NH)
+        self.hs = np.empty(_NH, dtype=np.int64)
+        self.stats = np.zeros(6, dtype=np.int64)
+
+    def rows(self, sigma):
+        """The per-contact rows for the regularisation sigma (the last sigma's are kept)."""
+        if sigma == 0.0:
+            return self.P
+        if self.sigma != sigma:
+            if self.sigma_P is None:
+                self.sigma_P = np.empty_like(self.P)
+            _prepare(self.dblocks, self.has_diag, self.mu, self.c, sigma, self.sigma_P)
+            self.sigma = sigma
+        return self.sigma_P
+
+
+def _check(opts):
+    """Validate the options; returns the kernel's (omega, order, max_check, stall_sweeps, predict_sweeps)."""
     if opts.order not in _ORDERS:
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option order must be one of {sorted(_ORDERS)}, got {opts.order!r}")
     if not 0.0 < opts.omega < 2.0:
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option omega must be in (0, 2), got {opts.omega}")
-    u = np.empty(3 * m)
-    nh_max = min(max_sweeps, 4096) + 2
-    ht = np.empty(nh_max)
-    he = np.empty(nh_max)
-    hs = np.empty(nh_max, dtype=np.int64)
-    rbest = np.empty(3 * m)
-    stats = np.zeros(6, dtype=np.int64)
+    return (float(opts.omega), _ORDERS[opts.order], int(opts.max_check), int(opts.stall_sweeps),
+            int(opts.predict_sweeps))
+
+
+_DEFAULTS = _check(Options())
+
+
+def _run(problem, *, tol, max_sweeps, r, params, t0, time_limit, sigma=0.0, rk=None, r_zero=False,
+         history=True):
+    """One kernel call: (sweeps, history, status, local counts, u, (error, error_q)); r in/out.
+
+    ``params`` = :func:`_check` of the options.
+    """
+    cache = problem.__dict__
+    ws = cache.pop(_WORK_KEY, None)     # taken off the problem while in use (re-entrancy)
+    if ws is None:
+        ws = _Work(problem)
+    u = np.empty(r.shape[0])
     # the proximal subproblem: (W + sigma I) r + (q - sigma r_k)
     q = problem.q if rk is None else problem.q - sigma * rk
+    omega, order, max_check, stall_sweeps, predict_sweeps = params
     sweeps, nh, status, err, errq = _nsgs_loop(
-        indptr, indices, data, dblocks, has_diag, q, problem.mu, problem.c, problem.cohesion is not None,
-        float(sigma), r, u, float(opts.omega), _ORDERS[opts.order], float(tol), int(max_sweeps),
-        int(opts.max_check), int(opts.stall_sweeps), int(opts.predict_sweeps), float(t0),
-        float(time_limit or 0.0), ht, he, hs, rbest, stats)
-    local = dict(zip(("take_off", "stick", "slide_newton", "slide_bracket", "projection", "frictionless"),
-                     stats.tolist()))
-    return sweeps, list(zip(ht[:nh].tolist(), he[:nh].tolist())), _STATUS[status], local, u, (err, errq)
+        ws.indptr, ws.indices, ws.data, ws.rows(sigma), q, ws.mu, ws.c, ws.has_c, r, u, r_zero,
+        omega, order, tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, t0,
+        0.0 if time_limit is None else float(time_limit), ws.ht, ws.he, ws.hs, ws.rbest, ws.stats)
+    hist = list(zip(ws.ht[:nh].tolist(), ws.he[:nh].tolist())) if history else []
+    n = ws.stats.tolist()
+    local = {"take_off": n[0], "stick": n[1], "slide_newton": n[2], "slide_bracket": n[3], "projection": n[4],
+             "frictionless": n[5]}
+    cache[_WORK_KEY] = ws
+    return sweeps, hist, _STATUS[status], local, u, (err, errq)
 
 
 def solve_nsgs(problem, *, tol, max_iter, r0, time_limit, history, **options):
@@ -518,16 +658,16 @@ def solve_nsgs(problem, *, tol, max_iter, r0, time_limit, history, **options):
     Returns
     -------
     SolveResult
-        ``iterations`` = sweeps; ``info["updates"]`` = contact updates done.
+        ``iterations`` = sweeps; ``info["updates"]`` = contact updates done;
+        ``info["local"]`` = how the local problems were solved (counts per branch).
     """
-    opts = make_options(Options, "nsgs", options)
     t0 = time.perf_counter()
+    params = _check(make_options(Options, "nsgs", options)) if options else _DEFAULTS
     r = np.zeros(3 * problem.m) if r0 is None else np.array(r0, dtype=np.float64)
-    max_sweeps = 10000 if max_iter is None else int(max_iter)
-    sweeps, hist, status, local, u, errors = _run(problem, tol=tol, max_sweeps=max_sweeps, r=r, opts=opts, t0=t0,
-                                                  time_limit=time_limit)
-    return finish(problem, r, tol=tol, iterations=sweeps, status=status, t0=t0,
-                  history=hist if history else [], method="nsgs",
+    sweeps, hist, status, local, u, errors = _run(
+        problem, tol=float(tol), max_sweeps=10000 if max_iter is None else int(max_iter), r=r, params=params,
+        t0=t0, time_limit=time_limit, r_zero=r0 is None, history=history)
+    return finish(problem, r, tol=tol, iterations=sweeps, status=status, t0=t0, history=hist, method="nsgs",
                   info={"updates": sweeps * problem.m, "local": local}, u=u, errors=errors)
 
 
@@ -552,9 +692,8 @@ def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
     status = "max_iter"
     sweeps_total = 0
     outer = 0
-    inner_opts = Options(omega=opts.omega, max_check=opts.max_check, stall_sweeps=opts.stall_sweeps,
-                         predict_sweeps=0,
-                         order=opts.order)
+    inner = _check(Options(omega=opts.omega, max_check=opts.max_check, stall_sweeps=opts.stall_sweeps,
+                           predict_sweeps=0, order=opts.order))
     best_err, rbest = err, r.copy()
     while outer < max_outer:
         if err <= tol:
@@ -563,8 +702,9 @@ def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
         rk = r.copy()
         # the inner problem's own error is not the outer one; stop it on a fraction
         sub_tol = max(opts.inner_factor * err, 0.1 * tol)
-        sw, _, inner_status, _, _, _ = _run(problem, tol=sub_tol, max_sweeps=opts.max_inner, r=r, opts=inner_opts, t0=t0,
-                        time_limit=None, sigma=sigma, rk=rk)
+        sw, _, inner_status, _, _, _ = _run(problem, tol=float(sub_tol), max_sweeps=int(opts.max_inner), r=r,
+                                            params=inner, t0=t0, time_limit=None, sigma=float(sigma), rk=rk,
+                                            history=False)
         sweeps_total += sw
         outer += 1
         new = fc3d_error(problem, r)[0]

@@ -1,0 +1,294 @@
+"""Cohesive Mohr-Coulomb bonds between the tetrahedra of breakable grains.
+
+Law (LMGC90's IQS_MOHR_DS_CLB, DESIGN.md section 7). Each face shared by two
+tetrahedra of a grain is a bond; its 3 contact points (the triangle's vertices)
+each carry the area S = A / 3 and, during a step h, the cohesion impulse
+
+    c = C_n S h            (C_n: normal cohesion, Pa)
+
+which shifts the Coulomb cone: r + c e_n in K_mu, i.e. r_n >= -c and
+||r_t|| <= mu (r_n + c): tensile strength C_n and tangential cohesion
+C_t = mu C_n. A point is bonded from the first step (its contact key is
+recorded at the initial configuration); it stays bonded while its reaction lies
+STRICTLY inside the shifted cone,
+
+    r~_n > delta c   and   ||r_t|| < mu r~_n - delta mu c     (r~ = r + c e_n),
+
+with delta = :data:`DELTA` (1e-6, above the solver's tolerance); once it reaches
+the boundary (sliding) or the tension cut-off (r~_n = 0, also with r_t = 0:
+LMGC90's code keeps such a point bonded; we do not), it is plain Coulomb from
+the next step on, for ever. An intact bond point not detected at a step (its
+two tetrahedra moved apart beyond the alert distance) is counted as broken too
+("lost").
+
+Position drift. A bonded pair must not drift apart through the solver's velocity
+residual (LMGC90 lost bonds of grains at rest that way). Each bond point keeps
+its material anchor on both tetrahedra (body frames, at bonding); at every step
+the separation d = X_b(anchor_b) - X_a(anchor_a), in the contact frame, enters the
+law's constant term as w_bond = d / h, so that a sticking bond closes any drift
+within a step (a Baumgarte-type correction with full gain on bonded points only).
+Its work, W_stab = -r . w_bond, is reported by the energy ledger.
+
+A face is broken when its 3 points are; dS, the crack area, is the sum of the
+broken faces' areas (the free surface created is 2 dS). Gamma in lcpgrain is
+per crack area: Gamma = E_rupt / dS. Fragments are the connected components of
+the tetrahedra linked by faces with at least one intact point.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+__all__ = ["BondTable", "BondState", "BondError", "build_bonds", "DELTA"]
+
+#: relative margin of "strictly inside the shifted cone"
+DELTA = 1e-6
+
+
+class BondError(ValueError):
+    """Bonds that cannot be built (zero-area face, a bond face not detected, bad strengths)."""
+
+
+@dataclass
+class BondState:
+    """Status of every bond point (mutable; lives in the simulation State).
+
+    Attributes
+    ----------
+    intact : (nbp,) bool
+    broken_step : (nbp,) int64
+        Step at which each point broke (-1 while intact).
+    lost : int
+        Points broken because they were no longer detected.
+    """
+
+    intact: np.ndarray
+    broken_step: np.ndarray
+    lost: int = 0
+
+    def copy(self) -> "BondState":
+        return BondState(self.intact.copy(), self.broken_step.copy(), self.lost)
+
+
+@dataclass(frozen=True, eq=False)
+class BondTable:
+    """Bond points of the breakable grains (constant part of the model).
+
+    Attributes
+    ----------
+    keys : (nbp,) int64, sorted
+        Contact keys of the bond points at the initial configuration.
+    area : (nbp,) m^2
+        Area carried by each point (face area / 3).
+    face : (nbp,) int64
+        Bond face of each point.
+    face_area : (nf,) m^2
+    face_bodies : (nf, 2) int64
+        The two tetrahedra (bodies) of each face.
+    face_grain : (nf,) int64
+        Grain of each face.
+    n_bodies : int
+    C_n : float, Pa
+        Normal cohesion (tangential cohesion mu C_n).
+    dt : float, s
+    body_a, body_b : (nbp,) int64
+        The two tetrahedra of each point (body_a < body_b, as in the contacts).
+    anchor_a, anchor_b : (nbp, 3) m
+        The point in each body's frame at bonding.
+    """
+
+    keys: np.ndarray
+    area: np.ndarray
+    face: np.ndarray
+    face_area: np.ndarray
+    face_bodies: np.ndarray
+    face_grain: np.ndarray
+    n_bodies: int
+    C_n: float
+    dt: float
+    body_a: np.ndarray
+    body_b: np.ndarray
+    anchor_a: np.ndarray
+    anchor_b: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.keys.size)
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.face_area.size)
+
+    def initial_state(self) -> BondState:
+        return BondState(np.ones(len(self), dtype=bool), np.full(len(self), -1, dtype=np.int64))
+
+    def _lookup(self, keys: np.ndarray) -> np.ndarray:
+        """Index of each key in the table, -1 if absent."""
+        if self.keys.size == 0 or keys.size == 0:
+            return np.full(keys.size, -1, dtype=np.int64)
+        pos = np.minimum(np.searchsorted(self.keys, keys), self.keys.size - 1)
+        return np.where(self.keys[pos] == keys, pos, -1)
+
+    def match(self, contacts, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(bonded (m,) bool, cohesion (m,) N s, w_bond (m, 3) m/s) for the detected contacts at ``state``.
+
+        w_bond is the drift correction d / h of the bonded points (zero elsewhere),
+        in each contact's frame (n, t1, t2).
+        """
+        idx = self._lookup(contacts.key)
+        bonded = idx >= 0
+        bonded[bonded] = state.bond_state.intact[idx[bonded]]
+        c = np.zeros(len(contacts))
+        w = np.zeros((len(contacts), 3))
+        if bonded.any():
+            j = idx[bonded]
+            c[bonded] = self.C_n * self.area[j] * self.dt
+            a, b = self.body_a[j], self.body_b[j]
+            Xa = state.x[a] + np.einsum("kij,kj->ki", state.R[a], self.anchor_a[j])
+            Xb = state.x[b] + np.einsum("kij,kj->ki", state.R[b], self.anchor_b[j])
+            d = Xb - Xa
+            F = contacts.frames()[bonded]
+            w[bonded] = np.einsum("kij,kj->ki", F, d) / self.dt
+        return bonded, c, w
+
+    def update(self, bstate: BondState, contacts, r: np.ndarray, cohesion, bonded: np.ndarray, mu: np.ndarray,
+               step: int) -> BondState:
+        """Break the bond points whose reaction is not strictly inside the shifted cone.
+
+        Parameters
+        ----------
+        bstate : BondState (not modified)
+        contacts : Contacts, the active contacts of the step
+        r : (m, 3) N s, their reactions
+        cohesion : (m,) N s or None
+        bonded : (m,) bool, which of them were bonded during the step
+        mu : (m,) friction
+        step : int, the step number recorded for the points that break
+        """
+        new = bstate.copy()
+        idx = self._lookup(contacts.key)
+        # intact points not seen this step: lost
+        seen = np.zeros(len(self), dtype=bool)
+        seen[idx[idx >= 0]] = True
+        lost = new.intact & ~seen
+        if lost.any():
+            new.intact[lost] = False
+            new.broken_step[lost] = step
+            new.lost += int(lost.sum())
+        if cohesion is None or not bonded.any():
+            return new
+        a = np.flatnonzero(bonded)
+        c = cohesion[a]
+        rn = r[a, 0] + c
+        rt = np.hypot(r[a, 1], r[a, 2])
+        m = mu[a]
+        inside = (rn > DELTA * c) & ((rt < m * rn - DELTA * m * c) | (m == 0.0))
+        breaking = a[~inside]
+        if breaking.size:
+            j = idx[breaking]
+            new.intact[j] = False
+            new.broken_step[j] = step
+        return new
+
+    # ---------------------------------------------------------- diagnostics
+    def broken_faces(self, bstate: BondState) -> np.ndarray:
+        """(nf,) bool: faces whose 3 points are broken."""
+        intact_pts = np.bincount(self.face, weights=bstate.intact.astype(float), minlength=self.n_faces)
+        return intact_pts == 0
+
+    def dS(self, bstate: BondState) -> float:
+        """Crack area: sum of the broken faces' areas, m^2 (free surface = 2 dS)."""
+        return float(self.face_area[self.broken_faces(bstate)].sum())
+
+    def fragments(self, bstate: BondState) -> tuple[int, np.ndarray]:
+        """(count, label per body): connected components of tetrahedra over faces with an intact point."""
+        alive = ~self.broken_faces(bstate)
+        fb = self.face_bodies[alive]
+        n = self.n_bodies
+        G = coo_matrix((np.ones(len(fb)), (fb[:, 0], fb[:, 1])), shape=(n, n))
+        return connected_components(G, directed=False)
+
+
+def build_bonds(shapes, positions, rotations, faces_bodies, faces_vertices, faces_area, faces_grain, *, C_n: float,
+                dt: float, alert: float, planes=None) -> BondTable:
+    """Record the bond points: the contacts detected at the initial configuration at the bond faces' vertices.
+
+    Parameters
+    ----------
+    shapes : ShapeTable
+    positions, rotations : (n, 3), (n, 3, 3)
+        Initial pose.
+    faces_bodies : (nf, 2) int
+        The two bodies (tetrahedra) of each bond face.
+    faces_vertices : (nf, 3, 3) m
+        The face's vertices (world).
+    faces_area : (nf,) m^2
+    faces_grain : (nf,) int
+    C_n : float, Pa
+    dt : float, s
+    alert : float, m
+
+    Raises
+    ------
+    BondError
+        Zero-area face, non-positive or non-finite C_n, or a face whose 3 points
+        are not all found by the detection (the message names the face and bodies).
+    """
+    from lcpgrain.dynamics.detection import detect
+
+    if not (np.isfinite(C_n) and C_n > 0):
+        raise BondError(f"normal cohesion C_n must be > 0 and finite, got {C_n!r} Pa")
+    faces_bodies = np.asarray(faces_bodies, dtype=np.int64).reshape(-1, 2)
+    faces_vertices = np.asarray(faces_vertices, dtype=float).reshape(-1, 3, 3)
+    faces_area = np.asarray(faces_area, dtype=float).reshape(-1)
+    if (faces_area <= 0).any() or not np.all(np.isfinite(faces_area)):
+        k = int(np.flatnonzero(~(faces_area > 0))[0])
+        raise BondError(f"bond face {k} (bodies {faces_bodies[k].tolist()}) has area {faces_area[k]!r} m^2")
+    con = detect(shapes, positions, rotations, alert)
+    pair_key = con.body_a.astype(np.int64) * shapes.n_bodies + con.body_b
+    order = np.argsort(pair_key, kind="stable")
+    sorted_pairs = pair_key[order]
+    keys, area, face, ba, bb, pt = [], [], [], [], [], []
+    size = shapes.radius
+    for f in range(faces_bodies.shape[0]):
+        i, j = sorted(faces_bodies[f].tolist())
+        pk = i * shapes.n_bodies + j
+        lo, hi = np.searchsorted(sorted_pairs, pk), np.searchsorted(sorted_pairs, pk, side="right")
+        cand = order[lo:hi]
+        tol = 1e-6 * max(size[i], size[j])
+        found = []
+        for v in faces_vertices[f]:
+            if cand.size == 0:
+                break
+            d = np.linalg.norm(con.point[cand] - v, axis=1)
+            k = int(np.argmin(d))
+            if d[k] <= tol and abs(con.gap[cand[k]]) <= tol:
+                found.append(int(cand[k]))
+        if len(set(found)) != 3:
+            raise BondError(f"bond face {f} between bodies {i} and {j}: {len(set(found))} of its 3 points "
+                            "detected at the initial configuration (tetrahedra not face to face?)")
+        for k in found:
+            keys.append(int(con.key[k]))
+            area.append(faces_area[f] / 3.0)
+            face.append(f)
+            ba.append(int(con.body_a[k]))
+            bb.append(int(con.body_b[k]))
+            pt.append(con.point[k])
+    keys = np.array(keys, dtype=np.int64)
+    o = np.argsort(keys, kind="stable")
+    ba = np.array(ba, dtype=np.int64)
+    bb = np.array(bb, dtype=np.int64)
+    pt = np.array(pt, dtype=float).reshape(-1, 3)
+    pos = np.asarray(positions, dtype=float)
+    rot = np.asarray(rotations, dtype=float)
+    anchor_a = np.einsum("kji,kj->ki", rot[ba], pt - pos[ba])
+    anchor_b = np.einsum("kji,kj->ki", rot[bb], pt - pos[bb])
+    if np.unique(keys).size != keys.size:
+        raise BondError("two bond points share a contact key")
+    return BondTable(keys=keys[o], area=np.array(area)[o], face=np.array(face, dtype=np.int64)[o],
+                     face_area=faces_area.copy(), face_bodies=faces_bodies.copy(),
+                     face_grain=np.asarray(faces_grain, dtype=np.int64).reshape(-1), n_bodies=shapes.n_bodies,
+                     C_n=float(C_n), dt=float(dt), body_a=ba[o], body_b=bb[o], anchor_a=anchor_a[o],
+                     anchor_b=anchor_b[o])
