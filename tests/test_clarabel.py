@@ -211,7 +211,9 @@ def test_polish_reaches_1e10_and_merges_histories():
     assert set(res.info) >= {"clarabel", "stage_times", "best_stage"}
     times = [t for t, _ in res.history]
     assert times == sorted(times)
-    assert res.info["clarabel"]["error"] == pytest.approx(res.history[len(res.info["clarabel"]["info"]["outer"]) - 1][1])
+    n_clarabel = len(res.info["clarabel"]["info"]["outer"])   # the first entries are Clarabel's (best kept)
+    assert res.info["clarabel"]["error"] == pytest.approx(min(e for _, e in res.history[:n_clarabel]))
+    assert res.history[-1][1] == pytest.approx(res.info["nsgs"]["error"])
     with pytest.raises(SolverOptionError):
         lcpgrain.solve(g, method="clarabel+nsgs", tol=1e-10, clarabel_tolerance=1e-7)
 

@@ -236,3 +236,11 @@ class _no_warning:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_history_has_one_entry_per_step_on_a_hard_problem():
+    # mu up to 2 on a rank-deficient W: rejected steps and rejected centres happen
+    p = planted_problem(188, m=13, rows=13)
+    res = lcpgrain.solve(p, method="newton", tol=1e-10, max_iter=60)
+    assert res.info["watchdog"] + res.info["line_search_failures"] > 0
+    assert len(res.history) == res.iterations + 1

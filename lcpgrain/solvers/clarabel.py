@@ -123,7 +123,9 @@ class Options:
         Number of previous outer steps Anderson combines.
     stall_steps : int
         Stop ("stalled") after ``stall_steps`` outer steps in which the error did not fall
-        below ``stall_factor`` times its best value.
+        below ``stall_factor`` times its best value. Before that, when the best error is still
+        above :data:`STALL_FLOOR`, Anderson is switched off (if its steps were being rejected),
+        else the relaxation halved (down to 0.25), each time for ``stall_steps`` more steps.
     stall_factor : float
         See ``stall_steps``.
     s_tol : float
@@ -193,6 +195,10 @@ def inner_tolerance(tol: float) -> float:
     return float(min(1e-10, max(1e-13, 10.0 * float(tol) ** 2)))
 
 
+#: a stall with a best error above this is taken for a non-contracting outer map (the SOCP
+#: floor is 1e-8..1e-6): the relaxation is halved, down to 0.25, instead of stopping
+STALL_FLOOR = 1e-6
+
 #: default outer steps (SOCP solves) when max_iter is None
 MAX_OUTER = 100
 
@@ -249,7 +255,8 @@ def choose_form(problem, form: str = "auto", global_ratio: float = 2.0) -> tuple
     nw = _nnz_condensed(problem)
     ng = problem.M.nnz + problem.H.nnz
     pick = "global" if nw > global_ratio * ng else "local"
-    return pick, f"structural nnz(W) {nw} vs nnz(M)+nnz(H) {ng} (ratio {nw / max(ng, 1):.2f}, threshold {global_ratio:g})"
+    return pick, (f"structural nnz(W) {nw} vs nnz(M)+nnz(H) {ng} "
+                  f"(ratio {nw / max(ng, 1):.2f}, threshold {global_ratio:g})")
 
 
 class _LocalSOCP:
@@ -580,6 +587,7 @@ def solve_clarabel(problem, *, tol, max_iter, r0, time_limit, history, **options
     best = (np.inf, None, None)
     last_progress = 0
     anderson_off = None
+    relaxed: list = []
     status = "max_iter"
     stop = "max_iter outer steps"
     k = 0
@@ -646,6 +654,12 @@ def solve_clarabel(problem, *, tol, max_iter, r0, time_limit, history, **options
             accel.depth = 0
             last_progress = k
             anderson_off = k
+        if k - last_progress >= opts.stall_steps and best[0] > STALL_FLOOR and accel.b > 0.2:
+            # stalled far above the SOCP floor: the outer map is not contracting at this relaxation;
+            # go on with half of it (and a fresh Anderson memory)
+            accel = _Anderson(accel.depth, 0.5 * accel.b)
+            last_progress = k
+            relaxed.append((k, accel.b))
         if k - last_progress >= opts.stall_steps:
             status, stop = "stalled", f"no error decrease by {opts.stall_factor:g} in {opts.stall_steps} outer steps"
             break
@@ -673,7 +687,7 @@ def solve_clarabel(problem, *, tol, max_iter, r0, time_limit, history, **options
                                   "tol_feas": opts.tol_feas, "tol_ktratio": opts.tol_ktratio},
             "clarabel_iterations": int(sum(o["iterations"] for o in outer)),
             "clarabel_retries": retries,
-            "anderson_rejected": accel.rejected, "anderson_off_at": anderson_off,
+            "anderson_rejected": accel.rejected, "anderson_off_at": anderson_off, "relaxed_at": relaxed,
             "asymmetry": float(getattr(view, "asymmetry", 0.0))}
     if local is not None and socp.Wk is not None:
         sym = ContactProblem(socp.Ws, local.q, local.mu, local.cohesion, source=local.source)

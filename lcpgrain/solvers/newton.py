@@ -100,10 +100,6 @@ __all__ = ["Options", "solve_newton", "DEFAULT_MAX_ITER"]
 
 #: Newton steps (linear solves) when ``max_iter`` is None.
 DEFAULT_MAX_ITER = 200
-import os
-_CRAWL = float(os.environ.get('NW_CRAWL', '0'))
-_ACC = int(os.environ.get('NW_ACC', '0'))
-_NUP = int(os.environ.get('NW_NUP', '0'))
 
 _PERMC = ("MMD_AT_PLUS_A", "COLAMD", "MMD_ATA", "NATURAL")
 
@@ -562,9 +558,6 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
         sig = s * inv_rho
         psi_s = _ac_jacobian(r, u + sig * (r - x), c, mu, rho_n, rho_t, phi, A, B)
         failed = False
-        crawl = False
-        if inner == 0:
-            n_up = 0
         try:
             d, nr = st.direction(A, B, sig, phi)
             max_system = max(max_system, nr)
@@ -589,13 +582,10 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
                 if not psi_t <= (1.0 - 2.0 * opt.armijo * t) * psi_s:
                     n_ls_fail += 1
                     failed = True
-                elif t < _CRAWL:
-                    crawl = True
             elif not math.isfinite(psi_t) or (inner >= 1 and psi_t >= psi_prev):
-                n_up += 1
-                if n_up > _NUP or not math.isfinite(psi_t):
-                    n_watchdog += 1  # a full step after the first must lower psi_s
-                    failed = True
+                n_watchdog += 1  # a full step after the first must lower psi_s
+                failed = True
+        stepped = not failed
         if not failed:
             r = rt
             u = W @ r + q  # a fresh product, no drift from u + t W d
@@ -610,15 +600,9 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
             inner += 1
             psi_prev = psi_t
             solved = psi_t <= opt.inner_eta ** 2 * psi_x
-            if crawl:
-                n_recentre += 1
-                x, u_x, err_x = r.copy(), u.copy(), err
-                psi_x = psi_prev = _ac_residual(r, u, c, mu, rho_n, rho_t, phi_t)
-                inner = 0
-                s = min(s * opt.prox_increase, opt.prox_max)
-            elif solved or inner >= opt.max_inner:
+            if solved or inner >= opt.max_inner:
                 psi_new = _ac_residual(r, u, c, mu, rho_n, rho_t, phi_t)
-                if safe or (solved and ((_ACC == 0 and psi_new <= psi_x) or (_ACC == 1 and err <= err_x) or (_ACC == 2 and (psi_new <= psi_x or err <= err_x)))):
+                if safe or (solved and psi_new <= psi_x):
                     n_recentre += 1
                     if inner <= opt.fast_steps:
                         s *= opt.prox_decrease
@@ -632,7 +616,9 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
                     failed = True
         if failed:  # back to the centre, more regularisation, line search
             r, u, err = x.copy(), u_x.copy(), err_x
-            if history:
+            if history:  # one entry per step: the error of the iterate now held
+                if stepped:
+                    hist.pop()
                 hist.append((time.perf_counter() - t0, err))
             psi_prev = psi_x
             inner = 0
