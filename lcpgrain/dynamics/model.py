@@ -45,6 +45,13 @@ class Wall:
         Imposed force along ``normal`` (into the sample when > 0) of a "force" wall.
     mass : float, kg
         Mass of the dof of a "force" wall.
+    stiffness : float, N/m
+        A "force" wall with stiffness k > 0 is driven through a spring (a testing
+        machine's compliance): its force is force + k (V_d t - s) + damping (V_d - V),
+        with s its displacement along the normal, V its speed and V_d = velocity . normal
+        the speed of the spring's far end. Explicit in the step: keep h < 2 sqrt(mass / k).
+    damping : float, N s/m
+        Dashpot in parallel with that spring.
     mu : float or None
         Friction of grain-wall contacts (the model's ``mu_wall`` when None).
     name : str
@@ -58,6 +65,8 @@ class Wall:
     mass: float = 1.0
     mu: float | None = None
     name: str = ""
+    stiffness: float = 0.0
+    damping: float = 0.0
 
     def __post_init__(self):
         p = np.asarray(self.point, dtype=float).reshape(-1)
@@ -75,6 +84,10 @@ class Wall:
             raise ModelError(f"{label}: mode must be 'fixed', 'velocity' or 'force', got {self.mode!r}")
         if self.mode == "force" and not (np.isfinite(self.mass) and self.mass > 0):
             raise ModelError(f"{label}: mass must be > 0 for a force-driven wall, got {self.mass!r}")
+        for nm in ("stiffness", "damping"):
+            v_ = getattr(self, nm)
+            if not (np.isfinite(v_) and v_ >= 0):
+                raise ModelError(f"{label}: {nm} must be >= 0 and finite, got {v_!r}")
         if not np.isfinite(self.force):
             raise ModelError(f"{label}: force must be finite, got {self.force!r}")
         if self.mu is not None and not (np.isfinite(self.mu) and self.mu >= 0):
@@ -173,6 +186,21 @@ class Model:
         with a 1e-9 margin). Contacts open by less than this are kept in the problem,
         where Signorini's law only forbids approach."""
         return 1e-6 * float(self.shapes.radius.min())
+
+    def wall_drive_forces(self, state) -> np.ndarray:
+        """(k_force,) force along its normal of each force-driven wall at ``state`` (N)."""
+        out = np.zeros(len(self.force_walls))
+        for j, k in enumerate(self.force_walls):
+            w = self.walls[k]
+            nrm = np.asarray(w.normal)
+            F = w.force
+            if w.stiffness > 0 or w.damping > 0:
+                vd = float(np.dot(w.velocity, nrm))
+                s = float((state.wall_point[k] - np.asarray(w.point)) @ nrm)
+                V = float(state.wall_velocity[k] @ nrm)
+                F += w.stiffness * (vd * state.t - s) + w.damping * (vd - V)
+            out[j] = F
+        return out
 
     def replace(self, **kw) -> "Model":
         """A copy with some fields changed (validated again)."""
@@ -317,7 +345,8 @@ def initial_state(model: Model, v=None, w=None) -> State:
         raise ModelError("initial velocities must be finite")
     wp = np.array([wl.point for wl in model.walls], dtype=float).reshape(-1, 3)
     wv = np.array([wl.velocity if wl.mode == "velocity" else
-                   (np.dot(wl.velocity, wl.normal) * np.asarray(wl.normal) if wl.mode == "force" else (0.0, 0.0, 0.0))
+                   (np.dot(wl.velocity, wl.normal) * np.asarray(wl.normal)
+                    if (wl.mode == "force" and wl.stiffness == 0 and wl.damping == 0) else (0.0, 0.0, 0.0))
                    for wl in model.walls], dtype=float).reshape(-1, 3)
     bond_state = None if model.bonds is None else model.bonds.initial_state()
     return State(0.0, 0, model.shapes.centroid.copy(), model.shapes.rotation.copy(), v, w, wp, wv,

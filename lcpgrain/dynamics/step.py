@@ -115,6 +115,16 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
         bonded, cohesion_all, w_bond_all = model.bonds.match(contacts, state)
     # Moreau's index set on the predicted gap (bonded contacts always in)
     asm_all = assemble(model, state, contacts, None, Minv, gyro=model.gyroscopic)
+    fw = model.force_walls
+    if fw and any(model.walls[k].stiffness > 0 or model.walls[k].damping > 0 for k in fw):
+        # spring-driven walls: their force depends on the state (explicit)
+        dofs = 6 * n + np.arange(len(fw))
+        Fw = model.wall_drive_forces(state)
+        extra = Fw - asm_all.f_ext[dofs]
+        asm_all.f_ext = asm_all.f_ext.copy()
+        asm_all.f_ext[dofs] = Fw
+        asm_all.v_free = asm_all.v_free.copy()
+        asm_all.v_free[dofs] += h * np.asarray(Minv[dofs, dofs]).reshape(-1) * extra
     u_minus_all = asm_all.J @ v_minus + asm_all.w
     g_pred = contacts.gap + h * (1.0 - theta) * u_minus_all[0::3]
     active = g_pred <= model.gap_tol

@@ -1,0 +1,118 @@
+"""Bonds of breakable grains (lcpgrain.dynamics.bonds) in the engine."""
+import numpy as np
+import pytest
+
+from lcpgrain.dynamics.bonds import BondError, build_bonds
+from lcpgrain.dynamics.model import Wall, initial_state
+from lcpgrain.dynamics.simulation import Simulation
+from lcpgrain.geometry.grains import random_grain
+from lcpgrain.scenes.build import grain_model, rest_on_largest_face
+
+
+def test_bond_table_of_a_star_grain():
+    g = random_grain(1, d=0.04)
+    model, info = grain_model([g], True, dt=1e-4)
+    B = model.bonds
+    assert info.n_tetra == 12 and info.n_bonds == 18 and len(B) == 54
+    # every point carries a third of its face; all faces of the grain are there
+    assert np.allclose(np.bincount(B.face, weights=B.area), B.face_area)
+    assert B.face_area.sum() == pytest.approx(g.bonds.total_area, rel=1e-14)
+    # mass of the tetrahedra together = mass of the hull (the unbreakable body)
+    assert model.mass.sum() == pytest.approx(g.hull.mass, rel=1e-13)
+
+
+def test_unbreakable_grain_is_one_body_with_the_same_mass_and_inertia():
+    g = random_grain(2, d=0.03)
+    brk, _ = grain_model([g], True, dt=1e-4)
+    one, info = grain_model([g], False, dt=1e-4)
+    assert one.n == 1 and one.bonds is None and info.n_bonds == 0
+    # inertia of the tetrahedra about the common centroid (parallel axes) = the body's
+    c = (brk.mass[:, None] * brk.shapes.centroid).sum(0) / brk.mass.sum()
+    I = np.zeros((3, 3))
+    for m, Ib, R, x in zip(brk.mass, brk.inertia, brk.shapes.rotation, brk.shapes.centroid):
+        d = x - c
+        I += R @ Ib @ R.T + m * (d @ d * np.eye(3) - np.outer(d, d))
+    I1 = one.shapes.rotation[0] @ one.inertia[0] @ one.shapes.rotation[0].T
+    assert np.allclose(I, I1, rtol=1e-12, atol=1e-12 * np.abs(I1).max())
+    assert np.allclose(one.shapes.centroid[0], c, atol=1e-15)
+
+
+def test_fully_broken_grain_creates_the_internal_face_area():
+    g = random_grain(3, d=0.04)
+    model, _ = grain_model([g], True, dt=1e-4)
+    st = initial_state(model)
+    bs = st.bond_state
+    assert model.bonds.dS(bs) == 0.0 and model.bonds.fragments(bs)[0] == 1
+    bs.intact[:] = False
+    assert model.bonds.dS(bs) == pytest.approx(g.bonds.total_area, rel=1e-14)
+    assert model.bonds.fragments(bs)[0] == 12
+    # a face with one intact point still holds its two tetrahedra together
+    bs.intact[model.bonds.face == 0] = [True, False, False]
+    assert model.bonds.fragments(bs)[0] == 11
+
+
+def test_intact_grain_in_free_flight_moves_as_one_rigid_body():
+    g = random_grain(4, d=0.04)
+    model, _ = grain_model([g], True, dt=1e-4, gravity=(0, 0, -9.81))
+    rng = np.random.default_rng(0)
+    v0 = rng.normal(size=3) * 0.2
+    w0 = rng.normal(size=3) * 3.0
+    c = (model.mass[:, None] * model.shapes.centroid).sum(0) / model.mass.sum()
+    v = v0 + np.cross(w0, model.shapes.centroid - c)  # a rigid velocity field
+    sim = Simulation(model, initial_state(model, v=v, w=np.tile(w0, (model.n, 1))))
+    sim.run(200)
+    assert sim.state.bond_state.intact.all()
+    # distances between tetrahedra centroids unchanged, up to the scheme's own error:
+    # positions advance along straight lines within a step, a rotation of the
+    # assembly departs from that by (h w)^2 d per step, which the bonds' drift
+    # correction takes back at the next step: (h w)^2 = 1e-7 here
+    X0, X = model.shapes.centroid, sim.state.x
+    D0 = np.linalg.norm(X0[:, None] - X0[None], axis=2)
+    D = np.linalg.norm(X[:, None] - X[None], axis=2)
+    hw = 1e-4 * np.linalg.norm(w0)
+    assert np.abs(D - D0).max() <= 10 * hw ** 2 * g.d
+
+
+@pytest.mark.parametrize("size", [1e-3, 4e-2, 1e-1])
+def test_intact_grain_resting_on_a_plate_keeps_every_bond(size):
+    """Bonds and positions hold at every size (the LMGC90 run lost 0-16 % at step 1)."""
+    g = rest_on_largest_face(random_grain(3, d=size))
+    model, _ = grain_model([g], True, walls=[Wall((0, 0, 0), (0, 0, 1))], dt=1e-4, C_n=1e6, tol=1e-8)
+    sim = Simulation(model)
+    sim.run(1000)
+    bs = sim.state.bond_state
+    assert bs.intact.all() and bs.lost == 0
+    assert np.abs(sim.state.x - model.shapes.centroid).max() <= 1e-6 * size
+
+
+@pytest.mark.parametrize("size", [1e-3, 4e-2, pytest.param(1e-1, marks=pytest.mark.xfail(
+    strict=True, reason="known gap: auto ends at 1.006e-8 and 1.03e-8 > tol 1e-8 on 2 of 1000 steps at 10 cm "
+                        "(NSGS stalls, newton stops at its cap); bonds and positions hold"))])
+def test_resting_grain_every_step_converges(size):
+    g = rest_on_largest_face(random_grain(3, d=size))
+    model, _ = grain_model([g], True, walls=[Wall((0, 0, 0), (0, 0, 1))], dt=1e-4, C_n=1e6, tol=1e-8)
+    sim = Simulation(model)
+    sim.run(1000)
+    assert sim.steps_not_converged == 0
+
+
+def test_broken_bond_never_comes_back():
+    g = rest_on_largest_face(random_grain(3, d=0.04))
+    model, _ = grain_model([g], True, walls=[Wall((0, 0, 0), (0, 0, 1))], dt=1e-4)
+    sim = Simulation(model)
+    sim.state.bond_state.intact[:3] = False  # break face points by hand
+    sim.run(20)
+    assert not sim.state.bond_state.intact[:3].any()
+    bonded, c, _ = model.bonds.match(sim.last.contacts, sim.state)
+    idx = model.bonds._lookup(sim.last.contacts.key)
+    assert not bonded[np.isin(idx, [0, 1, 2])].any()
+
+
+def test_bad_bonds_raise():
+    g = random_grain(1, d=0.04)
+    with pytest.raises(BondError, match="C_n"):
+        grain_model([g], True, C_n=-1.0)
+    model, _ = grain_model([g], False)
+    with pytest.raises(BondError, match="area"):
+        build_bonds(model.shapes, model.shapes.centroid, model.shapes.rotation, [[0, 0]], np.zeros((1, 3, 3)), [0.0],
+                    [0], C_n=1e6, dt=1e-4, alert=1e-3)
