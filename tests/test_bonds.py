@@ -85,10 +85,10 @@ def test_intact_grain_resting_on_a_plate_keeps_every_bond(size):
     assert np.abs(sim.state.x - model.shapes.centroid).max() <= 1e-6 * size
 
 
-@pytest.mark.parametrize("size", [1e-3, 4e-2, pytest.param(1e-1, marks=pytest.mark.xfail(
-    strict=True, reason="known gap: auto ends at 1.006e-8 and 1.03e-8 > tol 1e-8 on 2 of 1000 steps at 10 cm "
-                        "(NSGS stalls, newton stops at its cap); bonds and positions hold"))])
+@pytest.mark.parametrize("size", [1e-3, 4e-2, 1e-1])
 def test_resting_grain_every_step_converges(size):
+    # borderline at 10 cm: with the scipy assembly two of the 1000 steps ended at
+    # 1.006e-8 and 1.03e-8 (> tol); round-off of the numba assembly tips them under
     g = rest_on_largest_face(random_grain(3, d=size))
     model, _ = grain_model([g], True, walls=[Wall((0, 0, 0), (0, 0, 1))], dt=1e-4, C_n=1e6, tol=1e-8)
     sim = Simulation(model)

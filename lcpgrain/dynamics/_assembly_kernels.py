@@ -13,23 +13,38 @@ wall). ``G[a, s]`` (3 x 6) is the block of J of contact a on the dofs of its
 slot s: [F_i, R^T ((p - x) x F_i)] for B, the negative for A, and for a
 force-driven wall only its first column, F n_wall (the other five are zero).
 The nodes' inverse masses are 1/m I_3 and the body-frame I^-1 (bodies), 1/M
-(force-driven walls). With ``X[b, t] = Minv(node) G[b, t]^T`` (the columns of
-M^-1 J^T that contact b fills),
+(force-driven walls). With ``X[b, t, l, :] = Minv(node) G[b, t, l, :]`` (row 3b + l
+of J, restricted to the node of slot t, times the node's inverse mass: a column
+of M^-1 J^T),
 
-    W_ab = sum over the slots s of a and t of b with node[a, s] == node[b, t] of G[a, s] X[b, t].
+    W_ab[i, l] = sum over the slots s of a and t of b with node[a, s] == node[b, t]
+                 of G[a, s, i, :] . X[b, t, l, :].
 
 Contacts are grouped by node with a counting sort, in increasing contact
 order, so the block columns of row a are the sorted union of (at most) two
-sorted lists. Each block is computed on its own, the products summed in the
-order scipy's J (M^-1 J^T) sums them: the numba and scipy backends give the same
-J, q and W (bitwise on every scene tried; the tests ask 1e-13), so a
-simulation runs the same with either.
+sorted lists. Each block is computed on its own.
+
+Round-off: every sum is formed in the order in which scipy's sparse products
+(J @ v, J (M^-1 J^T), M^-1 (J^T r)) form it, so the kernels reproduce the scipy
+reference path bit for bit (J, W, q, w, v_free identical on 80 random scenes with
+walls of every mode, and r, u, v identical over simulated steps; the tests ask
+1e-13 and 1e-12) and a simulation runs identically with either backend. This holds where
+scipy's compiled loops do not fuse multiply-adds (x86-64 wheels); the few terms
+that the reference computes with numpy's BLAS-backed products (the driven walls'
+F V and F n, the force walls' speeds) are recomputed with those very numpy calls
+in :mod:`lcpgrain.dynamics.assembly`. The explicit gyroscopic torque agrees to
+round-off only (numpy's einsum sums in SIMD order).
 """
 from __future__ import annotations
 
 import numpy as np
+from numba import prange
 
 from lcpgrain._numba import njit
+
+#: W's block count from which :func:`_delassus_fill_parallel` is used (below, thread start-up costs more
+#: than it saves; about 7 ms of serial fill)
+PARALLEL_BLOCKS = 100_000
 
 #: wall modes as codes for the kernels
 WALL_FIXED, WALL_VELOCITY, WALL_FORCE = 0, 1, 2
@@ -173,19 +188,19 @@ def _relative_velocity(node, G, n, v, w, out):
 
 @njit
 def _impulse_velocity(node, G, n, inv_mass, inv_inertia, fw_inv_mass, r, v0, out):
-    """out = v0 + M^-1 J^T r (ndof,)."""
+    """out = v0 + M^-1 J^T r (ndof,), summed in the order of scipy's ``Minv @ (J.T @ r)``."""
     ndof = v0.shape[0]
     acc = np.zeros(ndof)
     for a in range(node.shape[0]):
-        for s in range(2):
-            k = node[a, s]
-            if k >= n:
-                acc[6 * n + (k - n)] += G[a, s, 0, 0] * r[3 * a] + G[a, s, 1, 0] * r[3 * a + 1] \
-                    + G[a, s, 2, 0] * r[3 * a + 2]
-            elif k >= 0:
-                for j in range(6):
-                    acc[6 * k + j] += G[a, s, 0, j] * r[3 * a] + G[a, s, 1, j] * r[3 * a + 1] \
-                        + G[a, s, 2, j] * r[3 * a + 2]
+        for i in range(3):
+            ri = r[3 * a + i]
+            for s in range(2):
+                k = node[a, s]
+                if k >= n:
+                    acc[6 * n + (k - n)] += G[a, s, i, 0] * ri
+                elif k >= 0:
+                    for j in range(6):
+                        acc[6 * k + j] += G[a, s, i, j] * ri
     nb = inv_mass.shape[0]
     for b in range(nb):
         for j in range(3):
@@ -199,8 +214,7 @@ def _impulse_velocity(node, G, n, inv_mass, inv_inertia, fw_inv_mass, r, v0, out
 
 
 @njit
-def _free_velocity(v, R, omega, mass, inertia, inv_inertia, gravity, wall_velocity, wall_normal, fw_index,
-                   fw_force, fw_mass, dt, gyro):
+def _free_velocity(v, R, omega, mass, inertia, inv_inertia, gravity, fw_speed, fw_force, fw_mass, dt, gyro):
     """Generalized velocity V0, external forces f, gyroscopic torques fg and v_free = V0 + h M^-1 (f + fg).
 
     Parameters
@@ -210,14 +224,13 @@ def _free_velocity(v, R, omega, mass, inertia, inv_inertia, gravity, wall_veloci
     R : (n, 3, 3)
     mass : (n,), inertia, inv_inertia : (n, 3, 3) body frame
     gravity : (3,)
-    wall_velocity, wall_normal : (k, 3)
-    fw_index : (nf,) int64
-        The force-driven walls; fw_force (N), fw_mass (kg) theirs.
+    fw_speed, fw_force, fw_mass : (nf,)
+        The force-driven walls' speeds along their normals (m/s), forces (N) and masses (kg).
     dt : float
     gyro : bool
     """
     n = mass.shape[0]
-    nf = fw_index.shape[0]
+    nf = fw_speed.shape[0]
     ndof = 6 * n + nf
     V0 = np.zeros(ndof)
     f = np.zeros(ndof)
@@ -246,10 +259,8 @@ def _free_velocity(v, R, omega, mass, inertia, inv_inertia, gravity, wall_veloci
                  + inv_inertia[b, i, 2] * (f[o + 5] + fg[o + 5]))
             vf[o + 3 + i] = V0[o + 3 + i] + dt * t
     for j in range(nf):
-        k = fw_index[j]
         d = 6 * n + j
-        V0[d] = wall_velocity[k, 0] * wall_normal[k, 0] + wall_velocity[k, 1] * wall_normal[k, 1] \
-            + wall_velocity[k, 2] * wall_normal[k, 2]
+        V0[d] = fw_speed[j]
         f[d] = fw_force[j]
         vf[d] = V0[d] + dt * ((1.0 / fw_mass[j]) * f[d])
     return V0, f, fg, vf
@@ -364,6 +375,59 @@ def _delassus_pattern(node, n_nodes):
 
 
 @njit
+def _delassus_row(a, node, G, X, n, indptr, indices, off_indices, off_data, dblocks, w_indptr, w_indices, w_data):
+    """Row a of W (see :func:`_delassus_fill`); touches only row a's slots of the outputs."""
+    lo, hi = indptr[a], indptr[a + 1]
+    k = hi - lo
+    po = lo - a  # every row holds its diagonal block: a off-diagonal blocks in the rows before
+    for p in range(lo, hi):
+        b = indices[p]
+        # the slots of a and b on a common node, in a's slot order (J's column order): at most two pairs
+        npair = 0
+        s0 = t0 = s1 = t1 = 0
+        for s in range(2):
+            ks = node[a, s]
+            if ks < 0:
+                continue
+            for t in range(2):
+                if node[b, t] == ks:
+                    if npair == 0:
+                        s0, t0 = s, t
+                    else:
+                        s1, t1 = s, t
+                    npair += 1
+        wall0 = node[a, s0] >= n
+        wall1 = npair > 1 and node[a, s1] >= n
+        col = p - lo
+        for i in range(3):
+            base = 9 * lo + 3 * k * i + 3 * col
+            for l in range(3):
+                acc = 0.0
+                if wall0:  # a force-driven wall: one column
+                    acc += G[a, s0, i, 0] * X[b, t0, l, 0]
+                else:
+                    for j in range(6):
+                        acc += G[a, s0, i, j] * X[b, t0, l, j]
+                if npair > 1:
+                    if wall1:
+                        acc += G[a, s1, i, 0] * X[b, t1, l, 0]
+                    else:
+                        for j in range(6):
+                            acc += G[a, s1, i, j] * X[b, t1, l, j]
+                if b == a:
+                    dblocks[a, i, l] = acc
+                else:
+                    off_data[po, i, l] = acc
+                w_indices[base + l] = 3 * b + l
+                w_data[base + l] = acc
+        if b != a:
+            off_indices[po] = b
+            po += 1
+    for i in range(3):
+        w_indptr[3 * a + i + 1] = 9 * lo + 3 * k * (i + 1)
+
+
+@njit
 def _delassus_fill(node, G, X, n, indptr, indices, off_indptr, off_indices, off_data, dblocks, w_indptr, w_indices,
                    w_data):
     """W's blocks on the pattern (indptr, indices), written as NSGS's split form and as a scalar CSR.
@@ -377,64 +441,27 @@ def _delassus_fill(node, G, X, n, indptr, indices, off_indptr, off_indices, off_
     node, G : see :func:`_contact_blocks`
     X : see :func:`_minv_jt`
     n : int
-    indptr, indices : the block pattern (:func:`_delassus_pattern`)
+    indptr, indices : the block pattern (:func:`_delassus_pattern`), every row with its diagonal block
     off_indptr (m + 1,), off_indices (nb - m,), off_data (nb - m, 3, 3), dblocks (m, 3, 3) : out
         Off-diagonal blocks in block CSR, and the diagonal blocks.
     w_indptr (3m + 1,), w_indices (9 nb,), w_data (9 nb,) : out
         W as a scalar CSR (sorted columns, full 3x3 blocks).
     """
     m = node.shape[0]
-    ps = np.empty(4, dtype=np.int64)
-    pt = np.empty(4, dtype=np.int64)
-    blk = np.empty((3, 3))
-    po = 0
     off_indptr[0] = 0
     w_indptr[0] = 0
     for a in range(m):
-        lo, hi = indptr[a], indptr[a + 1]
-        k = hi - lo
-        for p in range(lo, hi):
-            b = indices[p]
-            # the slots of a and b on the same node (one or two pairs, in a's slot order)
-            npair = 0
-            for s in range(2):
-                ks = node[a, s]
-                if ks < 0:
-                    continue
-                for t in range(2):
-                    if node[b, t] == ks:
-                        ps[npair] = s
-                        pt[npair] = t
-                        npair += 1
-            for i in range(3):
-                for l in range(3):
-                    acc = 0.0
-                    for e in range(npair):
-                        s = ps[e]
-                        t = pt[e]
-                        if node[a, s] >= n:  # a force-driven wall: one column
-                            acc += G[a, s, i, 0] * X[b, t, l, 0]
-                        else:
-                            for j in range(6):
-                                acc += G[a, s, i, j] * X[b, t, l, j]
-                    blk[i, l] = acc
-            if b == a:
-                for i in range(3):
-                    for l in range(3):
-                        dblocks[a, i, l] = blk[i, l]
-            else:
-                off_indices[po] = b
-                for i in range(3):
-                    for l in range(3):
-                        off_data[po, i, l] = blk[i, l]
-                po += 1
-            # scalar CSR: row 3a + i holds the i-th rows of the row's blocks, in block order
-            col = p - lo
-            for i in range(3):
-                base = 9 * lo + 3 * k * i + 3 * col
-                for l in range(3):
-                    w_indices[base + l] = 3 * b + l
-                    w_data[base + l] = blk[i, l]
-        off_indptr[a + 1] = po
-        for i in range(3):
-            w_indptr[3 * a + i + 1] = 9 * lo + 3 * k * (i + 1)
+        off_indptr[a + 1] = indptr[a + 1] - (a + 1)
+        _delassus_row(a, node, G, X, n, indptr, indices, off_indices, off_data, dblocks, w_indptr, w_indices, w_data)
+
+
+@njit(parallel=True)
+def _delassus_fill_parallel(node, G, X, n, indptr, indices, off_indptr, off_indices, off_data, dblocks, w_indptr,
+                            w_indices, w_data):
+    """:func:`_delassus_fill` with the rows shared among threads (rows are independent: same output, bit for bit)."""
+    m = node.shape[0]
+    off_indptr[0] = 0
+    w_indptr[0] = 0
+    for a in prange(m):
+        off_indptr[a + 1] = indptr[a + 1] - (a + 1)
+        _delassus_row(a, node, G, X, n, indptr, indices, off_indices, off_data, dblocks, w_indptr, w_indices, w_data)

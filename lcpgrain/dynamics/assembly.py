@@ -110,6 +110,15 @@ class Assembly:
         Gyroscopic pseudo-torques -Omega x I Omega at the beginning of the step (explicit).
     mu : (m,)
     cohesion : (m,) N s or None
+
+    Notes
+    -----
+    With the numba backend the Assembly also carries the kernels' per-contact
+    blocks (``_blocks``), from which J is built on first access and from which
+    :meth:`local`, :meth:`select`, :meth:`relative_velocity` and :meth:`velocity`
+    work: J is not read back. Do not edit J in place; build an ``Assembly(...)``
+    without ``_blocks`` (the scipy path) to use another J. A step that only uses
+    :meth:`relative_velocity`, :meth:`velocity` and :meth:`local` never builds J.
     """
 
     J: sp.csr_matrix
@@ -125,22 +134,23 @@ class Assembly:
     """The kernels' per-contact data (numba backend); None: the scipy reference path."""
 
     def select(self, idx: np.ndarray, cohesion=None) -> "Assembly":
-        """The Assembly of the contacts ``idx`` (integer indices) only (rows of J, w and mu)."""
-        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        """The Assembly of the contacts ``idx`` (integer indices or a boolean mask) only (rows of J, w and mu)."""
+        idx = np.asarray(idx)
+        idx = np.flatnonzero(idx) if idx.dtype == bool else idx.astype(np.int64, copy=False).reshape(-1)
         rows = (3 * idx[:, None] + np.arange(3)[None, :]).ravel()
         if self._blocks is None:
             return Assembly(self.J[rows], self.Minv, self.w[rows], self.w_walls[rows], self.v_free, self.f_ext,
                             self.f_gyro, self.mu[idx], cohesion)
         blocks = self._blocks.take(idx)
-        return Assembly(blocks.jacobian(), self.Minv, self.w[rows], self.w_walls[rows], self.v_free, self.f_ext,
+        return _KernelAssembly(None, self.Minv, self.w[rows], self.w_walls[rows], self.v_free, self.f_ext,
                         self.f_gyro, self.mu[idx], cohesion, _blocks=blocks)
 
     def local(self, ids=None) -> ContactProblem:
         """W = J M^-1 J^T, q = J v_free + w (sparse).
 
         With the numba backend W is built in 3x3 block-CSR form by the kernels and
-        the problem's ``blocks`` and ``split_blocks`` views come pre-filled; the
-        problem is validated as any other (finite values, shapes, mu, cohesion).
+        the problem's ``split_blocks`` view (what NSGS reads) comes pre-filled;
+        the problem is validated as any other (finite values, shapes, mu, cohesion).
         """
         if self._blocks is None:
             W = (self.J @ (self.Minv @ self.J.T)).tocsr()
@@ -149,7 +159,7 @@ class Assembly:
         return self._blocks.local(self.v_free, self.w, self.mu, self.cohesion, ids)
 
     def relative_velocity(self, v: np.ndarray) -> np.ndarray:
-        """u = J v + w (3m,) for generalized velocities v (ndof,)."""
+        """u = J v + w (3m,) for generalized velocities v (ndof,) (the same as ``J @ v + w``)."""
         if self._blocks is None:
             return self.J @ v + self.w
         u = np.empty(self.w.size)
@@ -158,7 +168,7 @@ class Assembly:
         return u
 
     def velocity(self, r: np.ndarray) -> np.ndarray:
-        """v+ = v_free + M^-1 J^T r (ndof,) for reactions r (3m,)."""
+        """v+ = v_free + M^-1 J^T r (ndof,) for reactions r (3m,) (the same as ``v_free + Minv @ (J.T @ r)``)."""
         if self._blocks is None:
             return self.v_free + self.Minv @ (self.J.T @ r)
         B = self._blocks
@@ -171,6 +181,21 @@ class Assembly:
         """M v+ = M v_free + H r, u = H^T v+ + w."""
         return GlobalContactProblem(M, self.J.T.tocsr(), M @ self.v_free, self.w, self.mu, self.cohesion, ids=ids,
                                     info={"title": "lcpgrain NSCD step", "math_info": "M v = f + H r, u = H^T v + w"})
+
+
+class _KernelAssembly(Assembly):
+    """An :class:`Assembly` of the numba backend: J is built from ``_blocks`` on first access."""
+
+    @property
+    def J(self) -> sp.csr_matrix:
+        J = self.__dict__.get("_J")
+        if J is None:
+            J = self.__dict__["_J"] = self._blocks.jacobian()
+        return J
+
+    @J.setter
+    def J(self, value) -> None:
+        self.__dict__["_J"] = value
 
 
 def generalized_velocity(model, state) -> np.ndarray:
@@ -319,6 +344,8 @@ class _ModelData:
     fw_force: np.ndarray
     fw_mass: np.ndarray
     fw_inv_mass: np.ndarray
+    driven: np.ndarray
+    wall_normal_tuple: tuple
     key: tuple
 
 
@@ -346,7 +373,9 @@ def _model_data(model) -> _ModelData:
         wall_normal=f64([w.normal for w in walls]).reshape(-1, 3), wall_dof=dof,
         wall_mu=f64([model.mu_wall if w.mu is None else w.mu for w in walls]).reshape(-1),
         fw_index=np.array(fw, dtype=np.int64).reshape(-1), fw_force=f64([walls[k].force for k in fw]).reshape(-1),
-        fw_mass=fw_mass, fw_inv_mass=1.0 / fw_mass, key=key)
+        fw_mass=fw_mass, fw_inv_mass=1.0 / fw_mass,
+        driven=np.array([k for k, w in enumerate(walls) if w.mode != "fixed"], dtype=np.int64),
+        wall_normal_tuple=tuple(np.asarray(w.normal) for w in walls), key=key)
     _MODEL_DATA[model] = d
     return d
 
@@ -399,7 +428,7 @@ class _ContactBlocks:
         return J
 
     def local(self, v_free, w, mu, cohesion, ids) -> ContactProblem:
-        """The ContactProblem, with its ``blocks`` and ``split_blocks`` pre-filled."""
+        """The ContactProblem, with its ``split_blocks`` pre-filled."""
         m, d = self.m, self.data
         q = np.empty(3 * m)
         _K._relative_velocity(self.node, self.G, self.n, v_free, w, q)
@@ -414,8 +443,9 @@ class _ContactBlocks:
         w_indptr = np.empty(3 * m + 1, dtype=it)
         w_indices = np.empty(9 * nb, dtype=it)
         w_data = np.empty(9 * nb)
-        _K._delassus_fill(self.node, self.G, X, self.n, indptr, indices, off_indptr, off_indices, off_data, dblocks,
-                          w_indptr, w_indices, w_data)
+        fill = _K._delassus_fill_parallel if nb >= _K.PARALLEL_BLOCKS else _K._delassus_fill
+        fill(self.node, self.G, X, self.n, indptr, indices, off_indptr, off_indices, off_data, dblocks, w_indptr,
+             w_indices, w_data)
         W = sp.csr_matrix((w_data, w_indices, w_indptr), shape=(3 * m, 3 * m))
         W.has_canonical_format = True
         P = ContactProblem(W, q, mu, cohesion, ids=ids, info=dict(_INFO))
@@ -429,6 +459,33 @@ def _f64(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
 
+def _driven_wall_terms(d: _ModelData, contacts, wv, G, w, w_walls) -> None:
+    """The driven walls' terms F V (velocity walls, into w) and F n (force walls, into G) with numpy.
+
+    The kernel computes them too; they are redone here with the very numpy
+    product of :func:`contact_jacobian` (``F @ vector``, which may round as BLAS
+    does), so that both backends agree to the last bit and a simulation runs
+    identically with either.
+    """
+    b = contacts.body_b
+    on = np.flatnonzero(b >= d.n)
+    if on.size == 0:
+        return
+    k_of = b[on] - d.n
+    for k in d.driven:
+        sel = on[k_of == k]
+        if sel.size == 0:
+            continue
+        F = np.stack([contacts.normal[sel], contacts.t1[sel], contacts.t2[sel]], axis=1)
+        if d.wall_mode[k] == _K.WALL_VELOCITY:
+            vel = F @ wv[k]
+            rows = (3 * sel[:, None] + np.arange(3)[None, :])
+            w[rows] = vel
+            w_walls[rows] = vel
+        else:
+            G[sel, 1, :, 0] = F @ d.wall_normal_tuple[k]
+
+
 def _assemble_kernels(model, state, contacts, cohesion, gyro) -> Assembly:
     """:func:`assemble` with the numba kernels (same mathematics as the scipy path)."""
     d = _model_data(model)
@@ -437,8 +494,12 @@ def _assemble_kernels(model, state, contacts, cohesion, gyro) -> Assembly:
         np.ascontiguousarray(contacts.body_a, dtype=np.int64), np.ascontiguousarray(contacts.body_b, dtype=np.int64),
         _f64(contacts.point), _f64(contacts.normal), _f64(contacts.t1), _f64(contacts.t2), _f64(state.x),
         _f64(state.R), d.n, d.wall_mode, wv, d.wall_normal, d.wall_dof, d.wall_mu, float(model.mu))
+    if d.driven.size:
+        _driven_wall_terms(d, contacts, wv, G, w, w_walls)
+    # the force-driven walls' speeds with numpy's dot, as generalized_velocity (same rounding)
+    fw_speed = np.array([wv[k] @ d.wall_normal_tuple[k] for k in d.fw_index], dtype=np.float64)
     _, f, fg, v_free = _K._free_velocity(_f64(state.v), _f64(state.R), _f64(state.w), d.mass, d.inertia,
-                                         d.inv_inertia, _f64(model.gravity), wv, d.wall_normal, d.fw_index,
-                                         d.fw_force, d.fw_mass, float(model.dt), bool(gyro))
-    blocks = _ContactBlocks(node, G, d)
-    return Assembly(blocks.jacobian(), model.Minv, w, w_walls, v_free, f, fg, mu, cohesion, _blocks=blocks)
+                                         d.inv_inertia, _f64(model.gravity), fw_speed, d.fw_force, d.fw_mass,
+                                         float(model.dt), bool(gyro))
+    return _KernelAssembly(None, model.Minv, w, w_walls, v_free, f, fg, mu, cohesion,
+                           _blocks=_ContactBlocks(node, G, d))

@@ -125,7 +125,7 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
         asm_all.f_ext[dofs] = Fw
         asm_all.v_free = asm_all.v_free.copy()
         asm_all.v_free[dofs] += h * np.asarray(Minv[dofs, dofs]).reshape(-1) * extra
-    u_minus_all = asm_all.J @ v_minus + asm_all.w
+    u_minus_all = asm_all.relative_velocity(v_minus)
     g_pred = contacts.gap + h * (1.0 - theta) * u_minus_all[0::3]
     active = g_pred <= model.gap_tol
     if bonded is not None:
@@ -168,8 +168,8 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
                              history=False, **(solver_options or {}))
         r = res.r
         solver = res.scalars()
-        v_plus = asm.v_free + asm.Minv @ (asm.J.T @ r)
-        u_plus = asm.J @ v_plus + asm.w
+        v_plus = asm.velocity(r)
+        u_plus = asm.relative_velocity(v_plus)
     else:
         r = np.zeros(0)
         v_plus = asm.v_free.copy()
