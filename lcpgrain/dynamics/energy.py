@@ -128,6 +128,11 @@ def kinetic_energy(model, V: np.ndarray) -> float:
     return K
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """a . b without BLAS: multithreaded ddot costs up to ms per call on a loaded 2-core machine."""
+    return float(np.einsum("i,i->", a, b))
+
+
 def step_energy(*, h, f, f_gyro, v_minus, v_plus, r, u_minus, u_plus, mu, c, w_walls, K_minus, K_plus,
                 dU_gravity, w_stab=None) -> StepEnergy:
     """The terms of the module docstring for one step.
@@ -152,13 +157,13 @@ def step_energy(*, h, f, f_gyro, v_minus, v_plus, r, u_minus, u_plus, mu, c, w_w
     utp = np.hypot(Up[:, 1], Up[:, 2])
     E_fric = float(np.sum(mu * R[:, 0] * utp))
     E_rupt = float(np.sum(c * (Up[:, 0] + mu * utp))) if c is not None else 0.0
-    E_shock = float(0.5 * r @ (u_plus - u_minus))
+    E_shock = 0.5 * _dot(r, u_plus - u_minus)
     v_bar = 0.5 * (v_plus + v_minus)
-    W_walls = float(-r @ w_walls)
-    W_ext = float(h * f @ v_bar) + W_walls
+    W_walls = -_dot(r, w_walls)
+    W_ext = h * _dot(f, v_bar) + W_walls
     dK = K_plus - K_minus
     E_drift = W_ext - dK - E_fric - E_shock - E_rupt
-    W_gyro = float(h * f_gyro @ v_bar)
-    W_stab = 0.0 if w_stab is None else float(-r @ w_stab)
+    W_gyro = h * _dot(f_gyro, v_bar)
+    W_stab = 0.0 if w_stab is None else -_dot(r, w_stab)
     return StepEnergy(W_ext=W_ext, dK=dK, dU_gravity=dU_gravity, E_fric=E_fric, E_shock=E_shock, E_rupt=E_rupt,
                       E_drift=E_drift, W_gyro=W_gyro, W_stab=W_stab, W_walls=W_walls)
