@@ -4,6 +4,7 @@
                    [--out OUT.hdf5] [--json]
     lcpgrain demo [--bodies N] [--seed S] [--out DIR]
     lcpgrain example NAME [--json] [--param VALUE ...]
+    lcpgrain crush [--size D] [--seed S] [--grains N] [--json] [--out FILE] ...
     lcpgrain methods
 
 Exit codes: 0 converged (or done), 2 not converged (said so), 1 bad input
@@ -111,6 +112,65 @@ def _example_cmd(args) -> int:
     return 0 if res["ok"] else 2
 
 
+def _nan_to_none(d):
+    if isinstance(d, dict):
+        return {k: _nan_to_none(v) for k, v in d.items()}
+    if isinstance(d, float) and not np.isfinite(d):
+        return None
+    return d
+
+
+def _crush_cmd(args) -> int:
+    import os
+
+    from lcpgrain.scenes.crushing import crush
+
+    for name in ("size", "cohesion", "velocity", "dt", "tol"):
+        v = getattr(args, name)
+        if not (np.isfinite(v) and v > 0):
+            raise CliError(f"--{name} must be > 0, got {v!r}")
+    if not (np.isfinite(args.friction) and args.friction >= 0):
+        raise CliError(f"--friction must be >= 0, got {args.friction!r}")
+    results = []
+    for k in range(args.grains):
+        res = crush(size=args.size, seed=args.seed + k, cohesion=args.cohesion, friction=args.friction,
+                    velocity=args.velocity, dt=args.dt, tol=args.tol, max_travel=args.max_travel,
+                    progress=not args.json)
+        results.append(res)
+    if args.out:
+        import h5py
+
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+        try:
+            with h5py.File(tmp, "w") as h:
+                h.attrs["schema"] = "lcpgrain crush 1: /run_<k>/{t, displacement, force, broken_faces} + attrs"
+                for k, res in enumerate(results):
+                    g = h.create_group(f"run_{k}")
+                    for key, val in res.scalars().items():
+                        if key != "energy_at_failure":
+                            g.attrs[key] = val
+                    g.attrs["seed"] = args.seed + k
+                    for key, arr in res.curve.items():
+                        g[key] = arr
+            os.replace(tmp, out)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+    if args.json:
+        rows = [_nan_to_none(r.scalars()) for r in results]
+        print(json.dumps(rows[0] if len(rows) == 1 else rows))
+    else:
+        for k, res in enumerate(results):
+            fr = f"F_R {res.F_R:.4g} N, sigma_R {res.sigma_R / 1e6:.4g} MPa" if res.failed else \
+                "no force drop (not failed) within the travel"
+            print(f"grain {args.seed + k}: d {res.d * 100:.2f} cm, {res.n_tetra} tetrahedra, {res.n_bonds} bonds: "
+                  f"{fr}; {res.bonds_broken} bonds broken, dS {res.dS * 1e4:.3g} cm^2, "
+                  f"E_rupt {res.E_rupt_ledger:.3g} J, W_ext {res.W_ext:.3g} J, {res.steps} steps, {res.wall_s:.1f} s")
+    return 0
+
+
 def _methods_cmd(args) -> int:
     import lcpgrain
 
@@ -141,6 +201,19 @@ def build_parser() -> argparse.ArgumentParser:
                                 "(e.g. --angle 30 --mu 0.4)")
     e.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     e.set_defaults(fn=_example_cmd)
+    c = sub.add_parser("crush", help="crush breakable grains between two plates (experimental: see issue notes)")
+    c.add_argument("--size", type=float, default=0.04, help="largest grain dimension d, m (default 0.04)")
+    c.add_argument("--cohesion", type=float, default=1e6, help="normal cohesion C_n, Pa (default 1e6)")
+    c.add_argument("--friction", type=float, default=0.4, help="friction mu (default 0.4)")
+    c.add_argument("--grains", type=int, default=1, help="number of grains (seeds seed, seed+1, ...)")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--velocity", type=float, default=0.05, help="drive speed of the upper plate, m/s")
+    c.add_argument("--dt", type=float, default=2e-5, help="time step, s")
+    c.add_argument("--tol", type=float, default=1e-8, help="solver tolerance")
+    c.add_argument("--max-travel", type=float, default=0.1, help="stop after this drive travel / d")
+    c.add_argument("--out", default=None, help="HDF5 results file (curves and scalars per grain)")
+    c.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+    c.set_defaults(fn=_crush_cmd)
     m = sub.add_parser("methods", help="list the solver methods")
     m.set_defaults(fn=_methods_cmd)
     return p
