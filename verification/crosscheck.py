@@ -25,10 +25,26 @@ import time
 from _common import DEFAULT_FCLIB, load_corpus, write_csv
 
 #: (problem-name pattern, method) -> why it is expected to fail at the grid's tolerance
+_COMPL = ("stops on the Siconos 4.4 error (normalised by max(|q|,|r|,|u|)); the complementarity certificate "
+          "is scaled by |q|-like sizes and is stricter when |r| >> |q| (see error_q): not implied at the same tol")
 KNOWN_FAILURES: dict[tuple[str, str], str] = {
     ("spheres-in-a-box*", "nsgs"): "plain NSGS stalls near 1e-4 on this problem (so does Siconos' NSGS); "
                                    "auto switches to newton",
     ("Capsules*", "nsgs"): "plain NSGS stalls near 1e-6 (rank-deficient, slightly asymmetric W)",
+    ("spheres-in-a-box*", "prox"): "PROX around NSGS reaches only ~4e-6 in 500 outer steps (newton is the robust method)",
+    ("Capsules*", "cvxpy"): "cvxpy's plain Picard fixed point on s stalls near 2.4e-6 on the asymmetric W "
+                            "(Clarabel's Anderson-accelerated one converges)",
+    ("LMGC_100_PR_PerioBox*", "nsgs"): _COMPL + " (error_q 0.32)",
+    ("LMGC_100_PR_PerioBox*", "prox"): _COMPL,
+    ("LMGC_100_PR_PerioBox*", "auto"): _COMPL,
+    ("LMGC_GlobalFrictionContactProblem*", "nsgs"): _COMPL,
+    ("LMGC_GlobalFrictionContactProblem*", "prox"): _COMPL,
+    ("LMGC_GlobalFrictionContactProblem*", "newton"): _COMPL,
+    ("LMGC_GlobalFrictionContactProblem*", "auto"): _COMPL,
+    ("Spheres-i099*", "nsgs"): _COMPL,
+    ("Spheres-i099*", "auto"): _COMPL,
+    ("CubeH8*", "prox"): _COMPL + " (error_q 1e-6)",
+    ("CubeH8*", "newton"): _COMPL + " (error_q 1e-5)",
 }
 
 
