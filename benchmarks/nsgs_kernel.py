@@ -2,15 +2,18 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/nsgs_kernel.py [FOLDER] [--repeat 7] [--updates 200000]
+    .venv/bin/python benchmarks/nsgs_kernel.py [FOLDER] [--repeat 15] [--updates 20000]
         [--alt path/to/other_nsgs.py ...] [--files SUBSTR ...] [--fixed-calls 2000]
 
 For every ``*.hdf5`` problem of FOLDER (default ``../shared/data/fclib`` beside the
 repository; global problems condensed once with ``.to_local()``, outside the timings),
 through the public entry point ``lcpgrain.solve(p, method="nsgs", ...)``, from r = 0:
 
-- ``fixed``: a fixed sweep count (about ``--updates`` contact updates, tol 1e-300,
-  stagnation tests off): us per contact update = wall / (sweeps * contacts);
+- ``fixed``: a fixed sweep count (about ``--updates`` contact updates, at least 20
+  sweeps; tol 1e-300, stagnation tests off, error checks every 25 sweeps): us per
+  contact update = wall / (sweeps * contacts). The runs are kept short (about a
+  millisecond) so that the best of many escapes the time slices other processes take
+  on a loaded machine;
 - ``tol 1e-4`` / ``tol 1e-8``: sweeps to tol, wall ms and us per contact update, status;
 
 then the fixed cost of one call, ``lcpgrain.solve(p, method="nsgs")`` (defaults:
@@ -44,9 +47,9 @@ DEFAULT_FOLDER = REPO.parent / "shared" / "data" / "fclib"
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("folder", nargs="?", default=str(DEFAULT_FOLDER))
-    p.add_argument("--repeat", type=int, default=7, help="timed runs per figure, best kept (default 7)")
-    p.add_argument("--updates", type=int, default=200_000,
-                   help="contact updates of the fixed-sweep run (default 200000)")
+    p.add_argument("--repeat", type=int, default=15, help="timed runs per figure, best kept (default 15)")
+    p.add_argument("--updates", type=int, default=20_000,
+                   help="contact updates of the fixed-sweep run (default 20000)")
     p.add_argument("--fixed-calls", type=int, default=2000,
                    help="calls timed for the 1-contact fixed cost (default 2000)")
     p.add_argument("--alt", nargs="+", default=[], help="other nsgs module files to compare")

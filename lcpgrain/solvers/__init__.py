@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import importlib.util
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -98,14 +99,23 @@ def register(name: str, target: str) -> None:
     _REGISTRY[name] = target
 
 
+_LOADED: dict = {}   # (name, target) -> solver function, so a call does no import machinery
+
+
 def _load(name: str):
-    if name not in _REGISTRY:
+    target = _REGISTRY.get(name)
+    fn = _LOADED.get((name, target))
+    if fn is not None:
+        return fn
+    if target is None:
         raise SolverOptionError(f"unknown method '{name}'; known methods: {', '.join(methods())}")
-    mod, fn = _REGISTRY[name].split(":")
+    mod, attr = target.split(":")
     try:
-        return getattr(importlib.import_module(mod), fn)
+        fn = getattr(importlib.import_module(mod), attr)
     except ModuleNotFoundError as exc:
         raise SolverOptionError(f"method '{name}' is not available: {exc}") from None
+    _LOADED[(name, target)] = fn
+    return fn
 
 
 def methods() -> list[str]:
@@ -138,6 +148,12 @@ def make_options(cls, method: str, options: dict):
     return cls(**options)
 
 
+_MESSAGES = {"converged": "converged to {err:.2e} <= tol {tol:.1e} in {it} iterations",
+             "max_iter": "not converged: error {err:.2e} > tol {tol:.1e} after {it} iterations",
+             "time_limit": "time limit reached: error {err:.2e} after {it} iterations",
+             "stalled": "stalled at error {err:.2e} after {it} iterations"}
+
+
 def finish(problem: ContactProblem, r: np.ndarray, *, tol: float, iterations: int, status: str | None,
            t0: float, history: list, method: str, message: str = "", info: dict | None = None,
            u: np.ndarray | None = None, errors: tuple[float, float] | None = None) -> SolveResult:
@@ -153,7 +169,8 @@ def finish(problem: ContactProblem, r: np.ndarray, *, tol: float, iterations: in
         u = problem.velocity(r)
         errors = None
     err, err_q = fc3d_error(problem, r, u) if errors is None else errors
-    finite = bool(np.isfinite(err) and np.isfinite(err_q))
+    err, err_q = float(err), float(err_q)
+    finite = math.isfinite(err) and math.isfinite(err_q)
     converged = finite and err <= tol
     if not finite:
         status, message = "failed", message or "non-finite reactions"
@@ -161,18 +178,16 @@ def finish(problem: ContactProblem, r: np.ndarray, *, tol: float, iterations: in
         status = "converged"
     elif status is None or status == "converged":
         status = "max_iter"
-    if not message:
-        message = {"converged": f"converged to {err:.2e} <= tol {tol:.1e} in {iterations} iterations",
-                   "max_iter": f"not converged: error {err:.2e} > tol {tol:.1e} after {iterations} iterations",
-                   "time_limit": f"time limit reached: error {err:.2e} after {iterations} iterations",
-                   "stalled": f"stalled at error {err:.2e} after {iterations} iterations"}.get(status, status)
-    return SolveResult(r=r, u=u, error=float(err), error_q=float(err_q), iterations=int(iterations),
-                       converged=bool(converged), status=status, message=message,
+    if not message:  # only the message needed is formatted (formatting all four cost ~2 us)
+        fmt = _MESSAGES.get(status)
+        message = status if fmt is None else fmt.format(err=err, tol=tol, it=iterations)
+    return SolveResult(r=r, u=u, error=err, error_q=err_q, iterations=int(iterations),
+                       converged=converged, status=status, message=message,
                        wall_s=time.perf_counter() - t0, history=history, method=method, info=info or {})
 
 
 def _check_common(tol, max_iter, time_limit, r0, m):
-    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise SolverOptionError(f"tol must be a positive finite number, got {tol!r}")
     if max_iter is not None and (not isinstance(max_iter, (int, np.integer)) or max_iter < 1):
         raise SolverOptionError(f"max_iter must be a positive integer, got {max_iter!r}")

@@ -7,13 +7,17 @@ prediction (its observed convergence rate); when NSGS does not converge, the
 robust method ("newton" when available, else "prox") takes over. The history is
 one curve on one clock.
 
-Where the fallback starts: from NSGS's best iterate when that one is already
-within ``warm_factor`` times tol (a few Newton steps finish it), else from the
-caller's start (``r0``, zeros by default). Measured on the shared FCLIB problems
-at tol 1e-8: Newton from an NSGS plateau iterate took 2.5-20x more steps than
-from r = 0 (Capsules-i125: 54-200 steps against 10; spheres-in-a-box: 23-44
-against 17), while at tol 1e-4 on spheres-in-a-box, from the plateau at 1.6e-4,
-it needed 2-3 steps against 7.
+NSGS has its own stall remedy (relaxed, alternating sweeps from its best
+iterate, :class:`lcpgrain.solvers.nsgs.Options`), tried before giving up.
+
+Where the fallback starts (option ``fallback_start``): from r = 0 by default.
+Measured with the current Newton: from NSGS's stalled iterate it took 2.5-20x more
+steps than from r = 0 at tol 1e-8 (Capsules-i125: 32-200 steps against 10;
+spheres-in-a-box: 23-44 against 17), and on two cohesive resting-grain steps of
+tests/test_bonds.py (NSGS cycling at 1.07e-8) it hit its 200-step cap both from
+NSGS's iterate and from the engine's warm start, while from r = 0 it took 5
+steps. Only near tol on spheres-in-a-box (1e-4, from 1.6e-4) did NSGS's iterate
+help (2-3 steps against 7).
 """
 from __future__ import annotations
 
@@ -40,16 +44,16 @@ class Options:
     fallback : str
         Method used after NSGS: "newton" or "prox" ("newton" falls back to "prox"
         when its module is absent).
-    warm_factor : float
-        The fallback starts from NSGS's best iterate if its error is <= warm_factor * tol,
-        else from the caller's r0 (see the module docstring).
+    fallback_start : str
+        Start of the fallback method: "zero" (r = 0), "r0" (the caller's r0, zero if
+        none) or "nsgs" (NSGS's best iterate); see the module docstring.
     """
 
     nsgs_sweeps: int = 2000
     stall_sweeps: int = 300
     predict_sweeps: int = 1000
     fallback: str = "newton"
-    warm_factor: float = 10.0
+    fallback_start: str = "zero"
 
 
 _DEFAULTS = Options()
@@ -60,6 +64,9 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     from lcpgrain.solvers.nsgs import solve_nsgs
 
     opts = make_options(Options, "auto", options) if options else _DEFAULTS
+    if opts.fallback_start not in ("zero", "r0", "nsgs"):
+        from lcpgrain.solvers import SolverOptionError
+        raise SolverOptionError(f"option fallback_start must be 'zero', 'r0' or 'nsgs', got {opts.fallback_start!r}")
     t0 = time.perf_counter()
     first = solve_nsgs(problem, tol=tol, max_iter=min(opts.nsgs_sweeps, max_iter or opts.nsgs_sweeps), r0=r0,
                        time_limit=time_limit, history=history, stall_sweeps=opts.stall_sweeps,
@@ -72,8 +79,8 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     fallback = opts.fallback if opts.fallback in methods() else "prox"
     left = None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
     fn = _load(fallback)
-    warm = first.error <= opts.warm_factor * tol
-    second = fn(problem, tol=tol, max_iter=None, r0=first.r if warm else r0, time_limit=left, history=history)
+    start = {"zero": None, "r0": r0, "nsgs": first.r}[opts.fallback_start]
+    second = fn(problem, tol=tol, max_iter=None, r0=start, time_limit=left, history=history)
     offset = first.wall_s
     hist = list(first.history) + [(t + offset, e) for t, e in second.history] if history else []
     best = second if second.error <= first.error else first
@@ -81,5 +88,5 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
                   t0=t0, history=hist, method="auto",
                   info={"phases": [("nsgs", first.status, first.iterations, first.error),
                                    (fallback, second.status, second.iterations, second.error)],
-                        "fallback_start": "nsgs" if warm else "r0",
+                        "fallback_start": opts.fallback_start,
                         "nsgs": first.info, fallback: second.info}, u=best.u, errors=(best.error, best.error_q))

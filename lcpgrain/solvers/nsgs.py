@@ -26,27 +26,32 @@ warm-started; r_k -> r*, and each subproblem is well conditioned even where W
 is rank-deficient.
 
 Stopping: the full Siconos error (:mod:`lcpgrain.residual`) is computed at
-checkpoints chosen from the observed convergence rate (every sweep at first,
-then about half the predicted remaining sweeps, capped), so it costs a small
-fraction of the sweeps.
+checkpoints chosen from the observed convergence rate: after the first sweep,
+then at the sweep where the rate seen between the last two checks predicts tol
+(twice the last interval when the error did not fall), at most ``max_check``
+sweeps apart. A check (one product with W and the error) costs about one sweep,
+so checking only where convergence is expected matters on short solves.
 
 Implementation notes (what makes a contact update cost a few tens of ns):
 
 * the whole sweep-and-check loop is one numba call; the local solve works on
   scalars only (no array in the per-contact path, branch counters in registers),
   and its rare branches (bracketing, projection) are a separate, non-inlined
-  function;
-* per contact, the diagonal block A = W_aa + sigma I, its inverse (for the stick
-  test), mu and c sit in one contiguous row of 24 doubles;
-* these rows, the block structure and the work arrays are built once per problem
-  object and kept on it (``problem.__dict__``, like a cached property), so a call
-  on a problem already solved allocates only r, u and the result; the problem
-  objects are immutable, which makes the cache safe. A call takes the work arrays
-  off the problem while it runs (a concurrent call on the same problem builds its
-  own);
+  function. Kernels use ``error_model="numpy"``: a zero divisor gives inf/nan,
+  which the tests that follow reject, instead of an exception;
+* per contact, the diagonal block A = W_aa + sigma I and its inverse (for the
+  stick test) sit in one contiguous row of 20 doubles;
+* these rows, the block structure and the work arrays (history, best iterate)
+  are built once per problem object and kept on it (in ``problem.__dict__``, as
+  the problem's own cached ``split_blocks`` are), so a second call on the same
+  problem allocates only r, u and the result. W is taken as immutable, as it
+  already is by ``split_blocks``; q, mu and the cohesion are read at every call.
+  A call takes the work arrays off the problem while it runs: a concurrent call
+  on the same problem builds its own;
 * the clock read at checkpoints is ``clock_gettime(CLOCK_MONOTONIC)`` called from
-  the compiled code (the clock of :func:`time.perf_counter` on Linux), not an
-  object-mode callback; from r = 0 the initial velocity is q (no product with W).
+  the compiled code (the clock of :func:`time.perf_counter` on Linux; an
+  object-mode callback elsewhere), and from r = 0 the initial velocity is q
+  (no product with W).
 """
 from __future__ import annotations
 
@@ -68,7 +73,6 @@ __all__ = ["Options", "ProxOptions", "solve_nsgs", "solve_prox"]
 # status codes of the kernel
 _CONVERGED, _MAX_ITER, _TIME_LIMIT, _STALLED = 0, 1, 2, 3
 _STATUS = ("converged", "max_iter", "time_limit", "stalled")
-_LOCAL_NAMES = ("take_off", "stick", "slide_newton", "slide_bracket", "projection", "frictionless")
 
 
 @dataclass
@@ -89,6 +93,18 @@ class Options:
         tol (used by ``auto`` to hand slow problems to a global method early).
     order : str
         "natural" or "reverse" (alternate sweep directions: "symmetric").
+    remedy_omega : float
+        Stall remedy: when one of the two tests above fires for the first time, NSGS
+        does not stop but restarts from its best iterate with relaxation
+        ``remedy_omega`` and alternating sweep directions; it stops ("stalled") only
+        if that does not halve the error within ``remedy_sweeps`` sweeps (and then
+        by the same tests). 0 disables the remedy. The exact local solve can make the
+        plain sweep cycle on a rank-deficient W (NOTES.md); measured, from the
+        stalled iterate: 1-4 sweeps to 1e-8 on cohesive resting-grain steps that
+        cycled at 1.07e-8, 37 sweeps instead of about 430 to 1e-4 on
+        spheres-in-a-box.
+    remedy_sweeps : int
+        Sweeps the remedy gets to halve the error (and its stagnation window).
     """
 
     omega: float = 1.0
@@ -96,6 +112,8 @@ class Options:
     stall_sweeps: int = 2000
     predict_sweeps: int = 0
     order: str = "natural"
+    remedy_omega: float = 0.8
+    remedy_sweeps: int = 100
 
 
 @dataclass
@@ -172,13 +190,13 @@ else:  # pragma: no cover - other platforms: an object-mode callback (about 1 us
 
 # ----------------------------------------------------------------------------- per-contact rows
 
-#: per-contact row: A = W_aa + sigma I (9, row-major) | A^-1 (9) | mu | c | 1.0 if A^-1 exists | pad
-_NP = 24
-_AI, _MU, _C, _OK = 9, 18, 19, 20
+#: per-contact row: A = W_aa + sigma I (9, row-major) | A^-1 (9) | 1.0 if A^-1 exists | pad
+_NP = 20
+_OK = 18
 
 
-@njit
-def _prepare(dblocks, has_diag, mu, c, sigma, P):
+@njit(error_model="numpy")
+def _prepare(dblocks, has_diag, sigma, P):
     """Fill the per-contact rows P (m, _NP) for the regularisation sigma."""
     m = dblocks.shape[0]
     for a in range(m):
@@ -209,13 +227,11 @@ def _prepare(dblocks, has_diag, mu, c, sigma, P):
             P[a, 14] = (A02 * A10 - A00 * A12) * inv
             P[a, 17] = (A00 * A11 - A01 * A10) * inv
             P[a, _OK] = 1.0
-        P[a, _MU] = mu[a]
-        P[a, _C] = c[a]
 
 
 # ----------------------------------------------------------------------------- local solve
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, c, s):
     """Sliding branch at direction d = (c, s): D, r_n, g = u_t x d, dg/dtheta, lambda."""
     D = A00 + mu * (A01 * c + A02 * s)
@@ -236,7 +252,7 @@ def _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, c, 
     return D, rn, g, dg, lam
 
 
-@njit
+@njit(error_model="numpy")
 def _slide_fallback(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, x0, x1, x2):
     """When the Newton on the angle fails: bracket g on a ring of angles and bisect
     where lambda >= 0, else De Saxcé's projection. Returns (x0, x1, x2, branch)."""
@@ -287,7 +303,7 @@ def _slide_fallback(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu,
     return x0, x1, x2, 4
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _local_solve(P, a, b0, b1, b2, mu, x0, x1, x2):
     """Exact solution of the 3x3 Coulomb problem u = A_a x + b; (x0, x1, x2) is the
     warm start. Returns (x0, x1, x2, branch): 0 take-off, 1 stick, 2 slide (Newton),
@@ -356,7 +372,7 @@ def _local_solve(P, a, b0, b1, b2, mu, x0, x1, x2):
 
 # ----------------------------------------------------------------------------- sweep and loop
 
-@njit
+@njit(error_model="numpy")
 def _velocity(indptr, indices, data, P, q, r, u):
     """u = (W + sigma I) r + q: off-diagonal block-CSR plus the rows' A = W_aa + sigma I."""
     m = indptr.shape[0] - 1
@@ -381,8 +397,8 @@ def _velocity(indptr, indices, data, P, q, r, u):
         u[o + 2] = u2
 
 
-@njit
-def _sweep(indptr, indices, data, P, q, r, omega, reverse, stats):
+@njit(error_model="numpy")
+def _sweep(indptr, indices, data, P, q, mu, c, r, omega, reverse, stats):
     """One Gauss-Seidel sweep over the contacts; adds the branch counts to stats."""
     m = indptr.shape[0] - 1
     relax = omega != 1.0
@@ -397,8 +413,8 @@ def _sweep(indptr, indices, data, P, q, r, omega, reverse, stats):
         o = 3 * a
         k0 = indptr[a]
         k1 = indptr[a + 1]
-        mua = P[a, _MU]
-        ca = P[a, _C]
+        mua = mu[a]
+        ca = c[a]
         if mua == 0.0:
             # 1-D LCP on the normal row only: no tangential work at all
             b0 = q[o]
@@ -460,17 +476,22 @@ def _sweep(indptr, indices, data, P, q, r, omega, reverse, stats):
     stats[5] += n5
 
 
-@njit
+@njit(error_model="numpy")
 def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, order,
-               tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, t0, time_limit,
-               ht, he, hs, rbest, stats):
+               tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps,
+               t0, time_limit, ht, he, hs, rbest, stats):
     """Sweeps with checkpoints; returns (sweeps, n_hist, status, error, error_q).
 
     On return, u = (W + sigma I) r + q for the returned r (the best iterate met
-    when not converged). ``r_zero``: r is 0 on entry, hence u = q.
+    when not converged). ``r_zero``: r is 0 on entry, hence u = q. stats[6] is the
+    sweep where the stall remedy started (-1: not used).
     """
     for i in range(stats.shape[0]):
         stats[i] = 0
+    stats[6] = -1
+    remedy_at = -1
+    p0 = 0      # sweep and history row from which the rate prediction is made
+    h0 = 0
     nh_max = ht.shape[0]
     nh = 0
     sweeps = 0
@@ -498,7 +519,7 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
     last_err = err
     while sweeps < max_sweeps:
         reverse = order == 1 or (order == 2 and (sweeps % 2 == 1))
-        _sweep(indptr, indices, data, P, q, r, omega, reverse, stats)
+        _sweep(indptr, indices, data, P, q, mu, c, r, omega, reverse, stats)
         sweeps += 1
         if sweeps < next_check and sweeps < max_sweeps:
             continue
@@ -519,29 +540,50 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
         if time_limit > 0.0 and t >= time_limit:
             status = _TIME_LIMIT
             break
+        stalled = False
         if best <= 0.5 * halve_ref:
             halve_ref = best
             halve_at = sweeps
-        elif sweeps - halve_at >= stall_sweeps:
-            status = _STALLED
-            break
-        if predict_sweeps > 0 and sweeps >= 50:
+        elif sweeps - halve_at >= (stall_sweeps if remedy_at < 0 else remedy_sweeps):
+            stalled = True
+        if not stalled and predict_sweeps > 0 and sweeps - p0 >= 50:
+            # the rate over the second half of the sweeps (since the remedy, if any)
+            mid = p0 + (sweeps - p0) // 2
             j = nh - 1
-            while j > 0 and hs[j] > sweeps // 2:
+            while j > h0 and hs[j] > mid:
                 j -= 1
             if hs[j] < sweeps and he[j] > 0.0 and err > 0.0:
                 rate = (err / he[j]) ** (1.0 / (sweeps - hs[j]))
                 if rate >= 1.0 or math.log(tol / err) / math.log(rate) > predict_sweeps:
-                    status = _STALLED
-                    break
-        # next checkpoint from the observed rate
+                    stalled = True
+        if stalled:
+            if remedy_omega <= 0.0 or remedy_at >= 0:
+                status = _STALLED
+                break
+            # stall remedy: from the best iterate, relaxed sweeps in alternating directions;
+            # it gets remedy_sweeps sweeps to halve the error (see Options)
+            remedy_at = sweeps
+            stats[6] = sweeps
+            omega = remedy_omega
+            order = 2
+            r[:] = rbest
+            halve_ref = best
+            halve_at = sweeps
+            p0 = sweeps
+            h0 = nh - 1
+            last_err = best
+            last_check = sweeps
+            next_check = sweeps + 1
+            continue
+        # next checkpoint: where the rate seen since the last one predicts tol (a check
+        # costs about one sweep, measured: 0.6-1.3); twice the last interval if the error
+        # did not fall
         k = sweeps - last_check
-        step = 1
+        step = 2 * k
         if last_err > 0.0 and err > 0.0 and err < last_err:
             rate = (err / last_err) ** (1.0 / k)
             if rate < 1.0:
-                need = math.log(tol / err) / math.log(rate)
-                step = int(0.5 * need)
+                step = int(math.log(tol / err) / math.log(rate))
         if step < 1:
             step = 1
         if step > max_check:
@@ -566,8 +608,8 @@ _NH = 4098   # history rows kept by the kernel (the checkpoints after the 4097th
 class _Work:
     """What NSGS needs of a problem besides q and r, built once per problem object."""
 
-    __slots__ = ("indptr", "indices", "data", "dblocks", "has_diag", "mu", "c", "has_c", "P", "sigma_P",
-                 "sigma", "rbest", "ht", "he", "hs", "stats")
+    __slots__ = ("indptr", "indices", "data", "dblocks", "has_diag", "zeros", "P", "sigma_P", "sigma", "rbest",
+                 "ht", "he", "hs", "stats")
 
     def __init__(self, problem):
         indptr, indices, data, dblocks, has_diag = problem.split_blocks
@@ -578,18 +620,21 @@ class _Work:
                                f"for contact {a}: the contact has no mass behind it")
         m = problem.m
         self.indptr, self.indices, self.data, self.dblocks, self.has_diag = indptr, indices, data, dblocks, has_diag
-        self.mu = problem.mu
-        self.has_c = problem.cohesion is not None
-        self.c = problem.cohesion if self.has_c else np.zeros(m)
+        self.zeros = np.zeros(m)    # c when the problem has no cohesion
         self.P = np.empty((m, _NP))
-        _prepare(dblocks, has_diag, self.mu, self.c, 0.0, self.P)
+        _prepare(dblocks, has_diag, 0.0, self.P)
         self.sigma_P = None
         self.sigma = None
         self.rbest = np.empty(3 * m)
         self.ht = np.empty(_NH)
         self.he = np.empty(_NH)
         self.hs = np.empty(_NH, dtype=np.int64)
-        self.stats = np.zeros(6, dtype=np.int64)
+        self.stats = np.zeros(7, dtype=np.int64)
+
+    def __reduce__(self):
+        # work arrays are not part of a problem's state: a pickled or deep-copied
+        # problem comes back without them (they are rebuilt on first use)
+        return (_no_work, ())
 
     def rows(self, sigma):
         """The per-contact rows for the regularisation sigma (the last sigma's are kept)."""
@@ -598,24 +643,50 @@ class _Work:
         if self.sigma != sigma:
             if self.sigma_P is None:
                 self.sigma_P = np.empty_like(self.P)
-            _prepare(self.dblocks, self.has_diag, self.mu, self.c, sigma, self.sigma_P)
+            _prepare(self.dblocks, self.has_diag, sigma, self.sigma_P)
             self.sigma = sigma
         return self.sigma_P
 
 
+def _no_work():
+    return None
+
+
 def _check(opts):
-    """Validate the options; returns the kernel's (omega, order, max_check, stall_sweeps, predict_sweeps)."""
+    """Validate the options; returns the kernel's (omega, order, max_check, stall_sweeps,
+    predict_sweeps, remedy_omega, remedy_sweeps)."""
     if opts.order not in _ORDERS:
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option order must be one of {sorted(_ORDERS)}, got {opts.order!r}")
     if not 0.0 < opts.omega < 2.0:
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option omega must be in (0, 2), got {opts.omega}")
+    if not 0.0 <= opts.remedy_omega < 2.0:
+        from lcpgrain.solvers import SolverOptionError
+        raise SolverOptionError(f"option remedy_omega must be 0 (off) or in (0, 2), got {opts.remedy_omega}")
     return (float(opts.omega), _ORDERS[opts.order], int(opts.max_check), int(opts.stall_sweeps),
-            int(opts.predict_sweeps))
+            int(opts.predict_sweeps), float(opts.remedy_omega), int(opts.remedy_sweeps))
 
 
 _DEFAULTS = _check(Options())
+_PARAMS: dict = {}   # options (sorted items) -> _check(...), so repeated calls (auto) skip the dataclass
+
+
+def _params(options):
+    """The kernel parameters for the keyword options of a call (validated, cached)."""
+    if not options:
+        return _DEFAULTS
+    try:
+        key = tuple(sorted(options.items()))
+        params = _PARAMS.get(key)
+    except TypeError:   # an unhashable value: validate it the long way (it raises)
+        return _check(make_options(Options, "nsgs", options))
+    if params is None:
+        params = _check(make_options(Options, "nsgs", options))
+        if len(_PARAMS) >= 256:
+            _PARAMS.clear()
+        _PARAMS[key] = params
+    return params
 
 
 def _run(problem, *, tol, max_sweeps, r, params, t0, time_limit, sigma=0.0, rk=None, r_zero=False,
@@ -631,17 +702,19 @@ def _run(problem, *, tol, max_sweeps, r, params, t0, time_limit, sigma=0.0, rk=N
     u = np.empty(r.shape[0])
     # the proximal subproblem: (W + sigma I) r + (q - sigma r_k)
     q = problem.q if rk is None else problem.q - sigma * rk
-    omega, order, max_check, stall_sweeps, predict_sweeps = params
+    omega, order, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps = params
+    c = problem.cohesion
+    has_c = c is not None
     sweeps, nh, status, err, errq = _nsgs_loop(
-        ws.indptr, ws.indices, ws.data, ws.rows(sigma), q, ws.mu, ws.c, ws.has_c, r, u, r_zero,
-        omega, order, tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, t0,
+        ws.indptr, ws.indices, ws.data, ws.rows(sigma), q, problem.mu, c if has_c else ws.zeros, has_c, r, u, r_zero,
+        omega, order, tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps, t0,
         0.0 if time_limit is None else float(time_limit), ws.ht, ws.he, ws.hs, ws.rbest, ws.stats)
     hist = list(zip(ws.ht[:nh].tolist(), ws.he[:nh].tolist())) if history else []
     n = ws.stats.tolist()
     local = {"take_off": n[0], "stick": n[1], "slide_newton": n[2], "slide_bracket": n[3], "projection": n[4],
              "frictionless": n[5]}
     cache[_WORK_KEY] = ws
-    return sweeps, hist, _STATUS[status], local, u, (err, errq)
+    return sweeps, hist, _STATUS[status], local, u, (err, errq), (None if n[6] < 0 else n[6])
 
 
 def solve_nsgs(problem, *, tol, max_iter, r0, time_limit, history, **options):
@@ -659,16 +732,17 @@ def solve_nsgs(problem, *, tol, max_iter, r0, time_limit, history, **options):
     -------
     SolveResult
         ``iterations`` = sweeps; ``info["updates"]`` = contact updates done;
-        ``info["local"]`` = how the local problems were solved (counts per branch).
+        ``info["local"]`` = how the local problems were solved (counts per branch);
+        ``info["remedy_at"]`` = the sweep where the stall remedy started, or None.
     """
     t0 = time.perf_counter()
-    params = _check(make_options(Options, "nsgs", options)) if options else _DEFAULTS
+    params = _params(options)
     r = np.zeros(3 * problem.m) if r0 is None else np.array(r0, dtype=np.float64)
-    sweeps, hist, status, local, u, errors = _run(
+    sweeps, hist, status, local, u, errors, remedy_at = _run(
         problem, tol=float(tol), max_sweeps=10000 if max_iter is None else int(max_iter), r=r, params=params,
         t0=t0, time_limit=time_limit, r_zero=r0 is None, history=history)
     return finish(problem, r, tol=tol, iterations=sweeps, status=status, t0=t0, history=hist, method="nsgs",
-                  info={"updates": sweeps * problem.m, "local": local}, u=u, errors=errors)
+                  info={"updates": sweeps * problem.m, "local": local, "remedy_at": remedy_at}, u=u, errors=errors)
 
 
 def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
@@ -693,7 +767,8 @@ def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
     sweeps_total = 0
     outer = 0
     inner = _check(Options(omega=opts.omega, max_check=opts.max_check, stall_sweeps=opts.stall_sweeps,
-                           predict_sweeps=0, order=opts.order))
+                           predict_sweeps=0, order=opts.order, remedy_omega=opts.remedy_omega,
+                           remedy_sweeps=opts.remedy_sweeps))
     best_err, rbest = err, r.copy()
     while outer < max_outer:
         if err <= tol:
@@ -702,7 +777,7 @@ def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
         rk = r.copy()
         # the inner problem's own error is not the outer one; stop it on a fraction
         sub_tol = max(opts.inner_factor * err, 0.1 * tol)
-        sw, _, inner_status, _, _, _ = _run(problem, tol=float(sub_tol), max_sweeps=int(opts.max_inner), r=r,
+        sw, _, inner_status, _, _, _, _ = _run(problem, tol=float(sub_tol), max_sweeps=int(opts.max_inner), r=r,
                                             params=inner, t0=t0, time_limit=None, sigma=float(sigma), rk=rk,
                                             history=False)
         sweeps_total += sw
