@@ -34,7 +34,6 @@ from lcpgrain.geometry.polyhedron import (
     DEFAULT_DENSITY,
     ConvexPolyhedron,
     _check_points,
-    tetrahedra_mass_properties,
 )
 
 __all__ = [
