@@ -168,7 +168,9 @@ def main(argv=None) -> int:
                 print(f"  {meth} failed on {name}: {exc}", file=sys.stderr)
                 continue
             curves[meth] = res.history
-        if use_siconos:
+        if use_siconos and local.cohesion is not None:
+            print(f"  {name}: cohesive problem, Siconos' fc3d has no cohesion: Siconos left out", file=sys.stderr)
+        elif use_siconos:
             try:
                 curves.update(siconos_points(local, args.siconos_solvers))
             except Exception as exc:
