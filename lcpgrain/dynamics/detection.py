@@ -39,6 +39,14 @@ Pipeline
    - If the clip leaves no point within alert (a vertex approaching a face from
      beside it, bodies touching at a vertex), a single vertex point: the support
      vertex of the incident body and its closest point on the reference face.
+   - If the clip keeps points but that support vertex is closer (deeper) than all of
+     them by more than ``tie``, it is added as a point too (area 0, kind vertex; the
+     deepest of the 4 when reducing). The incident face, chosen by alignment, need not
+     hold the incident body's deepest vertex along the reference normal (oblique
+     faces, near-tied alignments), and clipping sees only that face: without this
+     point two overlapping grains 61 um deep came back with gaps >= +46 um. So, when
+     the bodies overlap, the deepest gap of a face contact is the reference face's
+     separation. The clipped points alone share the area.
 
    Every reported gap is >= the true distance of the bodies when they are apart, so
    the box culling of step 2 never drops a pair that would give a point.
@@ -84,7 +92,8 @@ is on body b, and (type, i1, i2) the origin of the point, as local feature indic
 of the bodies (each < 1024):
 
     type 0  an incident vertex (i1) inside the reference face (i2)
-            (also vertex fall-back points, and wall points: i1 the vertex, i2 = 0)
+            (also vertex fall-back and support-vertex points, and wall points:
+            i1 the vertex, i2 = 0)
     type 1  a reference vertex (i1) inside the incident face (i2)
     type 2  an incident edge (i2) crossing a side of the reference face, its edge (i1)
     type 3  edge-edge contact: edge i1 of a, edge i2 of b
@@ -952,46 +961,49 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
             if g <= alert:
                 keep[nkeep] = i
                 nkeep += 1
-        if nkeep == 0:
-            # ---- fall-back (empty clip, or no clipped point within alert): the incident
-            #      body's support vertex and its closest point on the reference face
-            vbest = -1
-            hmin = np.inf
-            for v in range(iv0, vertex_start[ib + 1]):
-                h = nfx * vw[v, 0] + nfy * vw[v, 1] + nfz * vw[v, 2] - dref
-                if h < hmin:
-                    hmin = h
-                    vbest = v
-            x, y, z = vw[vbest, 0], vw[vbest, 1], vw[vbest, 2]
-            cxp, cyp, czp = x - hmin * nfx, y - hmin * nfy, z - hmin * nfz
-            inside = True
+        # ---- the incident body's support (deepest) vertex along the reference normal and
+        #      its closest point on the reference face: the fall-back point, and an extra
+        #      point when the clip dropped it (it lies off the incident face, or outside the
+        #      side planes), so the pair's penetration is always reported
+        vbest = -1
+        hmin = np.inf
+        for v in range(iv0, vertex_start[ib + 1]):
+            h = nfx * vw[v, 0] + nfy * vw[v, 1] + nfz * vw[v, 2] - dref
+            if h < hmin:
+                hmin = h
+                vbest = v
+        x, y, z = vw[vbest, 0], vw[vbest, 1], vw[vbest, 2]
+        cxp, cyp, czp = x - hmin * nfx, y - hmin * nfy, z - hmin * nfz
+        inside = True
+        for k in range(nr):
+            if sx[k] * cxp + sy[k] * cyp + sz[k] * czp - so[k] > 0.0:
+                inside = False
+                break
+        if not inside:
+            dbest = np.inf
             for k in range(nr):
-                if sx[k] * cxp + sy[k] * cyp + sz[k] * czp - so[k] > 0.0:
-                    inside = False
-                    break
-            if not inside:
-                dbest = np.inf
-                for k in range(nr):
-                    v0 = face_vertices[rl0 + k]
-                    v1 = face_vertices[rl0 + (k + 1) % nr]
-                    ex = vw[v1, 0] - vw[v0, 0]
-                    ey = vw[v1, 1] - vw[v0, 1]
-                    ez = vw[v1, 2] - vw[v0, 2]
-                    ee = ex * ex + ey * ey + ez * ez
-                    t = ((x - vw[v0, 0]) * ex + (y - vw[v0, 1]) * ey + (z - vw[v0, 2]) * ez) / ee
-                    t = min(max(t, 0.0), 1.0)
-                    qx0 = vw[v0, 0] + t * ex
-                    qy0 = vw[v0, 1] + t * ey
-                    qz0 = vw[v0, 2] + t * ez
-                    d2 = (x - qx0) ** 2 + (y - qy0) ** 2 + (z - qz0) ** 2
-                    if d2 < dbest:
-                        dbest = d2
-                        cxp, cyp, czp = qx0, qy0, qz0
-            if hmin >= 0.0:
-                g = np.sqrt((x - cxp) ** 2 + (y - cyp) ** 2 + (z - czp) ** 2)
-            else:
-                g = hmin
-            if g > alert:
+                v0 = face_vertices[rl0 + k]
+                v1 = face_vertices[rl0 + (k + 1) % nr]
+                ex = vw[v1, 0] - vw[v0, 0]
+                ey = vw[v1, 1] - vw[v0, 1]
+                ez = vw[v1, 2] - vw[v0, 2]
+                ee = ex * ex + ey * ey + ez * ez
+                t = ((x - vw[v0, 0]) * ex + (y - vw[v0, 1]) * ey + (z - vw[v0, 2]) * ez) / ee
+                t = min(max(t, 0.0), 1.0)
+                qx0 = vw[v0, 0] + t * ex
+                qy0 = vw[v0, 1] + t * ey
+                qz0 = vw[v0, 2] + t * ez
+                d2 = (x - qx0) ** 2 + (y - qy0) ** 2 + (z - qz0) ** 2
+                if d2 < dbest:
+                    dbest = d2
+                    cxp, cyp, czp = qx0, qy0, qz0
+        if hmin >= 0.0:
+            gv = np.sqrt((x - cxp) ** 2 + (y - cyp) ** 2 + (z - czp) ** 2)
+        else:
+            gv = hmin
+        if nkeep == 0:
+            # ---- fall-back (empty clip, or no clipped point within alert): that vertex point
+            if gv > alert:
                 continue
             o_a[m] = a
             o_b[m] = b
@@ -1002,12 +1014,31 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
             o_n[m, 1] = sgn * nfy
             o_n[m, 2] = sgn * nfz
             _basis(o_n, o_t1, o_t2, m)
-            o_g[m] = g
+            o_g[m] = gv
             o_area[m] = 0.0
             o_key[m] = _pack(a, b, ref_on_b, 0, vbest - iv0, ref - face_start[rb])
             o_kind[m] = 1
             m += 1
             continue
+        # extra point: the support vertex when it is deeper than every clipped point by more
+        # than tie (then it is not a clipped point: its type-0 key is free); stored after the
+        # polygon, at index npoly, with area 0
+        gmin = np.inf
+        for t_ in range(nkeep):
+            gmin = min(gmin, GP[keep[t_]])
+        iextra = -1
+        if gv < gmin - tie and gv <= alert:
+            iextra = npoly
+            PX[cur, npoly] = x
+            PY[cur, npoly] = y
+            PZ[cur, npoly] = z
+            LT[cur, npoly] = 0
+            L1[cur, npoly] = vbest - iv0
+            L2[cur, npoly] = ref - face_start[rb]
+            GP[npoly] = gv
+            keep[nkeep] = npoly
+            nkeep += 1
+            npoly += 1
         if nkeep > 4:
             # 1: deepest (first within tie); 2: farthest from 1; 3: largest triangle; 4: largest outside
             k1 = keep[0]
@@ -1060,12 +1091,30 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
                     nk += 1
             nkeep = nk
         face = best_al >= cos_face
-        per = area / nkeep if face else 0.0
+        nclip = 0
+        for t_ in range(nkeep):
+            if keep[t_] != iextra:
+                nclip += 1
+        per = area / nclip if face else 0.0
         for t_ in range(nkeep):
             i = keep[t_]
             g = GP[i]
             o_a[m] = a
             o_b[m] = b
+            if i == iextra:  # the support vertex: midpoint with its closest point, area 0
+                o_p[m, 0] = 0.5 * (x + cxp)
+                o_p[m, 1] = 0.5 * (y + cyp)
+                o_p[m, 2] = 0.5 * (z + czp)
+                o_n[m, 0] = sgn * nfx
+                o_n[m, 1] = sgn * nfy
+                o_n[m, 2] = sgn * nfz
+                _basis(o_n, o_t1, o_t2, m)
+                o_g[m] = g
+                o_area[m] = 0.0
+                o_key[m] = _pack(a, b, ref_on_b, 0, L1[cur, i], L2[cur, i])
+                o_kind[m] = 1
+                m += 1
+                continue
             o_p[m, 0] = PX[cur, i] - 0.5 * g * nfx
             o_p[m, 1] = PY[cur, i] - 0.5 * g * nfy
             o_p[m, 2] = PZ[cur, i] - 0.5 * g * nfz
