@@ -7,7 +7,8 @@ solves it with every registered method, checks each answer by certificates
 * ``step.hdf5``: the problem and the best solution, FCLIB (replayable with
   ``lcpgrain solve out/demo/step.hdf5``);
 * ``work_precision.png``: error against wall time of every method;
-* ``summary.txt``: the table printed on screen.
+* ``summary.txt``: the table printed on screen, and the energy ledger of a
+  short engine run (a spinning tetrahedron dropped on a plane).
 """
 from __future__ import annotations
 
@@ -100,6 +101,17 @@ def run_demo(n_bodies: int = 2000, seed: int = 0, out_dir: Path = Path("out/demo
         except ImportError as exc:
             say(f"\nFCLIB output unavailable: {exc}")
     _plot(results, out_dir / "work_precision.png", f"lcpgrain demo: {p.m} contacts, {n_bodies} bodies")
+    # the engine: a spinning tetrahedron dropped on a plane, with its energy ledger
+    from lcpgrain.scenes.examples import drop
+
+    ex = drop(duration=0.5)
+    led = ex["ledger"]
+    say("")
+    say(f"engine: a spinning tetrahedron dropped on a plane, {ex['steps']} steps in {ex['wall_s']:.1f} s: "
+        f"{'comes to rest' if ex['ok'] else 'NOT at rest'} (K = {ex['measured']['K_final']:.1e} J)")
+    say("  ledger (J): " + ", ".join(f"{k} {led[k]:.4g}" for k in ("W_ext", "dK", "E_fric", "E_shock", "E_rupt",
+                                                                  "E_drift", "W_gyro")))
+    say(f"  closure |E_drift + W_gyro| / E0 = {ex['measured']['closure_solver']:.1e}")
     say(f"wrote {out_dir / 'work_precision.png'}")
     tmp = out_dir / "summary.txt.tmp"
     tmp.write_text("\n".join(lines) + "\n")
