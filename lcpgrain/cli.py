@@ -38,6 +38,11 @@ def _solve_cmd(args) -> int:
     from lcpgrain.problem import GlobalContactProblem
 
     problem = _read(args.problem)
+    if args.method in ("nsgs", "prox", "auto", "newton"):
+        # load the compiled kernels first (numba's disk cache, ~0.2 s) so that wall_s is the solve's
+        from lcpgrain.generate import random_local_problem
+
+        lcpgrain.solve(random_local_problem(m=3, seed=0), method=args.method, tol=1e-6)
     t0 = time.perf_counter()
     res = lcpgrain.solve(problem, method=args.method, tol=args.tol, max_iter=args.max_iter,
                          time_limit=args.time_limit)
