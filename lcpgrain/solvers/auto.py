@@ -47,14 +47,6 @@ class Options:
     fallback_start : str
         Start of the fallback method: "zero" (r = 0), "r0" (the caller's r0, zero if
         none) or "nsgs" (NSGS's best iterate); see the module docstring.
-    fallback_time_factor : float
-        The fallback may take at most this many times the NSGS phase's wall time
-        (and at least ``fallback_min_time``), within the caller's time_limit. Measured
-        on bonded samples of 10k contacts: Newton took 90-150 s per step without
-        converging where NSGS's 500 sweeps took 0.5 s; an engine step should not.
-        The result then says "time_limit" and keeps the better of the two iterates.
-    fallback_min_time : float
-        Seconds.
     """
 
     nsgs_sweeps: int = 2000
@@ -62,8 +54,6 @@ class Options:
     predict_sweeps: int = 1000
     fallback: str = "newton"
     fallback_start: str = "zero"
-    fallback_time_factor: float = 20.0
-    fallback_min_time: float = 1.0
 
 
 _DEFAULTS = Options()
@@ -87,8 +77,7 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
         return first
     from lcpgrain.solvers import _load, methods
     fallback = opts.fallback if opts.fallback in methods() else "prox"
-    budget = max(opts.fallback_time_factor * first.wall_s, opts.fallback_min_time)
-    left = budget if time_limit is None else min(budget, max(time_limit - (time.perf_counter() - t0), 1e-3))
+    left = None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
     fn = _load(fallback)
     start = {"zero": None, "r0": r0, "nsgs": first.r}[opts.fallback_start]
     second = fn(problem, tol=tol, max_iter=None, r0=start, time_limit=left, history=history)
