@@ -42,7 +42,7 @@ import scipy.sparse as sp
 from lcpgrain.dynamics import _assembly_kernels as _K
 from lcpgrain.problem import ContactProblem, GlobalContactProblem
 
-__all__ = ["Assembly", "assemble", "world_inertia", "mass_matrix", "contact_jacobian", "generalized_velocity",
+__all__ = ["Assembly", "assemble", "mass_matrix", "contact_jacobian", "generalized_velocity",
            "external_forces", "contact_friction", "gyroscopic", "BACKENDS"]
 
 BACKENDS = ("numba", "scipy")
@@ -53,11 +53,6 @@ _BACKEND = "numba"
 
 _INFO = {"title": "lcpgrain NSCD step", "math_info": "u = W r + q"}
 _INT32_MAX = np.iinfo(np.int32).max
-
-
-def world_inertia(R: np.ndarray, I_body: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) R I R^T."""
-    return np.einsum("nij,njk,nlk->nil", R, I_body, R)
 
 
 def _block_diag_sparse(trans: np.ndarray, rot: np.ndarray, extra: np.ndarray) -> sp.csr_matrix:

@@ -203,8 +203,6 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     t4 = time.perf_counter()
     times["update"] = t4 - t3
     # ledger
-    fw = model.force_walls
-    wm = np.array([model.walls[k].mass for k in fw])
     K_minus = kinetic_energy(model, v_minus)
     K_plus = kinetic_energy(model, v_plus)
     dU = float(-np.sum(model.mass[:, None] * model.gravity[None, :] * (new.x - state.x)))
