@@ -126,53 +126,49 @@ def _nan_to_none(d):
 
 
 def _crush_cmd(args) -> int:
-    import os
+    from lcpgrain.scenes.crushing import crush, plot_force_displacement, save_results, write_vtk
 
-    from lcpgrain.scenes.crushing import crush
-
-    for name in ("size", "cohesion", "velocity", "dt", "tol"):
+    for name in ("size", "cohesion", "velocity", "dt", "tol", "max_travel"):
         v = getattr(args, name)
         if not (np.isfinite(v) and v > 0):
-            raise CliError(f"--{name} must be > 0, got {v!r}")
+            raise CliError(f"--{name.replace('_', '-')} must be > 0, got {v!r}")
     if not (np.isfinite(args.friction) and args.friction >= 0):
         raise CliError(f"--friction must be >= 0, got {args.friction!r}")
+    if args.grains < 1:
+        raise CliError(f"--grains must be >= 1, got {args.grains}")
+    if args.tetra_size is not None and not (np.isfinite(args.tetra_size) and args.tetra_size > 0):
+        raise CliError(f"--tetra-size must be > 0, got {args.tetra_size!r}")
+    split = "star" if args.tetra_size is None else "delaunay"
+    params = {"size": args.size, "cohesion": args.cohesion, "friction": args.friction, "velocity": args.velocity,
+              "dt": args.dt, "tol": args.tol, "max_travel": args.max_travel, "split": split,
+              "subgrain_size": args.tetra_size, "solver": args.method}
     results = []
     for k in range(args.grains):
-        res = crush(size=args.size, seed=args.seed + k, cohesion=args.cohesion, friction=args.friction,
-                    velocity=args.velocity, dt=args.dt, tol=args.tol, max_travel=args.max_travel,
-                    progress=not args.json)
+        try:
+            res = crush(seed=args.seed + k, progress=not args.json, frame_every=args.frame_every if args.vtk else 0,
+                        **params)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
         results.append(res)
     if args.out:
-        import h5py
-
         out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-        try:
-            with h5py.File(tmp, "w") as h:
-                h.attrs["schema"] = "lcpgrain crush 1: /run_<k>/{t, displacement, force, broken_faces} + attrs"
-                for k, res in enumerate(results):
-                    g = h.create_group(f"run_{k}")
-                    for key, val in res.scalars().items():
-                        if key != "energy_at_failure":
-                            g.attrs[key] = val
-                    g.attrs["seed"] = args.seed + k
-                    for key, arr in res.curve.items():
-                        g[key] = arr
-            os.replace(tmp, out)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        save_results(results, out, params={**params, "seeds": [args.seed + k for k in range(args.grains)]})
+        plot_force_displacement(results, out.with_suffix(".png"))
+    if args.vtk:
+        for k, res in enumerate(results):
+            write_vtk(res, Path(args.vtk) / f"grain_{args.seed + k}")
     if args.json:
         rows = [_nan_to_none(r.scalars()) for r in results]
         print(json.dumps(rows[0] if len(rows) == 1 else rows))
     else:
         for k, res in enumerate(results):
-            fr = f"F_R {res.F_R:.4g} N, sigma_R {res.sigma_R / 1e6:.4g} MPa" if res.failed else \
-                "no force drop (not failed) within the travel"
+            fr = (f"F_R {res.F_R:.4g} N ({res.failure_mode}), sigma_R {res.sigma_R / 1e6:.4g} MPa" if res.failed
+                  else "did not fail within the travel")
             print(f"grain {args.seed + k}: d {res.d * 100:.2f} cm, {res.n_tetra} tetrahedra, {res.n_bonds} bonds: "
                   f"{fr}; {res.bonds_broken} bonds broken, dS {res.dS * 1e4:.3g} cm^2, "
                   f"E_rupt {res.E_rupt_ledger:.3g} J, W_ext {res.W_ext:.3g} J, {res.steps} steps, {res.wall_s:.1f} s")
+        if args.out:
+            print(f"results: {args.out} (figure {Path(args.out).with_suffix('.png')})")
     return 0
 
 
@@ -206,17 +202,23 @@ def build_parser() -> argparse.ArgumentParser:
                                 "(e.g. --angle 30 --mu 0.4)")
     e.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     e.set_defaults(fn=_example_cmd)
-    c = sub.add_parser("crush", help="crush breakable grains between two plates (experimental: see issue notes)")
+    c = sub.add_parser("crush", help="crush breakable grains between two plates (F_R, sigma_R, energy split)")
     c.add_argument("--size", type=float, default=0.04, help="largest grain dimension d, m (default 0.04)")
     c.add_argument("--cohesion", type=float, default=1e6, help="normal cohesion C_n, Pa (default 1e6)")
     c.add_argument("--friction", type=float, default=0.4, help="friction mu (default 0.4)")
     c.add_argument("--grains", type=int, default=1, help="number of grains (seeds seed, seed+1, ...)")
     c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--tetra-size", type=float, default=None,
+                   help="target sub-grain (tetrahedron) size, m: Delaunay split with interior points "
+                        "(default: star split, 12 tetrahedra)")
     c.add_argument("--velocity", type=float, default=0.05, help="drive speed of the upper plate, m/s")
-    c.add_argument("--dt", type=float, default=2e-5, help="time step, s")
-    c.add_argument("--tol", type=float, default=1e-8, help="solver tolerance")
+    c.add_argument("--dt", type=float, default=1e-4, help="time step, s (default 1e-4)")
+    c.add_argument("--tol", type=float, default=1e-6, help="solver tolerance (default 1e-6)")
+    c.add_argument("--method", default="auto", help="solver method (default auto)")
     c.add_argument("--max-travel", type=float, default=0.1, help="stop after this drive travel / d")
-    c.add_argument("--out", default=None, help="HDF5 results file (curves and scalars per grain)")
+    c.add_argument("--out", default=None, help="HDF5 results file (schema lcpgrain.crush/2; figure beside it)")
+    c.add_argument("--vtk", default=None, help="folder for VTK frames of the fragments (ParaView .pvd)")
+    c.add_argument("--frame-every", type=int, default=10, help="steps between VTK frames (default 10)")
     c.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     c.set_defaults(fn=_crush_cmd)
     m = sub.add_parser("methods", help="list the solver methods")
