@@ -98,6 +98,12 @@ class BondTable:
         The two tetrahedra of each point (body_a < body_b, as in the contacts).
     anchor_a, anchor_b : (nbp, 3) m
         The point in each body's frame at bonding.
+    length : (nbp,) m
+        Distance between the two tetrahedra's centroids at bonding (the bond's length).
+    modulus : float, Pa
+        Bond modulus E_b; inf (default) for the rigid bonds of the study. A finite
+        E_b makes each bonded point an implicit linear spring of stiffness
+        k = E_b S / length in all three directions (see :meth:`compliance`).
     """
 
     keys: np.ndarray
@@ -113,6 +119,8 @@ class BondTable:
     body_b: np.ndarray
     anchor_a: np.ndarray
     anchor_b: np.ndarray
+    length: np.ndarray | None = None
+    modulus: float = float("inf")
 
     def __len__(self) -> int:
         return int(self.keys.size)
@@ -123,6 +131,27 @@ class BondTable:
 
     def initial_state(self) -> BondState:
         return BondState(np.ones(len(self), dtype=bool), np.full(len(self), -1, dtype=np.int64))
+
+    def compliance(self, contacts) -> np.ndarray | None:
+        """eps (m,) (m/s)/(N s): the compliance 1 / (h^2 k) of each bonded contact (0 elsewhere).
+
+        With a finite bond modulus each bonded point is a linear spring of stiffness
+        k = E_b S / L (N/m; S the point's area, L the bond length), treated
+        implicitly in the Moreau-Jean step: its force over the step is
+        -k (d + h u) with d the drift (the separation of the anchors, already in
+        the law's constant term as d / h), i.e. the law holds for u + eps r with
+        eps = 1 / (h^2 k). eps makes W + eps I positive definite on the bonded
+        rows, so the reactions of a hyperstatic bonded grain are unique (with rigid
+        bonds they are not, and the solver picks one). None for rigid bonds.
+        """
+        if not np.isfinite(self.modulus):
+            return None
+        idx = self._lookup(contacts.key)
+        eps = np.zeros(len(contacts))
+        hit = idx >= 0
+        j = idx[hit]
+        eps[hit] = self.length[j] / (self.dt ** 2 * self.modulus * self.area[j])
+        return eps
 
     def _lookup(self, keys: np.ndarray) -> np.ndarray:
         """Index of each key in the table, -1 if absent."""
@@ -212,7 +241,7 @@ class BondTable:
 
 
 def build_bonds(shapes, positions, rotations, faces_bodies, faces_vertices, faces_area, faces_grain, *, C_n: float,
-                dt: float, alert: float, planes=None) -> BondTable:
+                dt: float, alert: float, planes=None, modulus: float = float("inf")) -> BondTable:
     """Record the bond points: the contacts detected at the initial configuration at the bond faces' vertices.
 
     Parameters
@@ -229,6 +258,8 @@ def build_bonds(shapes, positions, rotations, faces_bodies, faces_vertices, face
     C_n : float, Pa
     dt : float, s
     alert : float, m
+    modulus : float, Pa
+        Bond modulus E_b (inf: rigid bonds, the default; see :meth:`BondTable.compliance`).
 
     Raises
     ------
@@ -240,6 +271,8 @@ def build_bonds(shapes, positions, rotations, faces_bodies, faces_vertices, face
 
     if not (np.isfinite(C_n) and C_n > 0):
         raise BondError(f"normal cohesion C_n must be > 0 and finite, got {C_n!r} Pa")
+    if not modulus > 0:
+        raise BondError(f"bond modulus must be > 0 (inf for rigid bonds), got {modulus!r} Pa")
     faces_bodies = np.asarray(faces_bodies, dtype=np.int64).reshape(-1, 2)
     faces_vertices = np.asarray(faces_vertices, dtype=float).reshape(-1, 3, 3)
     faces_area = np.asarray(faces_area, dtype=float).reshape(-1)
@@ -291,4 +324,5 @@ def build_bonds(shapes, positions, rotations, faces_bodies, faces_vertices, face
                      face_area=faces_area.copy(), face_bodies=faces_bodies.copy(),
                      face_grain=np.asarray(faces_grain, dtype=np.int64).reshape(-1), n_bodies=shapes.n_bodies,
                      C_n=float(C_n), dt=float(dt), body_a=ba[o], body_b=bb[o], anchor_a=anchor_a[o],
-                     anchor_b=anchor_b[o])
+                     anchor_b=anchor_b[o], length=np.linalg.norm(pos[bb] - pos[ba], axis=1)[o],
+                     modulus=float(modulus))

@@ -73,6 +73,25 @@ def wall_planes(model: Model, state: State) -> Planes | None:
     return Planes.make(state.wall_point, np.array([w.normal for w in model.walls]))
 
 
+def _with_compliance(problem, eps: np.ndarray):
+    """The problem with W + diag(eps) (elastic bonds), its NSGS block view kept in step."""
+    import scipy.sparse as sp
+
+    from lcpgrain.problem import ContactProblem
+
+    W = (problem.W + sp.diags(eps)).tocsr()
+    P = ContactProblem(W, problem.q, problem.mu, problem.cohesion, ids=problem.ids, info=dict(problem.info))
+    sb = problem.__dict__.get("split_blocks")
+    if sb is not None:
+        oi, ox, od, db, flag = sb
+        db = db.copy()
+        e = eps.reshape(-1, 3)
+        for a in range(3):
+            db[:, a, a] += e[:, a]
+        P.__dict__["split_blocks"] = (oi, ox, od, db, flag)
+    return P
+
+
 def _warm_start(state: State, keys: np.ndarray) -> np.ndarray | None:
     if state.keys.size == 0 or keys.size == 0:
         return None
@@ -152,10 +171,15 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
         asm = asm_all.select(idx, cohesion)
         u_minus = u_minus_all[(3 * idx[:, None] + np.arange(3)[None, :]).ravel()]
     w_stab = None
+    eps = None
     if w_bond_all is not None and bonded.any():
         w_stab = w_bond_all[idx].reshape(-1)
         asm.w = asm.w + w_stab
         u_minus = u_minus + w_stab
+        eps_all = model.bonds.compliance(contacts)
+        if eps_all is not None:
+            e = np.where(bonded[idx], eps_all[idx], 0.0)
+            eps = np.repeat(e, 3) if e.any() else None
     t2 = time.perf_counter()
     times["assemble"] = t2 - t1
     m = len(act)
@@ -163,6 +187,8 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     problem = None
     if m:
         problem = asm.local(ids=act.key)
+        if eps is not None:
+            problem = _with_compliance(problem, eps)
         r0 = _warm_start(state, act.key)
         res = lcpgrain.solve(problem, method=model.solver, tol=model.tol, max_iter=model.max_iter, r0=r0,
                              history=False, **(solver_options or {}))
@@ -206,8 +232,15 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     K_minus = kinetic_energy(model, v_minus)
     K_plus = kinetic_energy(model, v_plus)
     dU = float(-np.sum(model.mass[:, None] * model.gravity[None, :] * (new.x - state.x)))
+    u_plus_law = u_plus
+    if eps is not None and m:
+        # elastic bonds: the law holds for u + eps r, a constant over the step like the
+        # drift term d / h; the ledger books both under W_stab (the bonds' spring work)
+        u_minus = u_minus + eps * r
+        u_plus_law = u_plus + eps * r
+        w_stab = w_stab + eps * r
     energy = step_energy(h=h, f=asm.f_ext, f_gyro=asm.f_gyro, v_minus=v_minus, v_plus=v_plus, r=r,
-                         u_minus=u_minus, u_plus=u_plus, mu=asm.mu, c=cohesion, w_walls=asm.w_walls,
+                         u_minus=u_minus, u_plus=u_plus_law, mu=asm.mu, c=cohesion, w_walls=asm.w_walls,
                          K_minus=K_minus, K_plus=K_plus, dU_gravity=dU, w_stab=w_stab)
     # impulse on each wall: + F^T r for the contacts whose body_b is the wall
     wall_imp = np.zeros((len(model.walls), 3))

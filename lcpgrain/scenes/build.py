@@ -41,7 +41,8 @@ class GrainBodies:
 
 
 def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float = 0.4, mu_wall: float | None = None,
-                dt: float = 1e-5, alert: float | None = None, density: float | None = None, **model_kw):
+                dt: float = 1e-5, alert: float | None = None, density: float | None = None,
+                bond_modulus: float = float("inf"), **model_kw):
     """A Model of ``grains`` (list of :class:`lcpgrain.geometry.grains.Grain`) and its GrainBodies.
 
     Parameters
@@ -60,6 +61,9 @@ def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float
         Default 2 % of the smallest grain size.
     density : float, kg/m^3, optional
         Default: each grain's own.
+    bond_modulus : float, Pa
+        Bond modulus E_b (inf: rigid bonds as in the study; finite: elastic bonds,
+        see :meth:`lcpgrain.dynamics.bonds.BondTable.compliance`).
     **model_kw
         Passed to :func:`lcpgrain.dynamics.model.make_model` (gravity, solver, tol, ...).
     """
@@ -95,7 +99,8 @@ def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float
         fb = np.concatenate(faces_bodies)
         if len(fb):
             bonds = build_bonds(shapes, shapes.centroid, shapes.rotation, fb, np.concatenate(faces_vertices),
-                                np.concatenate(faces_area), np.concatenate(faces_grain), C_n=C_n, dt=dt, alert=alert)
+                                np.concatenate(faces_area), np.concatenate(faces_grain), C_n=C_n, dt=dt, alert=alert,
+                                modulus=bond_modulus)
     model = make_model(shapes, density=np.array(rho), walls=walls, mu=mu, mu_wall=mu_wall, dt=dt, alert=alert,
                        bonds=bonds, **model_kw)
     info = GrainBodies(np.array(body_grain, dtype=np.int64), flags, int(sum(len(gr.tets) for gr, f in

@@ -164,7 +164,7 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
           subgrain_size: float | None = None, drop: float = 0.5, split_fraction: float = 0.2,
           post_failure: float = 0.01, jam: float = 2.0, max_travel: float = 0.1, solver: str = "auto",
           progress: bool = False, grain=None, machine_stiffness: float | None = None, plate_mass: float = 0.1,
-          frame_every: int = 0, max_iter: int | None = None) -> CrushResult:
+          frame_every: int = 0, max_iter: int | None = None, bond_modulus: float = float("inf")) -> CrushResult:
     """Crush one grain (see the module docstring).
 
     Parameters
@@ -204,6 +204,9 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
         Record the tetrahedra's poses every this many steps (0: none) for VTK output.
     max_iter : int, optional
         Solver iteration cap.
+    bond_modulus : float, Pa
+        inf: rigid bonds (the study); finite: elastic bonds of stiffness E_b S / L per
+        point (:meth:`lcpgrain.dynamics.bonds.BondTable.compliance`).
     """
     for name, v in (("size", size), ("cohesion", cohesion), ("velocity", velocity), ("dt", dt), ("tol", tol),
                     ("plate_mass", plate_mass)):
@@ -230,7 +233,7 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
              Wall((0.0, 0.0, top + gap0), (0.0, 0.0, -1.0), mode="force", velocity=(0.0, 0.0, -velocity),
                   mass=plate_mass, stiffness=k_m, damping=2.0 * np.sqrt(k_m * plate_mass), name="upper plate")]
     model, info = grain_model([g], True, walls=walls, C_n=cohesion, mu=friction, dt=dt, solver=solver, tol=tol,
-                              **({} if max_iter is None else {"max_iter": max_iter}))
+                              bond_modulus=bond_modulus, **({} if max_iter is None else {"max_iter": max_iter}))
     sim = Simulation(model, keep_history=False)
     B = model.bonds
     vol = np.asarray(g.tet_volume, dtype=np.float64)

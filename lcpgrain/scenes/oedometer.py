@@ -1,0 +1,488 @@
+"""Oedometric compression of a granular sample, breakable or not, and the Gamma protocol.
+
+The study's main experiment (DESIGN.md section 8). A sample of N convex grains
+(default 850) in a box of 30 x 30 cm, compressed by a top plate between fixed
+lateral walls.
+
+Sample
+------
+:func:`make_sample` places the grains without overlaps by
+:func:`lcpgrain.geometry.packing.pack_grains` (grain size d = the largest
+vertex-to-vertex dimension, default 4.6 cm: 850 such grains fill the box to
+about 27 cm at e0 = 0.92), then lets them settle under gravity as unbreakable
+bodies (``settle_time``, default 0.05 s) so that the loading starts from a
+deposited, touching packing. The same geometric sample serves both forms: each
+grain is one rigid body (unbreakable) or its ~12 tetrahedra bonded by the
+cohesive Mohr-Coulomb law (breakable), or any mix (the Gamma protocol: one
+breakable grain among unbreakable ones). Samples are saved
+(:meth:`OedometerSample.save`) and reused.
+
+Loading
+-------
+The top plate (mass ``plate_mass``) is driven down through a stiff spring
+(``machine_stiffness``) whose far end moves at ``velocity``: the strain rate is
+imposed up to the machine's compliance (a kinematic rigid plate on a jammed
+rigid packing would be an infeasible constraint). Stress control:
+``stress`` (Pa) applies a constant force stress x A instead. Lateral walls and
+floor are fixed; ``mu_wall`` is their friction. Recorded every
+``record_every`` steps: time, plate travel, strain = travel / H0, sigma_v =
+R_sup / A (the grains' force on the plate over the box section), void ratio
+e = A H / V_s - 1 (H the plate height), W_ext = sum R_sup du (the plate's work
+on the sample), the ledger terms (E_rupt, E_fric, E_shock, dK, closure), dS,
+broken bonds and the inertial number I = strain rate x d_mean x sqrt(rho /
+sigma_v) (GDR MiDi 2004), which must stay below 1e-3 for a quasi-static test.
+
+Gamma (:func:`gamma`)
+---------------------
+The same sample with ONE random grain breakable and all others unbreakable;
+``runs`` runs on different grains; per run E_rupt by the differential method
+(W_ext of the all-unbreakable run minus W_ext of the run, at the same strain),
+the ledger's cohesion work E_rupt_ledger and the crack area dS; Gamma =
+E_rupt / dS per crack area (the free surface created is 2 dS).
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lcpgrain.dynamics.model import Wall
+from lcpgrain.dynamics.simulation import Simulation
+from lcpgrain.geometry.grains import random_grain
+from lcpgrain.geometry.packing import pack_grains
+from lcpgrain.scenes.build import grain_model
+
+__all__ = ["OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
+           "SAMPLE_SCHEMA", "RESULT_SCHEMA", "save_result"]
+
+SAMPLE_SCHEMA = "lcpgrain.oedometer-sample/1"
+RESULT_SCHEMA = "lcpgrain.oedometer/1"
+
+
+class OedometerError(ValueError):
+    """Bad oedometer input (sample file, parameters)."""
+
+
+def _kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation R and translation t minimising |R P + t - Q| (rows are points)."""
+    cp, cq = P.mean(axis=0), Q.mean(axis=0)
+    U, _, Vt = np.linalg.svd((P - cp).T @ (Q - cq))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, cq - R @ cp
+
+
+@dataclass
+class OedometerSample:
+    """A deposited sample (SI units).
+
+    Attributes
+    ----------
+    grains : list of Grain
+        At their settled places (world coordinates).
+    box : (Lx, Ly), m
+    seeds, d : (n,) int64, (n,) m
+        ``random_grain`` seed and size of each grain.
+    grain_kw : dict
+        The other ``random_grain`` arguments (n_vertices, split, subgrain_size).
+    solid_volume : float, m^3
+    e0 : float
+        Void ratio under the settled top (highest vertex).
+    height : float, m
+        Highest vertex after settling.
+    info : dict
+        Packing and settling figures.
+    """
+
+    grains: list
+    box: tuple
+    seeds: np.ndarray
+    d: np.ndarray
+    grain_kw: dict
+    solid_volume: float
+    e0: float
+    height: float
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_grains(self) -> int:
+        return len(self.grains)
+
+    def void_ratio(self, H: float) -> float:
+        """e = Lx Ly H / V_s - 1 for a sample of height H (m)."""
+        return self.box[0] * self.box[1] * H / self.solid_volume - 1.0
+
+    def save(self, path) -> Path:
+        """Write the sample (HDF5, schema :data:`SAMPLE_SCHEMA`) atomically."""
+        import h5py
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            with h5py.File(tmp, "w") as h:
+                h.attrs["schema"] = SAMPLE_SCHEMA
+                h.attrs["box"] = np.asarray(self.box, dtype=float)
+                h.attrs["grain_kw"] = json.dumps(self.grain_kw)
+                h.attrs["info"] = json.dumps(self.info, default=float)
+                h["seeds"] = self.seeds
+                h["d"] = self.d
+                h["points"] = np.concatenate([g.points for g in self.grains])
+                h["n_points"] = np.array([len(g.points) for g in self.grains])
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        return path
+
+
+def _draw(seed: int, d: float, kw: dict):
+    return random_grain(int(seed), d=float(d), **kw)
+
+
+def load_sample(path) -> OedometerSample:
+    """Read a sample written by :meth:`OedometerSample.save`.
+
+    Each grain is drawn again from its seed and moved onto the stored points
+    (a rigid transform fitted to them); a grain that does not fit to 1e-9 of its
+    size means the file comes from another generator version: an error.
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such sample file")
+    try:
+        h = h5py.File(path, "r")
+    except OSError as exc:
+        raise OedometerError(f"{path}: not an HDF5 file ({exc})") from None
+    with h:
+        if h.attrs.get("schema") != SAMPLE_SCHEMA:
+            raise OedometerError(f"{path}: not an oedometer sample (schema {h.attrs.get('schema')!r}, expected "
+                                 f"{SAMPLE_SCHEMA!r})")
+        for key in ("seeds", "d", "points", "n_points"):
+            if key not in h:
+                raise OedometerError(f"{path}: missing dataset '{key}'")
+        box = tuple(float(v) for v in h.attrs["box"])
+        kw = json.loads(h.attrs["grain_kw"])
+        info = json.loads(h.attrs["info"])
+        seeds, d, pts, npts = h["seeds"][()], h["d"][()], h["points"][()], h["n_points"][()]
+    if not (len(seeds) == len(d) == len(npts)) or npts.sum() != len(pts):
+        raise OedometerError(f"{path}: inconsistent sizes of seeds, d, n_points and points")
+    grains = []
+    off = np.concatenate([[0], np.cumsum(npts)])
+    for k in range(len(seeds)):
+        g = _draw(seeds[k], d[k], kw)
+        Q = pts[off[k]:off[k + 1]]
+        if len(Q) != len(g.points):
+            raise OedometerError(f"{path}: grain {k} has {len(Q)} points, its seed draws {len(g.points)}")
+        R, t = _kabsch(g.points, Q)
+        g = g.transformed(rotation=R, translation=t)
+        err = float(np.abs(g.points - Q).max())
+        if err > 1e-9 * g.d:
+            raise OedometerError(f"{path}: grain {k} does not match its seed (misfit {err:.3g} m): a sample from "
+                                 "another version of the grain generator")
+        grains.append(g)
+    vs = float(sum(g.volume for g in grains))
+    H = float(max(g.hull.vertices[:, 2].max() for g in grains))
+    return OedometerSample(grains, box, seeds, d, kw, vs, box[0] * box[1] * H / vs - 1.0, H, info)
+
+
+def _box_walls(box, mu_wall=None) -> list:
+    lx, ly = box
+    return [Wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), name="floor"),
+            Wall((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), name="wall x=0"),
+            Wall((lx, 0.0, 0.0), (-1.0, 0.0, 0.0), name="wall x=Lx"),
+            Wall((0.0, 0.0, 0.0), (0.0, 1.0, 0.0), name="wall y=0"),
+            Wall((0.0, ly, 0.0), (0.0, -1.0, 0.0), name="wall y=Ly")]
+
+
+def make_sample(n_grains: int = 850, seed: int = 0, box=(0.3, 0.3), d=0.046, *, settle_time: float = 0.05,
+                dt: float = 2e-4, tol: float = 1e-4, mu: float = 0.4, progress: bool = False,
+                **grain_kw) -> OedometerSample:
+    """Pack ``n_grains`` grains in the box and let them settle under gravity (unbreakable).
+
+    Parameters
+    ----------
+    n_grains : int
+    seed : int
+    box : (Lx, Ly), m
+    d : float or (float, float), m
+        Grain size (largest dimension), or a uniform range.
+    settle_time : float, s
+        Simulated time of the settling under gravity (0: none).
+    dt, tol, mu
+        Settling run's time step, solver tolerance and friction.
+    **grain_kw
+        n_vertices, elongation, split, subgrain_size (see :func:`pack_grains`).
+    """
+    if n_grains < 1:
+        raise OedometerError(f"n_grains must be >= 1, got {n_grains}")
+    t0 = time.perf_counter()
+    kw = {"n_vertices": grain_kw.pop("n_vertices", 8), "split": grain_kw.pop("split", "star"),
+          "subgrain_size": grain_kw.pop("subgrain_size", None), "elongation": grain_kw.pop("elongation", 1.0)}
+    if grain_kw:
+        raise OedometerError(f"unknown grain arguments: {sorted(grain_kw)}")
+    pk = pack_grains(n_grains, box=(box[0], box[1], None), d=d, seed=seed, **kw)
+    grains = list(pk.grains)
+    info = {"packing_e": pk.void_ratio, "packing_height": pk.height, "packing_s": time.perf_counter() - t0,
+            "settle_time": settle_time}
+    if settle_time > 0:
+        t1 = time.perf_counter()
+        model, _ = grain_model(grains, False, walls=_box_walls(box), mu=mu, dt=dt, tol=tol)
+        sim = Simulation(model, keep_history=False)
+        sim.run(int(round(settle_time / dt)), progress=progress, desc="settling")
+        st = sim.state
+        moved = []
+        for k, g in enumerate(grains):
+            R0 = model.shapes.rotation[k]
+            Rd = st.R[k] @ R0.T
+            td = st.x[k] - Rd @ model.shapes.centroid[k]
+            moved.append(g.transformed(rotation=Rd, translation=td))
+        grains = moved
+        K = 0.5 * float(np.sum(model.mass * np.einsum("ij,ij->i", st.v, st.v)))
+        info.update(settle_s=time.perf_counter() - t1, settle_steps=sim.state.step, settle_kinetic=K)
+    vs = float(sum(g.volume for g in grains))
+    H = float(max(g.hull.vertices[:, 2].max() for g in grains))
+    info["wall_s"] = time.perf_counter() - t0
+    return OedometerSample(grains, tuple(float(b) for b in box), np.asarray(pk.seeds), np.asarray(pk.d, dtype=float),
+                           {k: v for k, v in kw.items()}, vs, box[0] * box[1] * H / vs - 1.0, H, info)
+
+
+@dataclass
+class OedometerResult:
+    """An oedometric test (SI units); ``curves`` holds one row per record.
+
+    curves keys: t (s), travel (m), strain, sigma_v (Pa), e, W_ext (J, plate work
+    sum R_sup du), E_rupt, E_fric, E_shock, dK (J, cumulated ledger), dS (m^2),
+    bonds_broken, inertial_number, contacts.
+    """
+
+    n_grains: int
+    n_bodies: int
+    n_breakable: int
+    e0: float
+    curves: dict
+    summary: dict
+    fragments_before: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    fragments_after: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def scalars(self) -> dict:
+        c = self.curves
+        return {"n_grains": self.n_grains, "n_bodies": self.n_bodies, "e0": self.e0,
+                "e_final": float(c["e"][-1]) if len(c["e"]) else self.e0,
+                "sigma_v_max": float(np.max(c["sigma_v"])) if len(c["sigma_v"]) else 0.0,
+                "W_ext": float(c["W_ext"][-1]) if len(c["W_ext"]) else 0.0,
+                "E_rupt_ledger": float(c["E_rupt"][-1]) if len(c["E_rupt"]) else 0.0,
+                "dS": float(c["dS"][-1]) if len(c["dS"]) else 0.0,
+                "bonds_broken": int(c["bonds_broken"][-1]) if len(c["bonds_broken"]) else 0,
+                "inertial_number_max": float(np.max(c["inertial_number"])) if len(c["inertial_number"]) else 0.0,
+                **self.summary}
+
+
+def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
+    """Equivalent-sphere diameters (m) of the fragments (or of the unbreakable grains)."""
+    vol = np.asarray(model.shapes.volume, dtype=float)
+    if bonds is None:
+        lab = info.body_grain
+    else:
+        _, lab = bonds.fragments(bstate)  # labels every body (an unbreakable grain is its own fragment)
+    v = np.bincount(lab, weights=vol)
+    v = v[v > 0]
+    return (6.0 * v / np.pi) ** (1.0 / 3.0)
+
+
+def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, velocity: float = 0.01,
+              dt: float = 2e-4, tol: float = 1e-4, solver: str = "auto", C_n: float = 1e6, mu: float = 0.4,
+              mu_wall: float = 0.0, stress: float | None = None, machine_stiffness: float = 1e7,
+              plate_mass: float = 1.0, record_every: int = 10, max_steps: int | None = None,
+              progress: bool = False, checkpoint=None, checkpoint_every: int = 1000,
+              resume: bool = False) -> OedometerResult:
+    """Compress the sample to ``strain`` (see the module docstring).
+
+    Parameters
+    ----------
+    sample : OedometerSample
+    breakable : bool or (n,) bool
+        Per grain: tetrahedra and bonds (True) or one rigid body (False).
+    strain : float
+        Final vertical strain (plate travel / initial height).
+    velocity : float, m/s
+        Drive speed (strain control).
+    dt : float, s
+    tol : float
+        Solver tolerance (Siconos error).
+    solver : str
+    C_n : float, Pa
+        Normal cohesion of the bonds (tangential mu C_n).
+    mu, mu_wall : float
+        Friction between grains (and inside bonds); with the walls and plates.
+    stress : float, Pa, optional
+        Stress control: constant plate force stress x A instead of the drive.
+    machine_stiffness : float, N/m
+    plate_mass : float, kg
+    record_every : int
+        Steps between records.
+    max_steps : int, optional
+        Stop after this many loading steps (a partial run).
+    checkpoint : path, optional
+        Checkpoint file written every ``checkpoint_every`` steps; with ``resume``
+        the run continues from it.
+    """
+    if not (0 < strain < 1):
+        raise OedometerError(f"strain must be in (0, 1), got {strain!r}")
+    for name, v in (("velocity", velocity), ("dt", dt), ("tol", tol), ("C_n", C_n), ("plate_mass", plate_mass),
+                    ("machine_stiffness", machine_stiffness)):
+        if not (np.isfinite(v) and v > 0):
+            raise OedometerError(f"{name} must be finite and > 0, got {v!r}")
+    if stress is None and dt >= 2.0 * np.sqrt(plate_mass / machine_stiffness):
+        raise OedometerError(f"dt = {dt} s is too large for the machine spring: keep dt < 2 sqrt(m/k) = "
+                             f"{2.0 * np.sqrt(plate_mass / machine_stiffness):.3g} s")
+    t0 = time.perf_counter()
+    lx, ly = sample.box
+    A = lx * ly
+    H0 = sample.height
+    flags = np.broadcast_to(np.asarray(breakable, dtype=bool), (sample.n_grains,)).copy()
+    if stress is None:
+        plate = Wall((0.0, 0.0, H0), (0.0, 0.0, -1.0), mode="force", velocity=(0.0, 0.0, -velocity),
+                     mass=plate_mass, stiffness=machine_stiffness,
+                     damping=2.0 * np.sqrt(machine_stiffness * plate_mass), name="top plate")
+    else:
+        if not (np.isfinite(stress) and stress > 0):
+            raise OedometerError(f"stress must be finite and > 0, got {stress!r}")
+        plate = Wall((0.0, 0.0, H0), (0.0, 0.0, -1.0), mode="force", force=stress * A, mass=plate_mass,
+                     name="top plate")
+    walls = _box_walls(sample.box) + [plate]
+    kp = len(walls) - 1
+    model, info = grain_model(sample.grains, flags, walls=walls, C_n=C_n, mu=mu, mu_wall=mu_wall, dt=dt,
+                              solver=solver, tol=tol)
+    sim = Simulation(model, keep_history=False)
+    if resume and checkpoint is not None and Path(checkpoint).exists():
+        sim = Simulation.resume(checkpoint, model, keep_history=False)
+    B = model.bonds
+    d_mean = float(np.mean(sample.d))
+    rho = float(np.mean([g.hull.density for g in sample.grains]))
+    rec = {k: [] for k in ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "dK",
+                           "dS", "bonds_broken", "inertial_number", "contacts")}
+    acc = {"W": 0.0, "s_prev": 0.0}
+    target = strain * H0
+    n_max = int(np.ceil(target / (velocity * dt) * 1.5)) + 10 if stress is None else int(max_steps or 10 ** 6)
+    if max_steps is not None:
+        n_max = min(n_max, int(max_steps))
+    frag_before = _fragment_sizes(model, B, None if B is None else B.initial_state(), info)
+
+    def cb(s, rep):
+        F = float(rep.wall_impulse[kp, 2] / dt)  # grains push the plate up (+z)
+        z = float(s.state.wall_point[kp, 2])
+        travel = H0 - z
+        acc["W"] += F * (travel - acc["s_prev"])
+        acc["s_prev"] = travel
+        if s.state.step % record_every == 0:
+            led = s.ledger.total
+            sig = F / A
+            vz = -float(s.state.wall_velocity[kp, 2])
+            I = abs(vz) / max(z, 1e-12) * d_mean * np.sqrt(rho / sig) if sig > 0 else float("nan")
+            rec["t"].append(s.state.t)
+            rec["travel"].append(travel)
+            rec["strain"].append(travel / H0)
+            rec["sigma_v"].append(sig)
+            rec["e"].append(A * z / sample.solid_volume - 1.0)
+            rec["W_ext"].append(acc["W"])
+            rec["E_rupt"].append(led.E_rupt)
+            rec["E_fric"].append(led.E_fric)
+            rec["E_shock"].append(led.E_shock)
+            rec["dK"].append(led.dK)
+            rec["dS"].append(B.dS(s.state.bond_state) if B is not None else 0.0)
+            rec["bonds_broken"].append(int(B.broken_faces(s.state.bond_state).sum()) if B is not None else 0)
+            rec["inertial_number"].append(I)
+            rec["contacts"].append(rep.n_active)
+        if checkpoint is not None and s.state.step % checkpoint_every == 0 and hasattr(s, "save_checkpoint"):
+            s.save_checkpoint(checkpoint)
+        return travel >= target
+
+    sim.run(n_max, callback=cb, progress=progress, desc=f"oedometer {'breakable' if flags.any() else 'rigid'}")
+    led = sim.ledger.total
+    curves = {k: np.asarray(v, dtype=float) for k, v in rec.items()}
+    I = curves["inertial_number"]
+    summary = {"steps": sim.state.step, "wall_s": time.perf_counter() - t0,
+               "ledger_closure": abs(led.E_drift + led.W_gyro + led.W_stab) / max(led.scale, 1e-300),
+               "steps_not_converged": sim.steps_not_converged, "solver_calls": sim.solver_calls,
+               "times": dict(sim.times), "n_breakable": int(flags.sum()),
+               "inertial_number_median": float(np.nanmedian(I)) if np.isfinite(I).any() else float("nan"),
+               "reached_strain": bool(len(curves["strain"]) and curves["strain"][-1] >= strain * (1 - 1e-9))}
+    frag_after = _fragment_sizes(model, B, None if B is None else sim.state.bond_state, info)
+    return OedometerResult(sample.n_grains, model.n, int(flags.sum()), sample.e0, curves, summary, frag_before,
+                           frag_after)
+
+
+def save_result(results: dict, path, params: dict | None = None) -> Path:
+    """Write named oedometer results (e.g. {"breakable": r1, "unbreakable": r2}) to HDF5 atomically.
+
+    Schema :data:`RESULT_SCHEMA`: ``/`` attrs schema, params (JSON); one group per
+    name with attrs = :meth:`OedometerResult.scalars` (times as JSON) and
+    datasets ``curves/<key>`` and ``fragments_before``, ``fragments_after`` (m).
+    """
+    import h5py
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with h5py.File(tmp, "w") as h:
+            h.attrs["schema"] = RESULT_SCHEMA
+            h.attrs["params"] = json.dumps(params or {}, default=float)
+            for name, res in results.items():
+                g = h.create_group(name)
+                for k, v in res.scalars().items():
+                    g.attrs[k] = json.dumps(v, default=float) if isinstance(v, dict) else v
+                for k, v in res.curves.items():
+                    g[f"curves/{k}"] = v
+                g["fragments_before"] = res.fragments_before
+                g["fragments_after"] = res.fragments_after
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: OedometerResult | None = None,
+          progress: bool = False, **kw) -> dict:
+    """The Gamma protocol (module docstring): ``runs`` runs with one breakable grain each.
+
+    Returns a dict: gamma_mean, gamma_std (N/m, differential E_rupt / dS over the
+    runs whose grain broke), gamma_ledger_mean, gamma_ledger_std (ledger cohesion
+    work / dS), runs (per run: grain, E_rupt, E_rupt_ledger, dS, gamma,
+    gamma_ledger, bonds_broken), reference (scalars of the all-unbreakable run).
+    """
+    if runs < 1 or runs > sample.n_grains:
+        raise OedometerError(f"runs must be in [1, {sample.n_grains}], got {runs}")
+    rng = np.random.default_rng(seed)
+    chosen = rng.choice(sample.n_grains, size=runs, replace=False)
+    ref = reference if reference is not None else oedometer(sample, False, progress=progress, **kw)
+    rows = []
+    for g in chosen:
+        flags = np.zeros(sample.n_grains, dtype=bool)
+        flags[g] = True
+        res = oedometer(sample, flags, progress=progress, **kw)
+        # differential method at the same strain: interpolate the reference's W_ext
+        eps_end = float(res.curves["strain"][-1])
+        W_ref = float(np.interp(eps_end, ref.curves["strain"], ref.curves["W_ext"]))
+        E = W_ref - float(res.curves["W_ext"][-1])
+        dS = float(res.curves["dS"][-1])
+        El = float(res.curves["E_rupt"][-1])
+        rows.append({"grain": int(g), "E_rupt": E, "E_rupt_ledger": El, "dS": dS,
+                     "gamma": E / dS if dS > 0 else None, "gamma_ledger": El / dS if dS > 0 else None,
+                     "bonds_broken": int(res.curves["bonds_broken"][-1]), "strain": eps_end,
+                     "wall_s": res.summary["wall_s"]})
+    gs = np.array([r["gamma"] for r in rows if r["gamma"] is not None])
+    gl = np.array([r["gamma_ledger"] for r in rows if r["gamma_ledger"] is not None])
+    nan = float("nan")
+    return {"gamma_mean": float(gs.mean()) if gs.size else nan, "gamma_std": float(gs.std(ddof=1)) if gs.size > 1
+            else nan, "gamma_ledger_mean": float(gl.mean()) if gl.size else nan,
+            "gamma_ledger_std": float(gl.std(ddof=1)) if gl.size > 1 else nan, "runs": rows,
+            "broken_runs": int(gs.size), "reference": ref.scalars()}
