@@ -8,7 +8,10 @@
     lcpgrain methods
 
 Exit codes: 0 converged (or done), 2 not converged (said so), 1 bad input
-(one line on stderr naming the file and the field).
+(one line on stderr naming the file and the field; usage errors too: an unknown
+option, a missing argument, a value that does not parse), 130 interrupted.
+Nothing is written when the input is bad (output files are checked first and
+written atomically).
 """
 from __future__ import annotations
 
@@ -27,6 +30,22 @@ class CliError(Exception):
     """Bad input on the command line: printed as one line, exit 1."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with lcpgrain's convention for usage errors: one line on stderr, exit 1 (bad input)."""
+
+    def error(self, message):
+        self.exit(1, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _check_out(path: str) -> None:
+    """Refuse an output path that cannot be written, before any work is done."""
+    out = Path(path)
+    if out.is_dir():
+        raise CliError(f"--out {path}: is a directory")
+    if not out.parent.is_dir():
+        raise CliError(f"--out {path}: folder {str(out.parent)!r} does not exist")
+
+
 def _read(path: str):
     from lcpgrain.io.fclib import read_problem
 
@@ -37,6 +56,8 @@ def _solve_cmd(args) -> int:
     import lcpgrain
     from lcpgrain.problem import GlobalContactProblem
 
+    if args.out:
+        _check_out(args.out)
     problem = _read(args.problem)
     if args.method in ("nsgs", "prox", "auto", "newton"):
         # load the compiled kernels first (numba's disk cache, ~0.2 s) so that wall_s is the solve's
@@ -102,6 +123,11 @@ def _example_cmd(args) -> int:
     from lcpgrain.scenes.examples import ExampleError, run_example
 
     params = _parse_params(args.params)
+    if "progress" in params:
+        raise CliError("parameter --progress is not accepted: progress is shown unless --json is given")
+    seed = params.get("seed")
+    if seed is not None and (not isinstance(seed, int) or seed < 0):
+        raise CliError(f"parameter --seed must be an integer >= 0, got {seed!r}")
     try:
         res = run_example(args.name, progress=not args.json, **params)
     except ExampleError as exc:
@@ -184,7 +210,9 @@ def _methods_cmd(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lcpgrain", description="NSCD contact problems of breakable grains, checked.")
+    p = _Parser(prog="lcpgrain", description="NSCD contact problems of breakable grains, checked.",
+                epilog="exit codes: 0 done (converged), 2 not converged, 1 bad input or usage error "
+                       "(one line on stderr), 130 interrupted")
     sub = p.add_subparsers(dest="cmd", required=True)
     s = sub.add_parser("solve", help="solve an FCLIB problem file")
     s.add_argument("problem", help="FCLIB HDF5 file (local or global)")
@@ -224,6 +252,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _is_input_error(exc: BaseException) -> bool:
+    """lcpgrain's typed bad-input errors (ModelError, GeometryError, BondError, SimulationError,
+    CheckpointError, ExampleError, ...): ValueError subclasses defined in lcpgrain."""
+    return any(isinstance(exc, ValueError) and c.__module__.startswith("lcpgrain.") for c in type(exc).__mro__)
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``lcpgrain``; returns the exit code."""
     from lcpgrain.problem import ProblemError
@@ -238,7 +276,12 @@ def main(argv: list[str] | None = None) -> int:
         return args.fn(args)
     except (ProblemError, SolverOptionError, CliError, FileNotFoundError, IsADirectoryError,
             PermissionError, OSError) as exc:
-        print(f"lcpgrain {args.cmd}: error: {exc}", file=sys.stderr)
+        print(f"lcpgrain {args.cmd}: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    except ValueError as exc:
+        if not _is_input_error(exc):
+            raise
+        print(f"lcpgrain {args.cmd}: error: {_one_line(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"lcpgrain {args.cmd}: interrupted", file=sys.stderr)

@@ -75,6 +75,21 @@ def _matrix(name: str, A, shape: tuple[int, int] | None = None, *, source: str =
     return A
 
 
+def _ids(x, source: str) -> np.ndarray:
+    """Contact identities as int64, refusing what would be silently truncated (1.5, nan, strings)."""
+    where = f"{source}: " if source else ""
+    a = np.asarray(x)
+    if a.dtype.kind in "iub":
+        return a.astype(np.int64).reshape(-1)
+    if a.dtype.kind == "f":
+        bad = ~(np.isfinite(a) & (a == np.round(a)) & (np.abs(a) < 2.0 ** 63))
+        if bad.any():
+            i = int(np.flatnonzero(bad.reshape(-1))[0])
+            raise ProblemError(f"{where}field 'ids' has a non-integer value {a.reshape(-1)[i]} at index {i}")
+        return a.astype(np.int64).reshape(-1)
+    raise ProblemError(f"{where}field 'ids' must hold integers, got dtype {a.dtype}")
+
+
 def _check_mu_c(mu, cohesion, m: int, source: str):
     mu = _vector("mu", mu, m, source=source)
     if (mu < 0).any():
@@ -157,7 +172,7 @@ class ContactProblem:
         m = q.size // 3
         W = _matrix("W", self.W, (3 * m, 3 * m), source=src)
         mu, c = _check_mu_c(self.mu, self.cohesion, m, src)
-        ids = None if self.ids is None else np.asarray(self.ids, dtype=np.int64).reshape(-1)
+        ids = None if self.ids is None else _ids(self.ids, src)
         if ids is not None and ids.size != m:
             raise ProblemError(f"{src + ': ' if src else ''}field 'ids' has {ids.size} entries, expected {m}")
         object.__setattr__(self, "q", q)
@@ -315,7 +330,10 @@ class GlobalContactProblem:
             raise ProblemError(f"{src + ': ' if src else ''}field 'M' has a non-positive diagonal entry "
                                f"{M.diagonal()[i]} at dof {i}")
         mu, c = _check_mu_c(self.mu, self.cohesion, m, src)
-        for name, val in (("f", f), ("w", w), ("M", M), ("H", H), ("mu", mu), ("cohesion", c)):
+        ids = None if self.ids is None else _ids(self.ids, src)
+        if ids is not None and ids.size != m:
+            raise ProblemError(f"{src + ': ' if src else ''}field 'ids' has {ids.size} entries, expected {m}")
+        for name, val in (("f", f), ("w", w), ("M", M), ("H", H), ("mu", mu), ("cohesion", c), ("ids", ids)):
             object.__setattr__(self, name, val)
         object.__setattr__(self, "info", dict(self.info))
 

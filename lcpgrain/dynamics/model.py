@@ -237,8 +237,34 @@ def make_model_from(model: Model) -> Model:
     g = np.asarray(model.gravity, dtype=float).reshape(-1)
     if g.size != 3 or not np.all(np.isfinite(g)):
         raise ModelError(f"model field 'gravity' must be 3 finite components, got {model.gravity!r}")
+    _check_solver_fields(model)
+    if model.exclude_pairs is not None:
+        ex = np.asarray(model.exclude_pairs)
+        hi = n + len(model.walls)
+        if ex.ndim != 2 or ex.shape[1] != 2 or ex.dtype.kind not in "iu":
+            raise ModelError(f"model field 'exclude_pairs' must be a (k, 2) integer array, got shape {ex.shape} "
+                             f"dtype {ex.dtype}")
+        if ex.size and (ex.min() < 0 or ex.max() >= hi):
+            raise ModelError(f"model field 'exclude_pairs' has a body index out of range [0, {hi}) "
+                             f"(bodies then walls): {int(ex.min()) if ex.min() < 0 else int(ex.max())}")
     object.__setattr__(model, "gravity", g)
     return model
+
+
+def _check_solver_fields(model: Model) -> None:
+    """solver a registered method, tol > 0 finite, max_iter None or an integer >= 1, gyroscopic a bool."""
+    from lcpgrain.solvers import _REGISTRY
+
+    if not isinstance(model.solver, str) or model.solver not in _REGISTRY:
+        raise ModelError(f"model field 'solver' must be one of {', '.join(_REGISTRY)}, got {model.solver!r}")
+    tol = model.tol
+    if isinstance(tol, (bool, np.bool_)) or not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
+        raise ModelError(f"model field 'tol' must be > 0 and finite, got {tol!r}")
+    mi = model.max_iter
+    if mi is not None and (isinstance(mi, (bool, np.bool_)) or not isinstance(mi, (int, np.integer)) or mi < 1):
+        raise ModelError(f"model field 'max_iter' must be None or an integer >= 1, got {mi!r}")
+    if not isinstance(model.gyroscopic, (bool, np.bool_)):
+        raise ModelError(f"model field 'gyroscopic' must be True or False, got {model.gyroscopic!r}")
 
 
 def make_model(shapes: ShapeTable, *, density: float = DEFAULT_DENSITY, walls=(), gravity=(0.0, 0.0, -9.81),
@@ -266,7 +292,11 @@ def make_model(shapes: ShapeTable, *, density: float = DEFAULT_DENSITY, walls=()
     """
     if not isinstance(shapes, ShapeTable):
         raise ModelError(f"shapes must be a ShapeTable, got {type(shapes).__name__}")
-    rho = np.broadcast_to(np.asarray(density, dtype=float), (shapes.n_bodies,))
+    try:
+        rho = np.broadcast_to(np.asarray(density, dtype=float), (shapes.n_bodies,))
+    except (TypeError, ValueError):
+        raise ModelError(f"density must be a number or one per body ({shapes.n_bodies}) in kg/m^3, "
+                         f"got {density!r}") from None
     if not np.all(np.isfinite(rho)) or (rho <= 0).any():
         raise ModelError(f"density must be > 0 and finite, got {density!r}")
     mass = rho * shapes.volume
@@ -339,8 +369,19 @@ class State:
 def initial_state(model: Model, v=None, w=None) -> State:
     """State at t = 0: bodies at their reference pose, given or zero velocities."""
     n = model.n
-    v = np.zeros((n, 3)) if v is None else np.array(v, dtype=float).reshape(n, 3)
-    w = np.zeros((n, 3)) if w is None else np.array(w, dtype=float).reshape(n, 3)
+    vel = {}
+    for name, a in (("v", v), ("w", w)):
+        if a is None:
+            vel[name] = np.zeros((n, 3))
+            continue
+        try:
+            a = np.array(a, dtype=float)
+        except (TypeError, ValueError):
+            raise ModelError(f"initial velocities '{name}' must be numeric, got {type(a).__name__}") from None
+        if a.size != 3 * n:
+            raise ModelError(f"initial velocities '{name}' must have shape ({n}, 3), got {a.shape}")
+        vel[name] = a.reshape(n, 3)
+    v, w = vel["v"], vel["w"]
     if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
         raise ModelError("initial velocities must be finite")
     wp = np.array([wl.point for wl in model.walls], dtype=float).reshape(-1, 3)

@@ -1,25 +1,200 @@
 """The orchestrator: a Simulation chains detect -> assemble -> solve -> update -> ledger.
 
-    sim = Simulation(model)            # state at t = 0
+    sim = Simulation(model)            # state at t = 0 (checked: shapes, finite, no overlaps)
     sim.run(1000, progress=True)       # steps, with a tqdm bar
     sim.ledger.total                   # cumulated energy terms (J)
     sim.times                          # cumulated wall time per stage (s)
 
 Steps can be dumped to FCLIB files (``dump_dir``, ``dump_every``) so that the
 problems the simulator solves join the cross-check and the Siconos benchmark.
+
+Checkpoints and resume (:mod:`lcpgrain.dynamics.checkpoint`)::
+
+    sim.run(100_000, checkpoint="run.ckpt.h5", checkpoint_every=1000)   # killed, or Ctrl-C
+    sim = Simulation.resume("run.ckpt.h5", model)                        # the same model
+    sim.run(100_000 - sim.state.step, checkpoint="run.ckpt.h5", checkpoint_every=1000)
+
+The resumed run ends bit-identical to the uninterrupted one. While a run with a
+checkpoint goes on, SIGINT (Ctrl-C) and SIGTERM stop it cleanly: the step under
+way is finished, the checkpoint written, and ``run`` returns with
+``sim.interrupted`` True (a second signal acts as usual).
 """
 from __future__ import annotations
 
+import math
+import os
+import signal
+import threading
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from lcpgrain.dynamics.energy import Ledger
-from lcpgrain.dynamics.model import Model, State, initial_state
-from lcpgrain.dynamics.step import StepReport, step
+from lcpgrain.dynamics.model import Model, ModelError, State, initial_state
+from lcpgrain.dynamics.step import StepReport, step, wall_planes
 
-__all__ = ["Simulation"]
+__all__ = ["Simulation", "SimulationError", "validate_state", "check_overlaps"]
+
+
+class SimulationError(ValueError):
+    """A bad argument of a Simulation or of its run (step counts, checkpoint cadence)."""
+
+
+def _count(name: str, value, *, minimum: int) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise SimulationError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise SimulationError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _state_error(name: str, what: str) -> ModelError:
+    exc = ModelError(f"state field '{name}' {what}")
+    exc.field = name
+    return exc
+
+
+def validate_state(model: Model, state: State) -> None:
+    """Check that ``state`` fits ``model``: shapes, dtypes, finite values, orthonormal rotations.
+
+    Raises
+    ------
+    ModelError
+        Naming the state field at fault (the exception's ``field`` attribute too).
+    """
+    if not isinstance(state, State):
+        raise ModelError(f"state must be a State, got {type(state).__name__}")
+    n, k = model.n, len(model.walls)
+    if not (isinstance(state.t, (int, float, np.integer, np.floating)) and math.isfinite(state.t)):
+        raise _state_error("t", f"must be a finite time in s, got {state.t!r}")
+    if isinstance(state.step, bool) or not isinstance(state.step, (int, np.integer)) or state.step < 0:
+        raise _state_error("step", f"must be an integer >= 0, got {state.step!r}")
+    m = None
+    for name, shape, kind in (("x", (n, 3), "f"), ("R", (n, 3, 3), "f"), ("v", (n, 3), "f"), ("w", (n, 3), "f"),
+                              ("wall_point", (k, 3), "f"), ("wall_velocity", (k, 3), "f"),
+                              ("keys", None, "i"), ("r_prev", None, "f")):
+        a = getattr(state, name)
+        if not isinstance(a, np.ndarray):
+            raise _state_error(name, f"must be a numpy array, got {type(a).__name__}")
+        if a.dtype.kind != kind or a.dtype.itemsize != 8:
+            raise _state_error(name, f"has dtype {a.dtype}, expected {'float64' if kind == 'f' else 'int64'}")
+        if name == "keys":
+            if a.ndim != 1:
+                raise _state_error(name, f"has shape {a.shape}, expected (m,)")
+            m = a.size
+            if m > 1 and not np.all(a[1:] > a[:-1]):
+                raise _state_error(name, "must be sorted and unique (the warm-start lookup needs it)")
+            continue
+        if name == "r_prev":
+            shape = (m, 3)
+        if a.shape != shape:
+            raise _state_error(name, f"has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            i = int(np.flatnonzero(~np.isfinite(a.reshape(a.shape[0], -1)).any(axis=1))[0])
+            raise _state_error(name, f"has a non-finite value (row {i})")
+    if n:
+        err = np.abs(np.einsum("nji,njk->nik", state.R, state.R) - np.eye(3)).max(axis=(1, 2))
+        if (err > 1e-6).any() or (np.linalg.det(state.R) <= 0).any():
+            i = int(np.argmax(np.maximum(err, (np.linalg.det(state.R) <= 0) * 1.0)))
+            raise _state_error("R", f"is not a proper rotation for body {i} (|R^T R - I| = {err[i]:.3g})")
+    bs = state.bond_state
+    if model.bonds is None:
+        if bs is not None:
+            raise _state_error("bond_state", "is set but the model has no bonds")
+    else:
+        nbp = len(model.bonds)
+        if bs is None:
+            raise _state_error("bond_state", "is missing: the model has bonds")
+        for name, dt in (("intact", np.bool_), ("broken_step", np.int64)):
+            a = getattr(bs, name, None)
+            if not isinstance(a, np.ndarray) or a.shape != (nbp,) or a.dtype != dt:
+                got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
+                raise _state_error(f"bond_state/{name}", f"must be a ({nbp},) {np.dtype(dt)} array, got {got}")
+
+
+def check_overlaps(model: Model, state: State, rel: float = 0.01) -> None:
+    """Refuse an initial configuration where bodies overlap, or lie behind a wall.
+
+    A contact point with gap < -rel x r (r the smaller bounding radius of the pair;
+    the body's radius for a wall) means two bodies interpenetrate, or a wall (a plate)
+    cuts through a body: a scene built wrong, that the first steps would "solve" by an
+    explosion. Touching bodies (gap 0, bonded tetrahedra) pass.
+
+    Raises
+    ------
+    ModelError
+        Naming the bodies (or the wall) and the depth.
+    """
+    from lcpgrain.dynamics.detection import detect
+
+    if model.n == 0:
+        return
+    c = detect(model.shapes, state.x, state.R, model.alert, planes=wall_planes(model, state),
+               pairs_exclude=model.exclude_pairs)
+    if len(c) == 0:
+        return
+    n = model.n
+    rad = model.shapes.radius
+    ra = rad[c.body_a]
+    rb = np.where(c.body_b < n, rad[np.minimum(c.body_b, n - 1)], np.inf)
+    depth = -c.gap / np.minimum(ra, rb)
+    k = int(np.argmax(depth))
+    if depth[k] <= rel:
+        return
+    a, b = int(c.body_a[k]), int(c.body_b[k])
+    if b >= n:
+        w = model.walls[b - n]
+        label = f"wall {b - n}" + (f" '{w.name}'" if w.name else "")
+        raise ModelError(f"initial configuration: body {a} lies {-c.gap[k]:.3g} m behind {label} "
+                         f"(more than {rel:g} of its radius {ra[k]:.3g} m): a wall or plate inside the sample?")
+    raise ModelError(f"initial configuration: bodies {a} and {b} overlap by {-c.gap[k]:.3g} m (more than {rel:g} "
+                     f"of the smaller radius {min(ra[k], rb[k]):.3g} m)")
+
+
+class _GracefulStop:
+    """While active, SIGINT and SIGTERM set ``requested`` instead of stopping the process.
+
+    Only in the main thread, and only for signals whose handler is Python's default
+    (an application's own handler is left alone). The first signal restores the
+    previous handlers, so that a second one interrupts as usual.
+    """
+
+    SIGNALS = ("SIGINT", "SIGTERM")
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.requested: str | None = None
+        self._old: dict = {}
+
+    def _handler(self, signum, frame):
+        self.requested = signal.Signals(signum).name
+        self._restore()
+
+    def _restore(self):
+        for s, h in self._old.items():
+            try:
+                signal.signal(s, h)
+            except (ValueError, OSError):
+                pass
+        self._old = {}
+
+    def __enter__(self):
+        if self.enabled:
+            for name in self.SIGNALS:
+                s = getattr(signal, name, None)
+                if s is None:
+                    continue
+                cur = signal.getsignal(s)
+                if cur in (signal.default_int_handler, signal.SIG_DFL):
+                    self._old[s] = cur
+                    signal.signal(s, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        self._restore()
+        return False
 
 
 class Simulation:
@@ -29,26 +204,59 @@ class Simulation:
     ----------
     model : Model
     state : State, optional
-        Initial state (the model's reference pose at rest when omitted).
+        Initial state (the model's reference pose at rest when omitted); checked
+        against the model (:func:`validate_state`).
     keep_history : bool
         Keep one ledger row per step.
     dump_dir : path, optional
         Write the contact problem of every ``dump_every``-th step with contacts as
         ``step_<k>.hdf5`` (FCLIB local form, with the solution).
+    dump_every : int
+        >= 1.
+    check_overlap : float or None
+        Refuse an initial state whose bodies overlap (or lie behind a wall) by more
+        than this fraction of their radius (:func:`check_overlaps`); None: no check.
+
+    Attributes
+    ----------
+    interrupted : bool
+        The last :meth:`run` was stopped by SIGINT or SIGTERM (see :meth:`run`).
+    stop_reason : str or None
+        "SIGINT", "SIGTERM", "callback" or None (ran all its steps).
+    checkpoint_extra : dict
+        The user data read with the checkpoint by :meth:`resume` (empty otherwise).
+
+    Raises
+    ------
+    ModelError
+        The state does not fit the model, or bodies overlap.
+    SimulationError
+        Bad ``dump_every``.
     """
 
     def __init__(self, model: Model, state: State | None = None, *, keep_history: bool = True,
-                 dump_dir=None, dump_every: int = 1):
+                 dump_dir=None, dump_every: int = 1, check_overlap: float | None = 0.01):
+        if not isinstance(model, Model):
+            raise ModelError(f"model must be a Model, got {type(model).__name__}")
         self.model = model
         self.state = initial_state(model) if state is None else state
+        validate_state(model, self.state)
+        if check_overlap is not None:
+            if not (isinstance(check_overlap, (int, float)) and math.isfinite(check_overlap) and check_overlap >= 0):
+                raise SimulationError(f"check_overlap must be a fraction >= 0 or None, got {check_overlap!r}")
+            check_overlaps(model, self.state, float(check_overlap))
         self.ledger = Ledger(keep_history=keep_history)
         self.times = {"detect": 0.0, "assemble": 0.0, "solve": 0.0, "update": 0.0, "ledger": 0.0}
         self.solver_calls = 0
         self.steps_not_converged = 0
         self.last: StepReport | None = None
         self.dump_dir = None if dump_dir is None else Path(dump_dir)
-        self.dump_every = int(dump_every)
+        self.dump_every = _count("dump_every", dump_every, minimum=1)
         self.max_active = 0
+        self.interrupted = False
+        self.stop_reason: str | None = None
+        self.checkpoint_extra: dict = {}
+        self._fingerprint = None
         if self.dump_dir is not None:
             self.dump_dir.mkdir(parents=True, exist_ok=True)
 
@@ -78,31 +286,198 @@ class Simulation:
             raise FloatingPointError(f"non-finite positions or velocities at step {new.step} (t = {new.t:.6g} s)")
         return rep
 
-    def run(self, n_steps: int, callback=None, progress: bool = False, desc: str = "steps") -> "Simulation":
-        """Run ``n_steps`` steps; ``callback(sim, report)`` after each (return True to stop)."""
-        it = range(int(n_steps))
+    def run(self, n_steps: int, callback=None, progress: bool = False, desc: str = "steps", *,
+            checkpoint=None, checkpoint_every: int | None = None, checkpoint_extra=None,
+            handle_signals: bool | None = None) -> "Simulation":
+        """Run ``n_steps`` steps; ``callback(sim, report)`` after each (return True to stop).
+
+        Parameters
+        ----------
+        n_steps : int
+            Steps to run (>= 0), counted from the current state.
+        callback : callable, optional
+            ``callback(sim, report)`` after each step; a true return value stops the run.
+        progress : bool
+            Show a tqdm bar.
+        desc : str
+            Label of the bar.
+        checkpoint : path, optional
+            Checkpoint file (:mod:`lcpgrain.dynamics.checkpoint`), written atomically
+            every ``checkpoint_every`` steps (when ``state.step`` is a multiple of it,
+            after the callback) and once more when the run ends (all steps done,
+            stopped by the callback or by a signal). Its folder must exist.
+        checkpoint_every : int, optional
+            >= 1; None: only at the end.
+        checkpoint_extra : callable, optional
+            ``checkpoint_extra(sim) -> dict`` of arrays and scalars saved with each
+            checkpoint (e.g. a force curve kept by the callback); :meth:`resume`
+            returns it as ``sim.checkpoint_extra``.
+        handle_signals : bool, optional
+            Stop cleanly on SIGINT / SIGTERM (finish the step, write the checkpoint,
+            return with ``self.interrupted`` True). Default: True when ``checkpoint``
+            is given, else False (KeyboardInterrupt propagates as before).
+
+        Returns
+        -------
+        Simulation
+            ``self``.
+
+        Raises
+        ------
+        SimulationError
+            Bad step counts or cadence, ``checkpoint_every`` without ``checkpoint``.
+        CheckpointError
+            The checkpoint folder does not exist (checked before the first step), or a
+            write failed (:class:`~lcpgrain.dynamics.checkpoint.CheckpointWriteError`;
+            the previous checkpoint is left intact).
+        """
+        n = _count("n_steps", n_steps, minimum=0)
+        if checkpoint_every is not None:
+            checkpoint_every = _count("checkpoint_every", checkpoint_every, minimum=1)
+            if checkpoint is None:
+                raise SimulationError("checkpoint_every given without a checkpoint path")
+        if checkpoint_extra is not None and not callable(checkpoint_extra):
+            raise SimulationError(f"checkpoint_extra must be a callable sim -> dict, got "
+                                  f"{type(checkpoint_extra).__name__}")
+        if checkpoint is not None:
+            from lcpgrain.dynamics.checkpoint import check_destination
+
+            check_destination(checkpoint)
+        if handle_signals is None:
+            handle_signals = checkpoint is not None
+        self.interrupted = False
+        self.stop_reason = None
+        saved_at = None
         bar = None
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=int(n_steps), desc=desc, unit="step", dynamic_ncols=True)
+            bar = tqdm(total=n, desc=desc, unit="step", dynamic_ncols=True)
         try:
-            for _ in it:
-                rep = self.step()
-                if bar is not None:
-                    bar.update(1)
-                    if self.state.step % 20 == 0:
-                        bar.set_postfix(contacts=rep.n_active, drift=f"{self.ledger.total.E_drift:.1e}")
-                if callback is not None and callback(self, rep):
-                    break
+            with _GracefulStop(bool(handle_signals)) as stop:
+                for _ in range(n):
+                    if stop.requested:
+                        break
+                    rep = self.step()
+                    if bar is not None:
+                        bar.update(1)
+                        if self.state.step % 20 == 0:
+                            bar.set_postfix(contacts=rep.n_active, drift=f"{self.ledger.total.E_drift:.1e}")
+                    if callback is not None and callback(self, rep):
+                        self.stop_reason = "callback"
+                        break
+                    if checkpoint_every is not None and self.state.step % checkpoint_every == 0:
+                        self.save_checkpoint(checkpoint, extra=None if checkpoint_extra is None
+                                             else checkpoint_extra(self))
+                        saved_at = self.state.step
+                if stop.requested:
+                    self.interrupted = True
+                    self.stop_reason = stop.requested
+                if checkpoint is not None and saved_at != self.state.step:
+                    self.save_checkpoint(checkpoint, extra=None if checkpoint_extra is None
+                                         else checkpoint_extra(self))
         finally:
             if bar is not None:
                 bar.close()
         return self
+
+    # ------------------------------------------------------------------ checkpoints
+    def fingerprint(self) -> str:
+        """Hex SHA-256 fingerprint of the model (:func:`~lcpgrain.dynamics.checkpoint.model_fingerprint`)."""
+        return self._model_fingerprint()[0]
+
+    def _model_fingerprint(self):
+        if self._fingerprint is None:
+            from lcpgrain.dynamics.checkpoint import model_fingerprint
+
+            self._fingerprint = model_fingerprint(self.model)
+        return self._fingerprint
+
+    def save_checkpoint(self, path, extra: dict | None = None) -> Path:
+        """Write the full state now, atomically, to ``path`` (see :mod:`lcpgrain.dynamics.checkpoint`).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+        extra : dict, optional
+            User data (arrays, scalars, nested dicts) stored with it.
+
+        Returns
+        -------
+        pathlib.Path
+
+        Raises
+        ------
+        CheckpointError, CheckpointWriteError
+        """
+        from lcpgrain.dynamics.checkpoint import write_checkpoint
+
+        counters = {"solver_calls": self.solver_calls, "steps_not_converged": self.steps_not_converged,
+                    "max_active": self.max_active}
+        return write_checkpoint(path, state=self.state, ledger=self.ledger, counters=counters,
+                                times=self.times, fingerprint=self._model_fingerprint(), extra=extra)
+
+    @classmethod
+    def resume(cls, path, model: Model, *, missing_ok: bool = False, state: State | None = None,
+               **kwargs) -> "Simulation":
+        """A Simulation restored from a checkpoint written for ``model``.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The checkpoint file.
+        model : Model
+            The same model as the run that wrote it (same fingerprint: shapes,
+            masses, walls, dt, solver settings, ...), rebuilt by the same code.
+        missing_ok : bool
+            When the file does not exist, start afresh: ``Simulation(model, state, **kwargs)``
+            (for ``--resume`` runs that may or may not have started).
+        state : State, optional
+            Initial state when starting afresh (``missing_ok``); ignored otherwise.
+        **kwargs
+            ``dump_dir``, ``dump_every`` (``keep_history`` comes from the checkpoint).
+
+        Returns
+        -------
+        Simulation
+            At the checkpoint's step, with its ledger, counters and timings;
+            ``checkpoint_extra`` holds the user data saved with it.
+
+        Raises
+        ------
+        CheckpointError
+            Missing (unless ``missing_ok``), unreadable, truncated or corrupt file.
+        CheckpointMismatch
+            The checkpoint belongs to another scene.
+        """
+        from lcpgrain.dynamics.checkpoint import read_checkpoint
+
+        if not isinstance(model, Model):
+            raise ModelError(f"model must be a Model, got {type(model).__name__}")
+        if missing_ok and not os.path.lexists(os.fspath(path)):
+            return cls(model, state, **kwargs)
+        ck = read_checkpoint(path, model)
+        import lcpgrain
+
+        if ck.lcpgrain_version and ck.lcpgrain_version != lcpgrain.__version__:
+            warnings.warn(f"{ck.path}: written by lcpgrain {ck.lcpgrain_version}, resumed by "
+                          f"{lcpgrain.__version__}: the run may not be bit-identical to an uninterrupted one",
+                          stacklevel=2)
+        kwargs.pop("keep_history", None)
+        sim = cls(model, ck.state, keep_history=ck.keep_history, check_overlap=None, **kwargs)
+        sim.ledger.total = ck.ledger_total
+        sim.ledger.history = ck.history
+        sim.solver_calls = int(ck.counters.get("solver_calls", 0))
+        sim.steps_not_converged = int(ck.counters.get("steps_not_converged", 0))
+        sim.max_active = int(ck.counters.get("max_active", 0))
+        sim.times.update({k: float(v) for k, v in ck.times.items()})
+        sim.checkpoint_extra = ck.extra
+        sim._fingerprint = None
+        return sim
 
     def summary(self) -> dict:
         """Cumulated ledger terms, steps, solver calls and stage times."""
         return {"steps": self.state.step, "t": self.state.t, "solver_calls": self.solver_calls,
                 "steps_not_converged": self.steps_not_converged, "max_active": self.max_active,
                 "ledger": self.ledger.total.as_dict(), "ledger_closure": self.ledger.closure(),
-                "times": dict(self.times)}
+                "times": dict(self.times), "interrupted": self.interrupted}

@@ -186,6 +186,8 @@ class Grain:
 def _rng(seed) -> np.random.Generator:
     if isinstance(seed, np.random.Generator):
         return seed
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise GeometryError(f"seed must be an integer >= 0 or a numpy Generator, got {seed!r}")
     return np.random.default_rng(seed)
 
 

@@ -333,8 +333,8 @@ class ConvexPolyhedron:
         t = np.zeros(3) if translation is None else np.asarray(translation, dtype=np.float64)
         if r.shape != (3, 3) or not np.allclose(r.T @ r, np.eye(3), atol=1e-12) or np.linalg.det(r) < 0:
             raise GeometryError(f"rotation must be a proper 3x3 rotation, got {r!r}")
-        if t.shape != (3,):
-            raise GeometryError(f"translation must have shape (3,), got {t.shape}")
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise GeometryError(f"translation must be a finite (3,) vector, got {t!r}")
         verts = self.vertices @ r.T + t
         normals = self.normals @ r.T
         offsets = self.offsets + normals @ t

@@ -106,6 +106,7 @@ import h5py
 import numpy as np
 import scipy.sparse as sp
 
+from lcpgrain.io._atomic import write_bytes_durably
 from lcpgrain.problem import ContactProblem, GlobalContactProblem, ProblemError
 
 __all__ = ["FclibError", "read_problem", "write_problem", "read_solution", "read_guesses",
@@ -928,13 +929,12 @@ def write_problem(path, problem: ContactProblem | GlobalContactProblem, solution
     except OSError as exc:
         raise _error(src, None, f"cannot create a temporary file in {str(folder)!r}: {exc}") from None
     try:
-        with h5py.File(tmp, "w") as f:
+        # built in memory, written by Python (see lcpgrain.io._atomic: a full disk crashed h5py)
+        with h5py.File(tmp, "w", driver="core", backing_store=False) as f:
             _emit(f, plan)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+            f.flush()
+            image = f.id.get_file_image()
+        write_bytes_durably(tmp, image)
         os.replace(tmp, target)
     except BaseException as exc:
         try:

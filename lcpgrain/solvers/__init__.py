@@ -145,7 +145,38 @@ def make_options(cls, method: str, options: dict):
     if unknown:
         raise SolverOptionError(f"unknown option(s) {unknown} for method '{method}'; "
                                 f"known: {', '.join(sorted(known)) or 'none'}")
+    for f in dataclasses.fields(cls):
+        if f.name in options:
+            _check_option_type(method, f, options[f.name])
     return cls(**options)
+
+
+def _check_option_type(method: str, f, value) -> None:
+    """An option's value must have the kind of its field (from the default, or the annotation when None)."""
+    default = f.default
+    if default is dataclasses.MISSING and f.default_factory is not dataclasses.MISSING:
+        default = f.default_factory()
+    if default is None or default is dataclasses.MISSING:
+        ann = str(f.type)
+        if value is None and "None" in ann:
+            return
+        kind = next((k for k in ("bool", "int", "float", "str") if k in ann.split("|")[0]), None)
+    else:
+        kind = type(default).__name__
+    is_bool = isinstance(value, (bool, np.bool_))
+    if kind == "bool":
+        ok = is_bool
+    elif kind == "int":
+        ok = isinstance(value, (int, np.integer)) and not is_bool
+    elif kind == "float":
+        ok = isinstance(value, (int, float, np.integer, np.floating)) and not is_bool and not math.isnan(value)
+    elif kind == "str":
+        ok = isinstance(value, str)
+    else:
+        return
+    if not ok:
+        raise SolverOptionError(f"option '{f.name}' of method '{method}' must be {'an' if kind == 'int' else 'a'} "
+                                f"{kind}{' (not NaN)' if kind == 'float' else ''}, got {value!r}")
 
 
 _MESSAGES = {"converged": "converged to {err:.2e} <= tol {tol:.1e} in {it} iterations",
@@ -186,15 +217,22 @@ def finish(problem: ContactProblem, r: np.ndarray, *, tol: float, iterations: in
                        wall_s=time.perf_counter() - t0, history=history, method=method, info=info or {})
 
 
-def _check_common(tol, max_iter, time_limit, r0, m):
-    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+def _check_common(tol, max_iter, time_limit, r0, m, history=True):
+    if isinstance(tol, (bool, np.bool_)) or not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise SolverOptionError(f"tol must be a positive finite number, got {tol!r}")
-    if max_iter is not None and (not isinstance(max_iter, (int, np.integer)) or max_iter < 1):
+    if max_iter is not None and (isinstance(max_iter, (bool, np.bool_)) or not isinstance(max_iter, (int, np.integer))
+                                 or max_iter < 1):
         raise SolverOptionError(f"max_iter must be a positive integer, got {max_iter!r}")
-    if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0):
+    if time_limit is not None and (isinstance(time_limit, (bool, np.bool_)) or
+                                   not (isinstance(time_limit, (int, float)) and time_limit > 0)):
         raise SolverOptionError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
+    if not isinstance(history, (bool, np.bool_)):
+        raise SolverOptionError(f"history must be True or False, got {history!r}")
     if r0 is not None:
-        r0 = np.asarray(r0, dtype=np.float64).reshape(-1)
+        try:
+            r0 = np.asarray(r0, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise SolverOptionError(f"r0 must be a numeric array of {3 * m} entries, got {type(r0).__name__}") from None
         if r0.size != 3 * m:
             raise SolverOptionError(f"r0 has {r0.size} entries, expected {3 * m}")
         if not np.all(np.isfinite(r0)):
@@ -242,8 +280,10 @@ def solve(problem, method: str = "auto", tol: float = 1e-8, max_iter: int | None
     """
     if not isinstance(problem, (ContactProblem, GlobalContactProblem)):
         raise ProblemError(f"problem must be a ContactProblem or GlobalContactProblem, got {type(problem).__name__}")
+    if not isinstance(method, str):
+        raise SolverOptionError(f"method must be a name (str), got {method!r}; known methods: {', '.join(methods())}")
     fn = _load(method)
-    r0 = _check_common(tol, max_iter, time_limit, r0, problem.m)
+    r0 = _check_common(tol, max_iter, time_limit, r0, problem.m, history)
     t0 = time.perf_counter()
     if problem.m == 0:
         z = np.zeros(0)
