@@ -11,6 +11,7 @@ Run as a script (the tests start it with ``sys.executable``, cwd the repository)
     python tests/_fault_scene.py write-loop CKPT                 # rewrite CKPT in a loop (kill while writing)
     python tests/_fault_scene.py digest STEPS                    # one JSON line of sha256 digests of a run
     python tests/_fault_scene.py solve                           # one JSON line of digests of solves
+    python tests/_fault_scene.py all STEPS                       # both, {"engine": ..., "solve": ...}
     python tests/_fault_scene.py fsize CKPT                      # writes under RLIMIT_FSIZE (a full disk)
 """
 from __future__ import annotations
@@ -140,6 +141,13 @@ def _main(argv):
         return 0
     if mode == "solve":
         print(json.dumps(solve_digests()), flush=True)
+        return 0
+    if mode == "all":
+        from lcpgrain.dynamics.simulation import Simulation
+
+        model, st = scene()
+        sim = Simulation(model, st).run(int(argv[1]))
+        print(json.dumps({"engine": sim_digests(sim), "solve": solve_digests()}), flush=True)
         return 0
     if mode == "fsize":
         import resource
