@@ -581,11 +581,11 @@ def read_checkpoint(path, model) -> Checkpoint:
         with h5py.File(p, "r") as f:
             fmt = f.attrs.get("format")
             if fmt != FORMAT:
-                raise _err(src, None, f"not an lcpgrain checkpoint (root attribute format = {fmt!r}, "
+                raise _err(src, None, f"not an lcpgrain checkpoint (root attribute format = {_scalar(fmt)!r}, "
                                       f"expected {FORMAT!r})")
             ver = f.attrs.get("version")
             if not isinstance(ver, (int, np.integer)) or int(ver) != VERSION:
-                raise _err(src, None, f"checkpoint version {ver!r} is not supported (this lcpgrain reads "
+                raise _err(src, None, f"checkpoint version {_scalar(ver)!r} is not supported (this lcpgrain reads "
                                       f"version {VERSION})")
             plan = _read_plan(f, src)
     except CheckpointError:

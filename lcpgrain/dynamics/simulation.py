@@ -92,7 +92,7 @@ def validate_state(model: Model, state: State) -> None:
         if a.shape != shape:
             raise _state_error(name, f"has shape {a.shape}, expected {shape}")
         if not np.all(np.isfinite(a)):
-            i = int(np.flatnonzero(~np.isfinite(a.reshape(a.shape[0], -1)).any(axis=1))[0])
+            i = int(np.flatnonzero((~np.isfinite(a.reshape(a.shape[0], -1))).any(axis=1))[0])
             raise _state_error(name, f"has a non-finite value (row {i})")
     if n:
         err = np.abs(np.einsum("nji,njk->nik", state.R, state.R) - np.eye(3)).max(axis=(1, 2))
