@@ -154,7 +154,7 @@ def _run_both(model, state, steps, monkeypatch):
     out = {}
     for backend in ("scipy", "numba"):
         monkeypatch.setattr(assembly, "_BACKEND", backend)
-        sim = Simulation(model, state.copy())
+        sim = Simulation(model, state.copy(), check_overlap=None)  # random scenes: bodies may overlap
         reps = [sim.step() for _ in range(steps)]
         out[backend] = (sim, reps)
     return out["numba"], out["scipy"]

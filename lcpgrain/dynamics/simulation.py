@@ -148,9 +148,11 @@ def check_overlaps(model: Model, state: State, rel: float = 0.01) -> None:
         w = model.walls[b - n]
         label = f"wall {b - n}" + (f" '{w.name}'" if w.name else "")
         raise ModelError(f"initial configuration: body {a} lies {-c.gap[k]:.3g} m behind {label} "
-                         f"(more than {rel:g} of its radius {ra[k]:.3g} m): a wall or plate inside the sample?")
+                         f"(more than {rel:g} of its radius {ra[k]:.3g} m): a wall or plate inside the sample? "
+                         "(Simulation(..., check_overlap=None) accepts it)")
     raise ModelError(f"initial configuration: bodies {a} and {b} overlap by {-c.gap[k]:.3g} m (more than {rel:g} "
-                     f"of the smaller radius {min(ra[k], rb[k]):.3g} m)")
+                     f"of the smaller radius {min(ra[k], rb[k]):.3g} m; Simulation(..., check_overlap=None) "
+                     "accepts it)")
 
 
 class _GracefulStop:

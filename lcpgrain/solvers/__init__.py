@@ -261,7 +261,9 @@ def solve(problem, method: str = "auto", tol: float = 1e-8, max_iter: int | None
         Warm start (e.g. the previous step's reactions).
     time_limit : float, optional
         Wall-time limit in seconds; the best iterate so far is returned with
-        status "time_limit".
+        status "time_limit" (also when that iterate came from an earlier phase that
+        ended otherwise, e.g. NSGS stalled before auto's fallback ran out of time:
+        ``info["status_of_best_phase"]`` then keeps that phase's status).
     history : bool
         Record (time, error) at every full error check.
     **options
@@ -293,4 +295,11 @@ def solve(problem, method: str = "auto", tol: float = 1e-8, max_iter: int | None
         problem = problem.to_local()
     res = fn(problem, tol=float(tol), max_iter=max_iter, r0=r0, time_limit=time_limit, history=history, **options)
     res.wall_s = time.perf_counter() - t0
+    if (time_limit is not None and res.wall_s >= time_limit and not res.converged
+            and res.status not in ("time_limit", "failed")):
+        # the limit cut the solve (e.g. auto's fallback phase) though the best iterate came from
+        # a phase that ended otherwise: the status says what stopped the call
+        res.info["status_of_best_phase"] = res.status
+        res.status = "time_limit"
+        res.message = f"time limit {time_limit:g} s reached: {res.message}"
     return res
