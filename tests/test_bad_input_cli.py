@@ -137,8 +137,9 @@ def test_unknown_command():
 
 @pytest.mark.parametrize("argv, match", [
     (["solve", "{dir}/p.hdf5", "--tol", "-1", "--json"], "tol must be a positive finite number"),
-    (["example", "incline", "--mu", "-1", "--json"], "model field 'mu' must be >= 0"),
-    (["solve", "--bogus"], "error:"),
+    pytest.param(["example", "incline", "--mu", "-1", "--json"], "model field 'mu' must be >= 0",
+                 marks=pytest.mark.slow),
+    pytest.param(["solve", "--bogus"], "error:", marks=pytest.mark.slow),
 ])
 def test_console_exit_code_and_one_line(tmp_path, argv, match):
     """Through a real process: exit 1, one line on stderr, no traceback."""

@@ -1,10 +1,11 @@
 """Determinism: the same seed and inputs give bit-identical results in separate processes.
 
-Two child processes (different PYTHONHASHSEED, so that no result may depend on the order
-of a set or dict of str) each run the breakable-grain scene of tests/_fault_scene.py for
-40 steps, and solve generated problems with nsgs, newton and auto; they print SHA-256
-digests of every result array (state, bond status, ledger; r, u, iterations, error bits),
-which must be equal, and equal to this process's own.
+A child process (a fixed PYTHONHASHSEED, this one has a random one, so that no result may
+depend on the order of a set or dict of str) runs the breakable-grain scene of
+tests/_fault_scene.py for 40 steps and solves generated problems with nsgs, newton and auto;
+it prints SHA-256 digests of every result array (state, bond status, ledger; r, u,
+iterations, error bits), which must equal this process's own (and, marked slow, a second
+child's with another hash seed). Checked by hand: NUMBA_NUM_THREADS=2 gives the same digests.
 """
 from __future__ import annotations
 
@@ -39,9 +40,9 @@ def _differ(a: dict, b: dict) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def children():
-    """Digests from two child processes with different hash seeds."""
-    return _digests("all", str(STEPS), hashseed="0"), _digests("all", str(STEPS), hashseed="12345")
+def child():
+    """Digests from a child process with a fixed hash seed (this process has its own, random)."""
+    return _digests("all", str(STEPS), hashseed="12345")
 
 
 @pytest.fixture(scope="module")
@@ -55,18 +56,22 @@ def engine_here(sim_here):
     return sim_digests(sim_here)
 
 
-def test_engine_run_with_breakable_grains_is_bit_identical_across_processes(children, engine_here):
-    a, b = (c["engine"] for c in children)
-    assert _differ(a, b) == []
-    assert _differ(a, engine_here) == []
-    assert a["counters"][0] == STEPS                       # a solver call at every step
+def test_engine_run_with_breakable_grains_is_bit_identical_across_processes(child, sim_here, engine_here):
+    assert _differ(child["engine"], engine_here) == []
+    assert sim_here.solver_calls == STEPS                  # a solver call at every step
+    assert not sim_here.state.bond_state.intact.all()      # and bonds broke during the run
 
 
-def test_solves_of_a_generated_problem_are_bit_identical_across_processes(children):
-    a, b = (c["solve"] for c in children)
-    assert _differ(a, b) == []
-    assert _differ(a, solve_digests()) == []
-    assert all(v[3] == "converged" for k, v in a.items() if k != "granular/W")
+def test_solves_of_a_generated_problem_are_bit_identical_across_processes(child):
+    here = solve_digests()
+    assert _differ(child["solve"], here) == []
+    assert all(v[3] == "converged" for k, v in here.items() if k != "granular/W")
+
+
+@pytest.mark.slow
+def test_two_children_with_other_hash_seeds_agree(child):
+    other = _digests("all", str(STEPS), hashseed="0")
+    assert _differ(other["engine"], child["engine"]) == [] and _differ(other["solve"], child["solve"]) == []
 
 
 def test_digests_see_a_one_ulp_change(sim_here, engine_here):

@@ -129,7 +129,7 @@ def test_resume_missing_ok_starts_afresh(tmp_path):
 
 def test_sigkill_midway_resumes_bit_identical(reference, tmp_path):
     ck = tmp_path / "run.ckpt.h5"
-    proc = _child("run", str(ck), str(STEPS), "5", "0.05")
+    proc = _child("run", str(ck), str(STEPS), "5", "0.03")
     _wait_for_line(proc, _step_at_least(23))
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=60)
@@ -141,7 +141,7 @@ def test_sigkill_midway_resumes_bit_identical(reference, tmp_path):
     assert same_run(sim, reference) == []
 
 
-@pytest.mark.parametrize("delay", [0.15, 0.4])
+@pytest.mark.parametrize("delay", [0.15, pytest.param(0.4, marks=pytest.mark.slow)])
 def test_sigkill_while_writing_leaves_a_loadable_checkpoint(tmp_path, delay):
     ck = tmp_path / "c.h5"
     proc = _child("write-loop", str(ck))
@@ -158,7 +158,7 @@ def test_sigkill_while_writing_leaves_a_loadable_checkpoint(tmp_path, delay):
 
 # ----------------------------------------------------------------------------- SIGINT, SIGTERM
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
 def test_signal_stops_cleanly_and_resumes(reference, tmp_path, sig):
     ck = tmp_path / "run.ckpt.h5"
     proc = _child("run", str(ck), str(STEPS), "1000", "0.05")   # no periodic checkpoint: only the final one
