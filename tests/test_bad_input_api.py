@@ -365,6 +365,8 @@ CKPT_FILE_CASES = {
     "the step attribute changed (no new hash)": (lambda p: _poke_attr(p, "state", "step", 4),
                                                  "content hash mismatch"),
     "no content hash": (lambda p: _poke_attr(p, "", "content_hash", None), "has no content_hash attribute"),
+    "an attribute of a foreign type": (lambda p: _poke_attr(p, "state", "note", ["a", "b"]),
+                                       "holds a value lcpgrain never writes"),
     "positions of the wrong shape": (lambda p: _rewrite(p, lambda pl: _set(pl, "/state/x", np.zeros((2, 3)))),
                                      "field /state/x: state field 'x' has shape (2, 3), expected (1, 3)"),
     "positions as strings": (lambda p: _rewrite(p, lambda pl: _set(pl, "/state/x", np.array([[b"0"] * 3]))),

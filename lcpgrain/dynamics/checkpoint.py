@@ -598,7 +598,11 @@ def read_checkpoint(path, model) -> Checkpoint:
     stored_hash = plan["/"].get("content_hash")
     if not isinstance(stored_hash, str):
         raise _err(src, None, "has no content_hash attribute (partly written?)")
-    if _content_hash(plan) != stored_hash:
+    try:
+        actual = _content_hash(plan)
+    except TypeError as exc:
+        raise _err(src, None, f"holds a value lcpgrain never writes (corrupt or foreign file): {exc}") from None
+    if actual != stored_hash:
         raise _err(src, None, "content hash mismatch: the file is corrupt (modified, truncated or partly "
                               "written)")
     fp = _compare_fingerprint(plan, model, src)
