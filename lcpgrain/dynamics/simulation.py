@@ -466,6 +466,7 @@ class Simulation:
                           f"{lcpgrain.__version__}: the run may not be bit-identical to an uninterrupted one",
                           stacklevel=2)
         kwargs.pop("keep_history", None)
+        kwargs.pop("check_overlap", None)  # a mid-run state may hold the scheme's own small penetrations
         sim = cls(model, ck.state, keep_history=ck.keep_history, check_overlap=None, **kwargs)
         sim.ledger.total = ck.ledger_total
         sim.ledger.history = ck.history
