@@ -221,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(fn=_crush_cmd)
     m = sub.add_parser("methods", help="list the solver methods")
     m.set_defaults(fn=_methods_cmd)
+    from lcpgrain.ensemble import add_sweep_parser  # `lcpgrain sweep` (issue 8)
+
+    add_sweep_parser(sub)
     return p
 
 
