@@ -79,6 +79,7 @@ import contextlib
 import fcntl
 import hashlib
 import importlib
+import inspect
 import json
 import logging
 import math
@@ -870,6 +871,19 @@ def _json_safe(v):
     return v
 
 
+def _check_params(fn: Callable, sweep: Sweep) -> None:
+    """Every point must bind to the scene's signature (with seed=): a typo fails here, not in every run."""
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):  # a builtin or an object without a signature: the runs will tell
+        return
+    for p in sweep.points:
+        try:
+            sig.bind(**p, seed=0)
+        except TypeError as exc:
+            raise EnsembleError(f"scene {sweep.scene!r} does not take the parameters {p}: {exc}") from None
+
+
 def run_sweep(sweep: Sweep, out, *, workers: int | None = None, scheduler: str | None = None, client=None,
               retries: int = 1, retry_failed: bool = True, progress: bool = False,
               aggregate: bool = True) -> SweepReport:
@@ -911,7 +925,8 @@ def run_sweep(sweep: Sweep, out, *, workers: int | None = None, scheduler: str |
     ResultsFileError
         ``out`` is not a sweep file, cannot be written, or another sweep holds it.
     EnsembleError
-        Bad arguments, or a scheduler/client requested without Dask installed.
+        Bad arguments, parameters the scene does not take (checked against its
+        signature), or a scheduler requested without Dask installed.
     """
     t0 = time.perf_counter()
     if not isinstance(sweep, Sweep):
@@ -922,6 +937,7 @@ def run_sweep(sweep: Sweep, out, *, workers: int | None = None, scheduler: str |
                                 or workers < 0):
         raise EnsembleError(f"workers must be an integer >= 0 or None, got {workers!r}")
     fns = {sweep.scene: get_scene(sweep.scene)}
+    _check_params(fns[sweep.scene], sweep)
     path = Path(out)
     with _ResultsFile(path) as rf:
         existing = read_results(path, curves=False).runs if path.exists() else {}
@@ -1008,11 +1024,15 @@ def crushing_aggregates(records: Iterable[RunRecord]) -> dict:
         if size is None:
             raise EnsembleError(f"run {r.key}: a crushing run without a 'size' parameter")
         groups.setdefault(float(size), []).append(r)
+    def num(r, name):
+        v = r.scalars.get(name)
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan")
+
     per_size, all_d, all_s = [], [], []
     for size in sorted(groups):
         recs = groups[size]
-        sig = np.array([float(r.scalars.get("sigma_R", float("nan"))) for r in recs])
-        d = np.array([float(r.scalars.get("d", float("nan"))) for r in recs])
+        sig = np.array([num(r, "sigma_R") for r in recs])
+        d = np.array([num(r, "d") for r in recs])
         ok = np.isfinite(sig) & (sig > 0) & np.isfinite(d) & (d > 0)
         entry = {"size": size, "runs": len(recs), "broken": int(ok.sum()), "d": d[ok].tolist(),
                  "sigma_R": sig[ok].tolist(), "sigma_R_median": float(np.median(sig[ok])) if ok.any() else None,

@@ -89,7 +89,7 @@ def no_scalars_scene(seed=0):
 def weibull_scene(m=6.0, s1=1e6, size=0.01, seed=0):
     """A stand-in for crushing: sigma_R ~ Weibull(m, s1 (size / 1 cm)^(-3/m)), d = size."""
     scale = s1 * (size / 0.01) ** (-3.0 / m)
-    sigma = scale * np.random.default_rng(seed).weibull(m)
+    sigma = scale * np.random.default_rng([seed, round(size * 1e6)]).weibull(m)  # independent across sizes
     return Result({"sigma_R": sigma, "F_R": sigma * size ** 2, "d": size, "failed": True})
 
 
@@ -326,6 +326,12 @@ def test_failed_run_is_retried_once_then_reported(tmp_path, scenes, always):
         assert rec.status == "done" and len(rec.errors) == 1 and "boom" in rec.errors[0]
 
 
+def test_parameters_are_checked_against_the_scene_signature(tmp_path, scenes):
+    with pytest.raises(EnsembleError, match="does not take"):
+        run_sweep(Sweep("t_rich", ({"x": 1},), (0,)), tmp_path / "r.hdf5", workers=0)
+    assert not (tmp_path / "r.hdf5").exists()
+
+
 def test_bad_scene_result_is_a_reported_failure(tmp_path, scenes):
     rep = run_sweep(Sweep("t_no_scalars", ({},), (0,)), tmp_path / "r.hdf5", workers=0)
     assert rep.failed == 1 and "no scalars() method" in rep.failures[0]["error"]
@@ -377,18 +383,22 @@ def test_without_dask_the_sweep_runs_in_process(tmp_path, scenes, monkeypatch):
 
 
 def test_crushing_aggregates_on_known_weibull_strengths(tmp_path, scenes):
-    m = 6.0
+    m, seeds = 6.0, tuple(range(30))
     sizes = [0.01, 0.02, 0.04]
-    sw = Sweep("t_weibull", tuple({"size": s, "m": m} for s in sizes), tuple(range(60)))
+    sw = Sweep("t_weibull", tuple({"size": s, "m": m} for s in sizes), seeds)
     out = tmp_path / "w.hdf5"
     run_sweep(sw, out, workers=0)
     agg = ens.crushing_aggregates(read_results(out).of(sw))
     assert [e["size"] for e in agg["per_size"]] == sizes
-    assert all(e["broken"] == 60 and e["weibull"]["n"] == 60 for e in agg["per_size"])
+    # the aggregates are the module's fits of exactly the stored strengths
+    drawn = {s: [weibull_scene(m=m, size=s, seed=k).scalars()["sigma_R"] for k in seeds] for s in sizes}
     for e in agg["per_size"]:
-        assert e["weibull"]["m"] == pytest.approx(m, rel=0.3)
-    assert agg["size_effect"]["m"] == pytest.approx(m, rel=0.25)
-    assert agg["size_effect"]["slope"] < 0
+        assert e["runs"] == e["broken"] == 30 and sorted(e["sigma_R"]) == sorted(drawn[e["size"]])
+        assert e["weibull"] == weibull_fit(drawn[e["size"]]).as_dict()
+        assert 0.6 * m < e["weibull"]["m"] < 1.5 * m  # 30 grains: a rough estimate
+    expect = size_effect_fit(np.repeat(sizes, 30), np.concatenate([drawn[s] for s in sizes]))
+    assert agg["size_effect"] == pytest.approx(expect.as_dict(), rel=1e-12)
+    assert agg["size_effect"]["slope"] < 0 and 0.6 * m < agg["size_effect"]["m"] < 1.5 * m
     figs = ens.write_crushing_figures(agg, tmp_path / "w")
     assert [p.name for p in figs] == ["w.sigma_R_vs_d.png", "w.weibull.png"]
     for p in figs:
@@ -506,9 +516,29 @@ def test_cli_sweep_gamma_needs_the_oedometer_scene(tmp_path, capsys, scenes):
     (["sweep", "crushing", "--sizes", "0.01", "--grains-per-size", "0"], "grains_per_size"),
     (["sweep", "crushing", "--sizes", "0.01", "--workers", "-1"], "--workers"),
     (["sweep", "nope"], "unknown scene"),
+    (["sweep", "crushing", "--sizes", "0.01", "--set", "sise=2"], "unexpected keyword argument 'sise'"),
 ])
 def test_cli_sweep_bad_input_one_line_exit_1(tmp_path, capsys, argv, match):
     assert main(argv + ["--out", str(tmp_path / "x.hdf5")]) == 1
     err = capsys.readouterr().err
     assert match in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.hdf5").exists()
+
+
+@pytest.mark.slow
+def test_cli_sweep_in_a_subprocess_on_its_own_cluster(tmp_path):
+    """``python -m lcpgrain.cli sweep`` starts its LocalCluster (spawned workers) and prints one JSON object."""
+    pytest.importorskip("distributed")
+    import subprocess
+    import sys
+
+    out = tmp_path / "s.hdf5"
+    cmd = [sys.executable, "-m", "lcpgrain.cli", "sweep", "crushing", "--sizes", "0.01", "0.012",
+           "--grains-per-size", "2", "--workers", "2", "--out", str(out), "--json"]
+    cmd += [f"--set={k}={v}" for k, v in TINY.items()]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    data = json.loads(p.stdout)
+    assert data["executor"] == "LocalCluster(2 processes x 1 thread)" and data["runs"] == 4 and data["failed"] == 0
+    assert len(read_results(out).done()) == 4
