@@ -10,7 +10,7 @@ Sample
 :func:`lcpgrain.geometry.packing.pack_grains` (grain size d = the largest
 vertex-to-vertex dimension, default 4.6 cm: 850 such grains fill the box to
 about 27 cm at e0 = 0.92), then lets them settle under gravity as unbreakable
-bodies (``settle_time``, default 0.05 s) so that the loading starts from a
+bodies (``settle_time``, default 0.2 s) so that the loading starts from a
 deposited, touching packing. The same geometric sample serves both forms: each
 grain is one rigid body (unbreakable) or its ~12 tetrahedra bonded by the
 cohesive Mohr-Coulomb law (breakable), or any mix (the Gamma protocol: one
@@ -201,7 +201,7 @@ def _box_walls(box, mu_wall=None) -> list:
             Wall((0.0, ly, 0.0), (0.0, -1.0, 0.0), name="wall y=Ly")]
 
 
-def make_sample(n_grains: int = 850, seed: int = 0, box=(0.3, 0.3), d=0.046, *, settle_time: float = 0.05,
+def make_sample(n_grains: int = 850, seed: int = 0, box=(0.3, 0.3), d=0.046, *, settle_time: float = 0.2,
                 dt: float = 2e-4, tol: float = 1e-4, mu: float = 0.4, progress: bool = False,
                 **grain_kw) -> OedometerSample:
     """Pack ``n_grains`` grains in the box and let them settle under gravity (unbreakable).
@@ -280,8 +280,17 @@ class OedometerResult:
                 "E_rupt_ledger": float(c["E_rupt"][-1]) if len(c["E_rupt"]) else 0.0,
                 "dS": float(c["dS"][-1]) if len(c["dS"]) else 0.0,
                 "bonds_broken": int(c["bonds_broken"][-1]) if len(c["bonds_broken"]) else 0,
-                "inertial_number_max": float(np.max(c["inertial_number"])) if len(c["inertial_number"]) else 0.0,
+                "inertial_number_max": _imax(c),
                 **self.summary}
+
+
+def _imax(c) -> float:
+    """Largest inertial number once sigma_v >= 1 % of its maximum (before, sigma_v ~ 0 and I is unbounded)."""
+    sig, I = np.asarray(c["sigma_v"]), np.asarray(c["inertial_number"])
+    if not sig.size or not np.isfinite(I).any():
+        return float("nan")
+    ok = np.isfinite(I) & (sig >= 0.01 * sig.max())
+    return float(I[ok].max()) if ok.any() else float("nan")
 
 
 def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
@@ -360,15 +369,23 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     kp = len(walls) - 1
     model, info = grain_model(sample.grains, flags, walls=walls, C_n=C_n, mu=mu, mu_wall=mu_wall, dt=dt,
                               solver=solver, tol=tol)
-    sim = Simulation(model, keep_history=False)
-    if resume and checkpoint is not None and Path(checkpoint).exists():
-        sim = Simulation.resume(checkpoint, model, keep_history=False)
+    keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "dK", "dS",
+            "bonds_broken", "inertial_number", "contacts")
+    rec = {k: [] for k in keys}
+    acc = {"W": 0.0, "s_prev": 0.0}
+    if resume and checkpoint is not None:
+        sim = Simulation.resume(checkpoint, model, missing_ok=True, keep_history=False)
+        ex = sim.checkpoint_extra or {}
+        for k in keys:
+            if f"curve_{k}" in ex:
+                rec[k] = list(np.asarray(ex[f"curve_{k}"], dtype=float))
+        acc["W"] = float(ex.get("W_plate", 0.0))
+        acc["s_prev"] = float(ex.get("s_prev", 0.0))
+    else:
+        sim = Simulation(model, keep_history=False)
     B = model.bonds
     d_mean = float(np.mean(sample.d))
     rho = float(np.mean([g.hull.density for g in sample.grains]))
-    rec = {k: [] for k in ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "dK",
-                           "dS", "bonds_broken", "inertial_number", "contacts")}
-    acc = {"W": 0.0, "s_prev": 0.0}
     target = strain * H0
     n_max = int(np.ceil(target / (velocity * dt) * 1.5)) + 10 if stress is None else int(max_steps or 10 ** 6)
     if max_steps is not None:
@@ -400,11 +417,19 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             rec["bonds_broken"].append(int(B.broken_faces(s.state.bond_state).sum()) if B is not None else 0)
             rec["inertial_number"].append(I)
             rec["contacts"].append(rep.n_active)
-        if checkpoint is not None and s.state.step % checkpoint_every == 0 and hasattr(s, "save_checkpoint"):
-            s.save_checkpoint(checkpoint)
         return travel >= target
 
-    sim.run(n_max, callback=cb, progress=progress, desc=f"oedometer {'breakable' if flags.any() else 'rigid'}")
+    def extra(s):
+        out = {f"curve_{k}": np.asarray(v, dtype=float) for k, v in rec.items()}
+        out["W_plate"] = acc["W"]
+        out["s_prev"] = acc["s_prev"]
+        return out
+
+    n_left = max(0, n_max - sim.state.step)
+    ck = {} if checkpoint is None else {"checkpoint": checkpoint, "checkpoint_every": checkpoint_every,
+                                        "checkpoint_extra": extra}
+    sim.run(n_left, callback=cb, progress=progress, desc=f"oedometer {'breakable' if flags.any() else 'rigid'}",
+            **ck)
     led = sim.ledger.total
     curves = {k: np.asarray(v, dtype=float) for k, v in rec.items()}
     I = curves["inertial_number"]
@@ -413,6 +438,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
                "steps_not_converged": sim.steps_not_converged, "solver_calls": sim.solver_calls,
                "times": dict(sim.times), "n_breakable": int(flags.sum()),
                "inertial_number_median": float(np.nanmedian(I)) if np.isfinite(I).any() else float("nan"),
+               "interrupted": bool(sim.interrupted),
                "reached_strain": bool(len(curves["strain"]) and curves["strain"][-1] >= strain * (1 - 1e-9))}
     frag_after = _fragment_sizes(model, B, None if B is None else sim.state.bond_state, info)
     return OedometerResult(sample.n_grains, model.n, int(flags.sum()), sample.e0, curves, summary, frag_before,
