@@ -5,6 +5,9 @@
     lcpgrain demo [--bodies N] [--seed S] [--out DIR]
     lcpgrain example NAME [--json] [--param VALUE ...]
     lcpgrain crush [--size D] [--seed S] [--grains N] [--json] [--out FILE] ...
+    lcpgrain oedometer [--grains N] [--breakable | --unbreakable] [--strain E] [--resume] [--json] ...
+    lcpgrain gamma [--runs K] [--grains N] [--json] ...
+    lcpgrain sweep crushing|gamma ...
     lcpgrain methods
 
 Exit codes: 0 converged (or done), 2 not converged (said so), 1 bad input
@@ -198,6 +201,104 @@ def _crush_cmd(args) -> int:
     return 0
 
 
+def _sample_for(args):
+    """The sample of ``args`` (reused from its file when it exists, else made and saved)."""
+    from lcpgrain.scenes.oedometer import load_sample, make_sample
+
+    if args.grains < 1:
+        raise CliError(f"--grains must be >= 1, got {args.grains}")
+    side = args.box if args.box is not None else 0.30 * (args.grains / 850.0) ** (1.0 / 3.0)
+    if not (np.isfinite(side) and side > 0):
+        raise CliError(f"--box must be > 0, got {side!r}")
+    path = Path(args.sample) if args.sample else Path("out/oedometer") / f"sample_n{args.grains}_s{args.seed}.h5"
+    if path.exists():
+        smp = load_sample(path)
+        if smp.n_grains != args.grains:
+            raise CliError(f"{path}: the sample has {smp.n_grains} grains, --grains asks {args.grains}")
+        return smp, path
+    smp = make_sample(args.grains, seed=args.seed, box=(side, side), progress=not args.json)
+    smp.save(path)
+    return smp, path
+
+
+def _oed_kwargs(args) -> dict:
+    for name in ("strain", "velocity", "dt", "tol"):
+        v = getattr(args, name)
+        if not (np.isfinite(v) and v > 0):
+            raise CliError(f"--{name} must be > 0, got {v!r}")
+    if not args.strain < 1:
+        raise CliError(f"--strain must be < 1, got {args.strain!r}")
+    return {"strain": args.strain, "velocity": args.velocity, "dt": args.dt, "tol": args.tol, "solver": args.method,
+            "mu_wall": args.mu_wall, "record_every": args.record_every}
+
+
+def _oedometer_cmd(args) -> int:
+    from lcpgrain.scenes.oedometer import OedometerError, oedometer, plot_oedometer, save_result
+
+    kw = _oed_kwargs(args)
+    try:
+        smp, spath = _sample_for(args)
+        forms = {"breakable": True, "unbreakable": False}
+        if args.breakable:
+            forms = {"breakable": True}
+        elif args.unbreakable:
+            forms = {"unbreakable": False}
+        results = {}
+        for name, flag in forms.items():
+            ck = None
+            if args.resume or args.checkpoint:
+                ck = Path(f"{args.checkpoint or 'out/oedometer/checkpoint'}.{name}.h5")
+                ck.parent.mkdir(parents=True, exist_ok=True)
+            results[name] = oedometer(smp, flag, progress=not args.json, checkpoint=ck, resume=args.resume, **kw)
+    except OedometerError as exc:
+        raise CliError(str(exc)) from None
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        save_result(results, out, params={**kw, "grains": args.grains, "seed": args.seed, "sample": str(spath)})
+        plot_oedometer(results, out.with_suffix(""))
+    rows = {}
+    for name, res in results.items():
+        sc = res.scalars()
+        sc.pop("times", None)
+        rows[name] = _nan_to_none(sc)
+    if args.json:
+        print(json.dumps(next(iter(rows.values())) if len(rows) == 1 else rows, default=float))
+    else:
+        for name, sc in rows.items():
+            print(f"{name}: {sc['n_grains']} grains, {sc['n_bodies']} bodies, e0 {sc['e0']:.3f} -> {sc['e_final']:.3f}, "
+                  f"sigma_v max {sc['sigma_v_max'] / 1e3:.3g} kPa, W_ext {sc['W_ext']:.4g} J, E_rupt "
+                  f"{sc['E_rupt_ledger']:.3g} J, dS {sc['dS'] * 1e4:.3g} cm^2, I max {sc['inertial_number_max']}, "
+                  f"{sc['steps']} steps, {sc['wall_s']:.1f} s")
+        if out is not None:
+            print(f"results: {out}; figures {out.with_suffix('')}_*.png")
+    return 0 if all(r.summary["reached_strain"] for r in results.values()) else 2
+
+
+def _gamma_cmd(args) -> int:
+    from lcpgrain.scenes.oedometer import OedometerError, gamma
+
+    kw = _oed_kwargs(args)
+    try:
+        smp, _ = _sample_for(args)
+        res = gamma(smp, runs=args.runs, seed=args.seed, progress=not args.json, **kw)
+    except OedometerError as exc:
+        raise CliError(str(exc)) from None
+    res = _nan_to_none(res)
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.name}.tmp")
+        tmp.write_text(json.dumps(res, indent=1, default=float))
+        tmp.replace(out)
+    if args.json:
+        print(json.dumps(res, default=float))
+    else:
+        g, sd = res["gamma_mean"], res["gamma_std"]
+        print(f"Gamma = {g} +- {sd} N/m (differential, {res['broken_runs']} of {len(res['runs'])} runs broke); "
+              f"ledger {res['gamma_ledger_mean']} N/m")
+    return 0
+
+
 def _methods_cmd(args) -> int:
     import lcpgrain
 
@@ -251,6 +352,33 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(fn=_crush_cmd)
     m = sub.add_parser("methods", help="list the solver methods")
     m.set_defaults(fn=_methods_cmd)
+    for name, fn, hlp in (("oedometer", _oedometer_cmd, "oedometric compression of a breakable and/or unbreakable "
+                                                        "sample"),
+                          ("gamma", _gamma_cmd, "the Gamma protocol: one breakable grain per run")):
+        o = sub.add_parser(name, help=hlp)
+        o.add_argument("--grains", type=int, default=850, help="grains in the sample (default 850)")
+        o.add_argument("--seed", type=int, default=0)
+        o.add_argument("--box", type=float, default=None, help="box side, m (default 0.30 (N / 850)^(1/3))")
+        o.add_argument("--sample", default=None, help="sample file (reused when it exists; default "
+                                                      "out/oedometer/sample_n<N>_s<seed>.h5)")
+        o.add_argument("--strain", type=float, default=0.2, help="final vertical strain (default 0.2)")
+        o.add_argument("--velocity", type=float, default=0.01, help="plate drive speed, m/s (default 0.01)")
+        o.add_argument("--dt", type=float, default=2e-4, help="time step, s (default 2e-4)")
+        o.add_argument("--tol", type=float, default=1e-4, help="solver tolerance (default 1e-4)")
+        o.add_argument("--method", default="auto", help="solver (default auto)")
+        o.add_argument("--mu-wall", type=float, default=0.0, help="wall friction (default 0)")
+        o.add_argument("--record-every", type=int, default=10, help="steps between records (default 10)")
+        o.add_argument("--out", default=None, help="results file (HDF5 for oedometer, JSON for gamma)")
+        o.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+        if name == "oedometer":
+            grp = o.add_mutually_exclusive_group()
+            grp.add_argument("--breakable", action="store_true", help="only the breakable sample")
+            grp.add_argument("--unbreakable", action="store_true", help="only the unbreakable sample")
+            o.add_argument("--checkpoint", default=None, help="checkpoint file prefix (written every 1000 steps)")
+            o.add_argument("--resume", action="store_true", help="continue from the checkpoint when there is one")
+        else:
+            o.add_argument("--runs", type=int, default=11, help="runs, each with one breakable grain (default 11)")
+        o.set_defaults(fn=fn)
     from lcpgrain.ensemble import add_sweep_parser  # `lcpgrain sweep` (issue 8)
 
     add_sweep_parser(sub)

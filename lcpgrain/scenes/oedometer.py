@@ -56,7 +56,7 @@ from lcpgrain.geometry.grains import random_grain
 from lcpgrain.geometry.packing import pack_grains
 from lcpgrain.scenes.build import grain_model
 
-__all__ = ["OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
+__all__ = ["plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
            "SAMPLE_SCHEMA", "RESULT_SCHEMA", "save_result"]
 
 SAMPLE_SCHEMA = "lcpgrain.oedometer-sample/1"
@@ -398,7 +398,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         travel = H0 - z
         acc["W"] += F * (travel - acc["s_prev"])
         acc["s_prev"] = travel
-        if s.state.step % record_every == 0:
+        done = travel >= target
+        if s.state.step % record_every == 0 or done:
             led = s.ledger.total
             sig = F / A
             vz = -float(s.state.wall_velocity[kp, 2])
@@ -417,7 +418,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             rec["bonds_broken"].append(int(B.broken_faces(s.state.bond_state).sum()) if B is not None else 0)
             rec["inertial_number"].append(I)
             rec["contacts"].append(rep.n_active)
-        return travel >= target
+        return done
 
     def extra(s):
         out = {f"curve_{k}": np.asarray(v, dtype=float) for k, v in rec.items()}
@@ -512,3 +513,75 @@ def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: 
             else nan, "gamma_ledger_mean": float(gl.mean()) if gl.size else nan,
             "gamma_ledger_std": float(gl.std(ddof=1)) if gl.size > 1 else nan, "runs": rows,
             "broken_runs": int(gs.size), "reference": ref.scalars()}
+
+
+def plot_oedometer(results: dict, prefix) -> list[Path]:
+    """The study's figures as PNG files ``<prefix>_<name>.png``; returns their paths.
+
+    e against log sigma_v (Fig. 4), W_ext against strain (Fig. 5), E_rupt against
+    strain by the differential method (W_ext unbreakable - W_ext breakable, when
+    both are given) and by the ledger, dS and broken bonds against strain, and
+    the grain (fragment) size distribution before and after.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    prefix = Path(prefix)
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    paths = []
+
+    def save(fig, name):
+        path = prefix.with_name(f"{prefix.name}_{name}.png")
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+        fig.tight_layout()
+        fig.savefig(tmp, dpi=120)
+        plt.close(fig)
+        os.replace(tmp, path)
+        paths.append(path)
+
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for name, r in results.items():
+        c = r.curves
+        ok = c["sigma_v"] > 0
+        ax.semilogx(c["sigma_v"][ok], c["e"][ok], label=name)
+    ax.set_xlabel("sigma_v, Pa")
+    ax.set_ylabel("void ratio e")
+    ax.legend()
+    save(fig, "e_log_sigma")
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for name, r in results.items():
+        ax.plot(r.curves["strain"], r.curves["W_ext"], label=name)
+    ax.set_xlabel("vertical strain")
+    ax.set_ylabel("W_ext = sum R_sup du, J")
+    ax.legend()
+    save(fig, "work")
+    if "breakable" in results:
+        rb = results["breakable"]
+        fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+        ax[0].plot(rb.curves["strain"], rb.curves["E_rupt"], label="ledger (cohesion work)")
+        if "unbreakable" in results:
+            ru = results["unbreakable"]
+            W_u = np.interp(rb.curves["strain"], ru.curves["strain"], ru.curves["W_ext"])
+            ax[0].plot(rb.curves["strain"], W_u - rb.curves["W_ext"], label="differential (W_unb - W_brk)")
+        ax[0].set_xlabel("vertical strain")
+        ax[0].set_ylabel("E_rupt, J")
+        ax[0].legend()
+        ax[1].plot(rb.curves["strain"], rb.curves["dS"] * 1e4, label="dS (cm^2)")
+        ax2 = ax[1].twinx()
+        ax2.plot(rb.curves["strain"], rb.curves["bonds_broken"], "r--", label="broken faces")
+        ax[1].set_xlabel("vertical strain")
+        ax[1].set_ylabel("crack area dS, cm^2")
+        ax2.set_ylabel("broken bond faces")
+        save(fig, "breakage")
+        fig, ax = plt.subplots(figsize=(5, 4))
+        for lab, dd in (("before", rb.fragments_before), ("after", rb.fragments_after)):
+            if dd.size:
+                x = np.sort(dd)
+                ax.semilogx(x * 100, np.arange(1, x.size + 1) / x.size, label=lab)
+        ax.set_xlabel("fragment equivalent diameter, cm")
+        ax.set_ylabel("cumulative fraction (by number)")
+        ax.legend()
+        save(fig, "gsd")
+    return paths

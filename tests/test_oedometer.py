@@ -1,0 +1,113 @@
+"""The oedometer scene: sample files, loading records, both forms, Gamma, resume, CLI contract."""
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from lcpgrain.cli import main
+from lcpgrain.scenes.oedometer import OedometerError, gamma, load_sample, make_sample, oedometer
+
+CONTRACT = {"n_grains", "n_bodies", "e0", "e_final", "sigma_v_max", "W_ext", "E_rupt_ledger", "dS", "bonds_broken",
+            "inertial_number_max", "ledger_closure", "steps", "wall_s"}
+
+
+@pytest.fixture(scope="module")
+def sample(tmp_path_factory):
+    s = make_sample(40, seed=0, box=(0.12, 0.12), settle_time=0.004)
+    path = tmp_path_factory.mktemp("oed") / "sample.h5"
+    s.save(path)
+    return s, path
+
+
+def test_sample_round_trip(sample):
+    s, path = sample
+    s2 = load_sample(path)
+    assert s2.n_grains == s.n_grains == 40
+    for a, b in zip(s.grains, s2.grains):
+        np.testing.assert_allclose(a.points, b.points, atol=1e-12)
+        np.testing.assert_array_equal(a.tets, b.tets)
+    assert s2.e0 == pytest.approx(s.e0, rel=1e-12)
+    assert s.e0 == pytest.approx(s.void_ratio(s.height), rel=1e-12) and 0.5 < s.e0 < 1.5
+
+
+def test_sample_file_errors(tmp_path, sample):
+    with pytest.raises(FileNotFoundError):
+        load_sample(tmp_path / "none.h5")
+    bad = tmp_path / "bad.h5"
+    with h5py.File(bad, "w") as h:
+        h.attrs["schema"] = "other"
+    with pytest.raises(OedometerError, match="not an oedometer sample"):
+        load_sample(bad)
+    # a grain moved off its seed's shape is refused
+    s, path = sample
+    tampered = tmp_path / "t.h5"
+    tampered.write_bytes(path.read_bytes())
+    with h5py.File(tampered, "r+") as h:
+        h["points"][0, 0] += 1e-4
+    with pytest.raises(OedometerError, match="does not match its seed"):
+        load_sample(tampered)
+
+
+def test_unbreakable_loading_records(sample):
+    s, _ = sample
+    r = oedometer(s, False, strain=0.2, max_steps=60, record_every=5)
+    c = r.curves
+    assert r.n_bodies == s.n_grains and r.n_breakable == 0
+    assert np.all(np.diff(c["t"]) > 0)
+    A = s.box[0] * s.box[1]
+    # e follows the plate height, strain the travel
+    np.testing.assert_allclose(c["e"], A * (s.height - c["travel"]) / s.solid_volume - 1.0, rtol=1e-12)
+    np.testing.assert_allclose(c["strain"], c["travel"] / s.height, rtol=1e-12)
+    assert np.all(c["dS"] == 0) and np.all(c["bonds_broken"] == 0)
+    assert r.summary["steps"] == 60 and not r.summary["reached_strain"]
+
+
+def test_breakable_form_has_the_tetrahedra_and_bonds(sample):
+    s, _ = sample
+    r = oedometer(s, True, strain=0.2, max_steps=5, record_every=1)
+    assert r.n_bodies == sum(g.n_tets for g in s.grains)
+    assert r.fragments_before.size == s.n_grains  # one fragment per intact grain
+    vol = np.array([g.volume for g in s.grains])
+    np.testing.assert_allclose(np.sort(r.fragments_before), np.sort((6 * vol / np.pi) ** (1 / 3)), rtol=1e-9)
+
+
+def test_resume_is_bit_identical(sample, tmp_path):
+    s, _ = sample
+    full = oedometer(s, False, strain=0.2, max_steps=40, record_every=4)
+    ck = tmp_path / "ck.h5"
+    part = oedometer(s, False, strain=0.2, max_steps=20, record_every=4, checkpoint=ck, checkpoint_every=10)
+    assert part.summary["steps"] == 20 and ck.exists()
+    rest = oedometer(s, False, strain=0.2, max_steps=40, record_every=4, checkpoint=ck, checkpoint_every=10,
+                     resume=True)
+    for k in full.curves:
+        np.testing.assert_array_equal(rest.curves[k], full.curves[k], err_msg=k)
+
+
+def test_gamma_one_run(sample):
+    s, _ = sample
+    res = gamma(s, runs=1, seed=0, strain=0.2, max_steps=10)
+    assert set(res) >= {"gamma_mean", "gamma_std", "gamma_ledger_mean", "runs"}
+    assert len(res["runs"]) == 1 and set(res["runs"][0]) >= {"E_rupt", "dS", "gamma"}
+    with pytest.raises(OedometerError, match="runs"):
+        gamma(s, runs=0)
+
+
+def test_bad_parameters(sample):
+    s, _ = sample
+    with pytest.raises(OedometerError, match="strain"):
+        oedometer(s, False, strain=1.5)
+    with pytest.raises(OedometerError, match="too large"):
+        oedometer(s, False, dt=0.01)
+
+
+def test_cli_contract(sample, tmp_path, capsys):
+    _, path = sample
+    out = tmp_path / "r.h5"
+    code = main(["oedometer", "--grains", "40", "--sample", str(path), "--strain", "0.0005", "--unbreakable",
+                 "--json", "--out", str(out)])
+    row = json.loads(capsys.readouterr().out)
+    assert code == 0 and CONTRACT <= set(row)
+    assert row["n_grains"] == 40 and out.exists()
+    assert main(["oedometer", "--grains", "41", "--sample", str(path), "--json"]) == 1
+    assert "41" in capsys.readouterr().err
