@@ -195,6 +195,7 @@ def get_scene(name: str) -> Callable:
 
 
 register_scene("crushing", "lcpgrain.scenes.crushing:crush")
+register_scene(GAMMA_SCENE, "lcpgrain.scenes.oedometer:gamma_run")
 
 
 # --------------------------------------------------------------------------- canonical values and keys

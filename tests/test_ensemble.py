@@ -247,7 +247,9 @@ def test_registry():
     from lcpgrain.scenes.crushing import crush
 
     assert ens.get_scene("crushing") is crush
-    assert ens.GAMMA_SCENE not in ens.scene_names()  # nothing fake registered
+    from lcpgrain.scenes.oedometer import gamma_run
+
+    assert ens.get_scene(ens.GAMMA_SCENE) is gamma_run
     with pytest.raises(SceneError, match="unknown scene"):
         ens.get_scene("nope")
     with pytest.raises(SceneError, match="already registered"):
@@ -421,7 +423,7 @@ def test_cluster_gives_the_in_process_results_bit_for_bit(tmp_path):
     for key, x in ra.runs.items():
         y = rb.runs[key]
         assert same_bits(deterministic(x.scalars), deterministic(y.scalars)), key
-        assert x.curve.keys() == y.curve.keys() == {"t", "displacement", "force", "broken_faces"}
+        assert x.curve.keys() == y.curve.keys() == {"t", "displacement", "force", "broken_faces", "largest_fragment"}
         for c in x.curve:
             assert x.curve[c].tobytes() == y.curve[c].tobytes(), (key, c)
         assert x.scalars["bonds_broken"] > 0  # the runs compared are not trivial
@@ -493,20 +495,19 @@ def test_cli_sweep_on_a_running_scheduler(tmp_path, capsys, scenes, client):
     assert "sweep t_flaky" in cap.err  # the progress bar
 
 
-def test_cli_sweep_gamma_needs_the_oedometer_scene(tmp_path, capsys, scenes):
-    assert main(["sweep", "gamma", "--out", str(tmp_path / "g.hdf5")]) == 2
-    err = capsys.readouterr().err
-    assert "oedometer" in err and "gamma_run" in err and len(err.strip().splitlines()) == 1
-    assert not (tmp_path / "g.hdf5").exists()
-    ens.register_scene(ens.GAMMA_SCENE, rich_scene)  # what the oedometer scene will do
-    try:
-        assert main(["sweep", "gamma", "--runs", "2", "--workers", "0", "--out", str(tmp_path / "g.hdf5"),
-                     "--json"]) == 0
-        data = json.loads(capsys.readouterr().out)
-        assert data["runs"] == 2 and data["failed"] == 0
-        assert {r.scene for r in read_results(tmp_path / "g.hdf5").done()} == {ens.GAMMA_SCENE}
-    finally:
-        ens.unregister_scene(ens.GAMMA_SCENE)
+def test_cli_sweep_gamma_runs_the_oedometer_scene(tmp_path, capsys):
+    """`sweep gamma` runs the registered oedometer scene: one breakable grain per run, distinct grains."""
+    assert ens.GAMMA_SCENE in ens.scene_names()
+    out = tmp_path / "g.hdf5"
+    code = main(["sweep", "gamma", "--runs", "2", "--workers", "0", "--out", str(out), "--json",
+                 "--set", "grains=40", "--set", "box=0.12", "--set", "settle_time=0.004", "--set", "max_steps=5",
+                 "--set", f"folder={tmp_path}"])
+    data = json.loads(capsys.readouterr().out)
+    assert code == 0 and data["runs"] == 2 and data["failed"] == 0
+    done = read_results(out).done()
+    assert {r.scene for r in done} == {ens.GAMMA_SCENE}
+    grains = {r.scalars["grain"] for r in done}
+    assert len(grains) == 2
 
 
 @pytest.mark.parametrize("argv, match", [

@@ -56,7 +56,7 @@ from lcpgrain.geometry.grains import random_grain
 from lcpgrain.geometry.packing import pack_grains
 from lcpgrain.scenes.build import grain_model
 
-__all__ = ["plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
+__all__ = ["gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
            "SAMPLE_SCHEMA", "RESULT_SCHEMA", "save_result"]
 
 SAMPLE_SCHEMA = "lcpgrain.oedometer-sample/1"
@@ -399,7 +399,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         acc["W"] += F * (travel - acc["s_prev"])
         acc["s_prev"] = travel
         done = travel >= target
-        if s.state.step % record_every == 0 or done:
+        if s.state.step % record_every == 0 or done or s.state.step >= n_max:
             led = s.ledger.total
             sig = F / A
             vz = -float(s.state.wall_velocity[kp, 2])
@@ -585,3 +585,66 @@ def plot_oedometer(results: dict, prefix) -> list[Path]:
         ax.legend()
         save(fig, "gsd")
     return paths
+
+
+@dataclass
+class GammaRun:
+    """One run of the Gamma protocol as a sweep scene (:func:`gamma_run`)."""
+
+    values: dict
+    curve: dict = field(default_factory=dict)
+
+    def scalars(self) -> dict:
+        return dict(self.values)
+
+
+def _cached_sample(grains: int, sample_seed: int, box, folder: Path, settle_time: float = 0.2) -> OedometerSample:
+    path = folder / f"sample_n{grains}_s{sample_seed}_settle{settle_time:g}.h5"
+    if path.exists():
+        return load_sample(path)
+    side = box if box is not None else 0.30 * (grains / 850.0) ** (1.0 / 3.0)
+    smp = make_sample(grains, seed=sample_seed, box=(side, side), settle_time=settle_time)
+    smp.save(path)
+    return smp
+
+
+def gamma_run(seed: int = 0, *, grains: int = 60, sample_seed: int = 0, box: float | None = None,
+              strain: float = 0.2, folder: str = "out/oedometer", settle_time: float = 0.2, **kw) -> GammaRun:
+    """Run k = ``seed`` of the Gamma protocol, for ``lcpgrain sweep gamma`` (scene "gamma_run").
+
+    The breakable grain of run k is the k-th of a fixed random permutation of the
+    sample's grains (so runs 0..10 use 11 different grains). The sample and the
+    all-unbreakable reference run are cached in ``folder`` (deterministic: every
+    worker would write the same files). Scalars: grain, E_rupt (differential,
+    J), E_rupt_ledger (J), dS (m^2), gamma, gamma_ledger (N/m, None when the
+    grain did not break), bonds_broken, strain.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    smp = _cached_sample(int(grains), int(sample_seed), box, folder, settle_time)
+    order = np.random.default_rng(int(sample_seed)).permutation(smp.n_grains)
+    g = int(order[int(seed) % smp.n_grains])
+    tag = json.dumps({"strain": strain, **kw}, sort_keys=True, default=float)
+    import hashlib
+
+    ref_path = folder / f"reference_n{grains}_s{sample_seed}_{hashlib.sha256(tag.encode()).hexdigest()[:12]}.h5"
+    if ref_path.exists():
+        import h5py
+
+        with h5py.File(ref_path, "r") as h:
+            ref_curves = {k: h[f"unbreakable/curves/{k}"][()] for k in ("strain", "W_ext")}
+    else:
+        ref = oedometer(smp, False, strain=strain, **kw)
+        save_result({"unbreakable": ref}, ref_path, params={"strain": strain, **kw})
+        ref_curves = ref.curves
+    flags = np.zeros(smp.n_grains, dtype=bool)
+    flags[g] = True
+    res = oedometer(smp, flags, strain=strain, **kw)
+    eps_end = float(res.curves["strain"][-1])
+    E = float(np.interp(eps_end, ref_curves["strain"], ref_curves["W_ext"])) - float(res.curves["W_ext"][-1])
+    dS = float(res.curves["dS"][-1])
+    El = float(res.curves["E_rupt"][-1])
+    vals = {"grain": g, "E_rupt": E, "E_rupt_ledger": El, "dS": dS, "gamma": E / dS if dS > 0 else None,
+            "gamma_ledger": El / dS if dS > 0 else None, "bonds_broken": int(res.curves["bonds_broken"][-1]),
+            "strain": eps_end, "steps": int(res.summary["steps"])}
+    return GammaRun(vals, {k: res.curves[k] for k in ("strain", "W_ext", "E_rupt", "dS")})
