@@ -1,0 +1,90 @@
+"""Per-step cost of the oedometer at full size (850 grains), breakable and unbreakable.
+
+    python benchmarks/oedometer.py [--grains 850] [--steps 20] [--settle 0.01] [--tol 1e-4]
+
+Builds (or reuses, ``benchmarks/out/oedometer_sample_<N>.h5``) the sample,
+then runs ``--steps`` loading steps of each form from the same state and
+prints, per form: contacts, solver iterations, the time per step broken down
+into detection, assembly, solve, update and ledger, the peak memory of the
+process, and the projected wall time of a full run to 20 % strain at the
+default drive (velocity 0.01 m/s, dt 2e-4 s). The goal of issue 6: the full
+breakable run within 1 hour on this 2-core machine.
+"""
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from lcpgrain.dynamics.simulation import Simulation  # noqa: E402
+from lcpgrain.scenes import oedometer as oed  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--grains", type=int, default=850)
+    p.add_argument("--steps", type=int, default=20)
+    p.add_argument("--settle", type=float, default=0.01, help="settling time of a new sample, s")
+    p.add_argument("--tol", type=float, default=1e-4)
+    p.add_argument("--dt", type=float, default=2e-4)
+    p.add_argument("--velocity", type=float, default=0.01)
+    p.add_argument("--method", default="auto")
+    p.add_argument("--forms", nargs="+", default=["unbreakable", "breakable"])
+    a = p.parse_args(argv)
+    path = HERE / "out" / f"oedometer_sample_{a.grains}.h5"
+    t0 = time.perf_counter()
+    if path.exists():
+        smp = oed.load_sample(path)
+        print(f"sample {path.name}: {smp.n_grains} grains, e0 {smp.e0:.3f}, H {smp.height * 100:.1f} cm "
+              f"(loaded in {time.perf_counter() - t0:.1f} s)")
+    else:
+        side = 0.30 * (a.grains / 850.0) ** (1.0 / 3.0)
+        smp = oed.make_sample(a.grains, seed=0, box=(side, side), settle_time=a.settle, progress=True)
+        smp.save(path)
+        print(f"sample made: {smp.n_grains} grains, e0 {smp.e0:.3f}, H {smp.height * 100:.1f} cm, "
+              f"{smp.info.get('wall_s', 0):.1f} s (packing {smp.info['packing_s']:.1f} s)")
+    steps_full = int(np.ceil(0.2 * smp.height / (a.velocity * a.dt)))
+    print(f"a full run to 20 % strain: {steps_full} steps at v = {a.velocity} m/s, dt = {a.dt} s\n")
+    print(f"{'form':12s} {'bodies':>7s} {'contacts':>9s} {'iters':>6s} {'err max':>8s} {'detect':>8s} {'assemble':>8s} "
+          f"{'solve':>8s} {'update':>8s} {'ledger':>8s} {'total':>8s} {'projected':>10s}")
+    for form in a.forms:
+        flags = form == "breakable"
+        # the loading model of oedometer(), driven step by step here to time each stage
+        from lcpgrain.dynamics.model import Wall
+        from lcpgrain.scenes.build import grain_model
+
+        lx, ly = smp.box
+        plate = Wall((0.0, 0.0, smp.height), (0.0, 0.0, -1.0), mode="force", velocity=(0.0, 0.0, -a.velocity),
+                     mass=1.0, stiffness=1e7, damping=2.0 * np.sqrt(1e7), name="top plate")
+        model, info = grain_model(smp.grains, flags, walls=oed._box_walls(smp.box) + [plate], dt=a.dt,
+                                  solver=a.method, tol=a.tol)
+        sim = Simulation(model, keep_history=False)
+        its, errs, contacts = [], [], []
+        t1 = time.perf_counter()
+        for _ in range(a.steps):
+            rep = sim.step()
+            contacts.append(rep.n_active)
+            if rep.solver:
+                its.append(rep.solver["iterations"])
+                errs.append(rep.solver["error"])
+        wall = time.perf_counter() - t1
+        T = {k: v / a.steps * 1e3 for k, v in sim.times.items()}
+        per = wall / a.steps
+        print(f"{form:12s} {model.n:7d} {int(np.median(contacts)):9d} {int(np.median(its)) if its else 0:6d} "
+              f"{max(errs) if errs else 0:8.1e} {T['detect']:7.1f}ms {T['assemble']:7.1f}ms {T['solve']:7.1f}ms "
+              f"{T['update']:7.1f}ms {T['ledger']:7.1f}ms {per * 1e3:7.1f}ms {per * steps_full / 3600:9.1f}h")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\npeak memory {peak:.0f} MiB; the first {a.steps} steps of the loading (the plate has not reached the "
+          "sample yet: gravity-settled contacts only)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
