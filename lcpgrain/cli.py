@@ -99,7 +99,7 @@ def _solve_cmd(args) -> int:
 def _demo_cmd(args) -> int:
     from lcpgrain.demo import run_demo
 
-    return run_demo(n_bodies=args.bodies, seed=args.seed, out_dir=Path(args.out))
+    return run_demo(n_bodies=args.bodies, seed=args.seed, out_dir=Path(args.out), study=not args.solver_only)
 
 
 def _parse_params(pairs: list[str]) -> dict:
@@ -324,6 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--bodies", type=int, default=2000, help="rigid bodies in the built-in scene")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", default="out/demo", help="output folder (FCLIB file, figure, summary)")
+    d.add_argument("--solver-only", action="store_true", help="skip the study part (crushing, oedometer, Gamma)")
     d.set_defaults(fn=_demo_cmd)
     e = sub.add_parser("example", help="run a small scene with an analytic expectation (rest, incline, drop, "
                                        "tower, plate)")

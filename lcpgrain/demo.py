@@ -8,7 +8,11 @@ solves it with every registered method, checks each answer by certificates
   ``lcpgrain solve out/demo/step.hdf5``);
 * ``work_precision.png``: error against wall time of every method;
 * ``summary.txt``: the table printed on screen, and the energy ledger of a
-  short engine run (a spinning tetrahedron dropped on a plane).
+  short engine run (a spinning tetrahedron dropped on a plane);
+* ``crush.h5``, ``crush.png``: one 2 cm grain crushed between two plates;
+* ``oedometer.h5`` and ``oedometer_*.png``: a reduced oedometric test (40 grains,
+  breakable and unbreakable, to 3 % strain: e-log sigma, work, breakage, grain
+  sizes) and the Gamma protocol on 2 grains.
 """
 from __future__ import annotations
 
@@ -45,7 +49,42 @@ def _plot(results: dict, path: Path, title: str) -> None:
     tmp.replace(path)
 
 
-def run_demo(n_bodies: int = 2000, seed: int = 0, out_dir: Path = Path("out/demo"), tol: float = 1e-8) -> int:
+def _study_demo(out_dir: Path, say, grains: int = 40, strain: float = 0.03) -> None:
+    """The study in small: one crushing test, a reduced oedometer (both forms) and Gamma on 2 grains."""
+    from lcpgrain.scenes.crushing import crush, plot_force_displacement, save_results
+    from lcpgrain.scenes.oedometer import gamma, make_sample, oedometer, plot_oedometer, save_result
+
+    t0 = time.perf_counter()
+    c = crush(size=0.02, seed=0)
+    save_results([c], out_dir / "crush.h5")
+    plot_force_displacement([c], out_dir / "crush.png")
+    say("")
+    say(f"crushing: a {c.d * 100:.0f} cm grain ({c.n_tetra} tetrahedra, {c.n_bonds} bond faces): F_R {c.F_R:.4g} N "
+        f"({c.failure_mode}), sigma_R {c.sigma_R / 1e6:.3g} MPa, {c.bonds_broken} faces broken, dS "
+        f"{c.dS * 1e4:.3g} cm^2, {c.steps} steps, {c.wall_s:.1f} s")
+    smp = make_sample(grains, seed=0, box=(0.12, 0.12), progress=True)
+    say(f"oedometer sample: {grains} grains in 12 x 12 cm, H {smp.height * 100:.1f} cm, e0 {smp.e0:.3f} "
+        f"({smp.info['wall_s']:.1f} s to pack and settle)")
+    res = {}
+    for name, flag in (("unbreakable", False), ("breakable", True)):
+        r = oedometer(smp, flag, strain=strain, progress=True)
+        res[name] = r
+        sc = r.scalars()
+        say(f"  {name:11s}: {r.n_bodies} bodies, e {sc['e0']:.3f} -> {sc['e_final']:.3f}, sigma_v max "
+            f"{sc['sigma_v_max'] / 1e3:.3g} kPa, W_ext {sc['W_ext']:.4g} J, E_rupt (ledger) {sc['E_rupt_ledger']:.3g} J, "
+            f"dS {sc['dS'] * 1e4:.3g} cm^2, I max {sc['inertial_number_max']:.2g}, closure {sc['ledger_closure']:.1e}, "
+            f"{sc['steps']} steps, {sc['wall_s']:.1f} s")
+    save_result(res, out_dir / "oedometer.h5", params={"grains": grains, "strain": strain})
+    figs = plot_oedometer(res, out_dir / "oedometer")
+    g = gamma(smp, runs=2, seed=0, reference=res["unbreakable"], strain=strain, progress=True)
+    say(f"  Gamma on 2 grains: {g['gamma_mean']:.3g} N/m (differential; {g['broken_runs']} of 2 broke), ledger "
+        f"{g['gamma_ledger_mean']:.3g} N/m")
+    say(f"  wrote {out_dir / 'oedometer.h5'}, " + ", ".join(str(f.name) for f in figs))
+    say(f"study demo: {time.perf_counter() - t0:.0f} s")
+
+
+def run_demo(n_bodies: int = 2000, seed: int = 0, out_dir: Path = Path("out/demo"), tol: float = 1e-8,
+             study: bool = True) -> int:
     """Run the demo; returns 0 when every method's answer passed its checks or failed as expected."""
     import lcpgrain
     from lcpgrain.generate import granular_problem
@@ -113,6 +152,8 @@ def run_demo(n_bodies: int = 2000, seed: int = 0, out_dir: Path = Path("out/demo
                                                                   "E_drift", "W_gyro")))
     say(f"  closure |E_drift + W_gyro| / E0 = {ex['measured']['closure_solver']:.1e}")
     say(f"wrote {out_dir / 'work_precision.png'}")
+    if study:
+        _study_demo(out_dir, say)
     tmp = out_dir / "summary.txt.tmp"
     tmp.write_text("\n".join(lines) + "\n")
     tmp.replace(out_dir / "summary.txt")
