@@ -1,88 +1,77 @@
-"""Contact detection on an oedometer-sized sample: 850 star grains, 10,200 tetrahedra.
+"""Contact detection on the oedometer sample (850 star grains, 10,200 tetrahedra): old path against new.
 
-Packing (simple, no dynamics): seeds on a jittered 10 x 10 x 9 lattice of 3 cm in a
-30 x 30 cm box (850 of the 900 kept, the top layer half full); each grain is the
-convex hull of 8 vertices of its Voronoi cell (chosen by farthest-point sampling),
-shrunk about the seed by ``SHRINK`` so that neighbours nearly touch, then split into
-12 tetrahedra (star split on its centroid). Grains do not overlap (each lies in its
-own cell); the 12 tetrahedra of a grain touch by their 18 shared faces (and along
-edges, and all at the centroid).
+Sample: :func:`lcpgrain.geometry.packing.pack_grains` (850 grains, d = 4.6 cm, 30 x 30 cm
+box, solid fraction 0.52, the sample of ``benchmarks/engine.py`` (a) and of the
+oedometer), every grain breakable (:func:`lcpgrain.scenes.build.grain_model`: 12
+tetrahedra, 18 bond faces, 54 bond points per grain), alert as the engine's (2 % of the
+grain size, 0.92 mm). Two bond states: intact, and partly broken (``--broken`` of the
+faces, 30 % by default, with their 3 points broken, and ``--partial`` of the others, 10 %,
+with one point broken; random, seeded).
 
-Timed, best of 5 after the JIT warm-up: broad phase (world geometry + grid,
-``broad_phase``), narrow phase (SAT + clipping on those pairs, ``narrow_phase``) and
-``detect`` as a whole, serial and on all numba threads; at 1 mm alert (grains are 2-6
-mm apart: only in-grain contacts) and 5 mm (neighbour grains within alert). Issue
-target: <= 30 ms per step broad + narrow (a prototype here: 34 ms broad + 16 ms narrow).
+Per bond state, serial and on ``--threads`` numba threads (2 by default), best of
+``--repeat`` calls after a warm-up:
 
-Run: ``python benchmarks/detection.py [--repeat 5] [--threads N]``.
+- old: ``detect`` on every pair (what the engine did; it then drops the contacts between
+  tetrahedra of one fragment that are not bonded);
+- new: ``detect`` with the bond table's plan (``BondTable.detection_plan``: fragments as
+  groups, so pairs inside a fragment are never tested; the fully intact faces' points
+  from the table; the pairs of partly broken faces through the narrow phase), as
+  ``lcpgrain.dynamics.step`` calls it.
+
+Printed: wall time per step, broad phase (world geometry + grid or two-level broad
+phase) and narrow phase (separating axis test + clipping, and the face rows) apart; for
+the serial runs also this thread's CPU time (``time.thread_time``: the machine is shared,
+wall times include whatever else runs); pairs through the separating axis test, face
+contacts, contact points; old / new; and a check that the new contacts are exactly the old
+ones the engine keeps (bonded, between fragments, or of a partly broken face), field for
+field. The plan is cached by the engine and recomputed only at steps where a point
+breaks: its cost is printed apart. Issue target: <= 30 ms per step, broad + narrow.
+
+Run: ``python benchmarks/detection.py [--repeat 7] [--threads 2] [--broken 0.3] [--partial 0.1]``.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
-from scipy.spatial import ConvexHull, HalfspaceIntersection, cKDTree
 
-from lcpgrain.dynamics.detection import (KIND_EDGE, KIND_FACE, KIND_VERTEX, DetectionOptions, broad_phase, detect,
-                                         narrow_phase)
-from lcpgrain.dynamics.shapes import ShapeTable
-from lcpgrain.geometry import grain_from_points
-
-BOX = 0.30  # m, box side
-CELL = 0.03  # m, lattice spacing
-SHRINK = 0.87  # cell shrink factor about its seed
-N_GRAINS = 850
-ALERT = 1e-3  # m, about 7 % of a grain radius (the run repeats at 5 mm: neighbour grains within alert)
+FIELDS = ("body_a", "body_b", "point", "normal", "t1", "t2", "gap", "area", "key", "kind")
+D = 0.046  # m, grain size (largest dimension), as in benchmarks/engine.py
+TARGET = 0.030  # s per step, broad + narrow
 
 
-def _farthest_points(v: np.ndarray, k: int, centre: np.ndarray) -> np.ndarray:
-    first = int(np.argmax(np.linalg.norm(v - centre, axis=1)))
-    chosen = [first]
-    d = np.linalg.norm(v - v[first], axis=1)
-    while len(chosen) < k:
-        i = int(np.argmax(d))
-        chosen.append(i)
-        d = np.minimum(d, np.linalg.norm(v - v[i], axis=1))
-    return v[chosen]
+def build_sample(n_grains: int = 850, box=(0.3, 0.3, None), seed: int = 0):
+    """(packing, breakable model, seconds) of the oedometer sample."""
+    from lcpgrain.geometry.packing import pack_grains
+    from lcpgrain.scenes.build import grain_model
+
+    t0 = time.perf_counter()
+    pk = pack_grains(n_grains, box=box, d=D, seed=seed)
+    model, _ = grain_model(list(pk.grains), breakable=True, C_n=1e6, mu=0.4, dt=1e-5)
+    return pk, model, time.perf_counter() - t0
 
 
-def packing(seed: int = 0):
-    """Grains (list of Grain), box height (m), solid fraction."""
-    rng = np.random.default_rng(seed)
-    n = int(round(BOX / CELL))
-    nz = int(np.ceil(N_GRAINS / n**2))
-    idx = np.array([(i, j, k) for k in range(nz) for i in range(n) for j in range(n)], dtype=float)[:N_GRAINS]
-    seeds = (idx + 0.5) * CELL + rng.uniform(-0.2, 0.2, idx.shape) * CELL
-    height = nz * CELL
-    tree = cKDTree(seeds)
-    grains = []
-    for gi, c in enumerate(seeds):
-        nb = [j for j in tree.query_ball_point(c, 2.5 * CELL) if j != gi]
-        hs = []
-        for j in nb:
-            nrm = seeds[j] - c
-            dist = np.linalg.norm(nrm)
-            nrm /= dist
-            hs.append(np.r_[nrm, -(nrm @ c + 0.5 * dist)])  # n . x - (n.c + d/2) <= 0
-        for ax, top in ((0, BOX), (1, BOX), (2, height)):
-            e = np.zeros(3)
-            e[ax] = 1.0
-            hs.append(np.r_[e, -top])
-            hs.append(np.r_[-e, 0.0])
-        cell = HalfspaceIntersection(np.array(hs), c).intersections
-        cell = np.unique(np.round(cell, 12), axis=0)
-        cell = cell[ConvexHull(cell).vertices]
-        cell = c + SHRINK * (cell - c)
-        pts = _farthest_points(cell, 8, c)
-        grains.append(grain_from_points(pts, split="star"))
-    solid = sum(g.volume for g in grains)
-    top = max(g.points[:, 2].max() for g in grains)
-    return grains, top, solid / (BOX * BOX * top)
+def bond_states(model, broken: float, partial: float, seed: int = 1):
+    """[(label, BondState)]: intact, and ``broken`` of the faces broken + ``partial`` of the rest one point."""
+    B = model.bonds
+    intact = B.initial_state()
+    out = [("intact", intact)]
+    if broken > 0 or partial > 0:
+        rng = np.random.default_rng(seed)
+        bs = intact.copy()
+        f_broken = rng.random(B.n_faces) < broken
+        bs.intact[f_broken[B.face]] = False
+        f_part = np.flatnonzero(~f_broken & (rng.random(B.n_faces) < partial))
+        first = np.searchsorted(B.face[np.argsort(B.face, kind="stable")], f_part)  # first point of each face
+        bs.intact[np.argsort(B.face, kind="stable")[first]] = False
+        out.append((f"{100 * broken:.0f} % faces broken, {100 * partial:.0f} % partly", bs))
+    return out
 
 
 def _best(fn, repeat):
-    """Best wall (perf_counter) and CPU (thread_time) seconds of repeat calls, and the last result."""
+    """Best wall and thread-CPU seconds of ``repeat`` calls, and the last result."""
     wall = cpu = np.inf
     out = None
     for _ in range(repeat):
@@ -93,58 +82,103 @@ def _best(fn, repeat):
     return wall, cpu, out
 
 
+def time_paths(model, bstate, parallel: bool, repeat: int) -> dict:
+    """Old and new detection of ``model`` at its reference pose with bond state ``bstate``."""
+    from lcpgrain.dynamics.detection import DetectionOptions, detect
+    from lcpgrain.dynamics.model import initial_state
+
+    s, B = model.shapes, model.bonds
+    opts = DetectionOptions(parallel=parallel)
+    pos, rot, alert = s.centroid, s.rotation, model.alert
+    t0 = time.perf_counter()
+    B._cache.clear()
+    plan = B.detection_plan(bstate)
+    t_plan = time.perf_counter() - t0
+
+    def old():
+        return detect(s, pos, rot, alert, options=opts)
+
+    def new():
+        return detect(s, pos, rot, alert, groups=plan.label, include_pairs=plan.include_pairs,
+                      face_contacts=plan.face_contacts, options=opts)
+
+    res = {"plan_s": t_plan, "fragments": plan.n_fragments}
+    for name, fn in (("old", old), ("new", new)):
+        fn()  # JIT compile or cache load
+        best_b = best_n = np.inf
+        wall = cpu = np.inf
+        c = None
+        for _ in range(repeat):
+            w, cp, c = _best(fn, 1)
+            wall, cpu = min(wall, w), min(cpu, cp)
+            best_b = min(best_b, c.stats["time_broad"])
+            best_n = min(best_n, c.stats["time_narrow"])
+        res[name] = {"wall": wall, "cpu": cpu, "broad": best_b, "narrow": best_n, "pairs": c.stats["pairs"],
+                     "faces": c.stats.get("face_contacts", 0), "contacts": len(c), "c": c}
+    # the contacts the engine keeps from the old path: bonded, between fragments, of a partly broken face
+    st = initial_state(model)
+    st.bond_state = bstate
+    c0 = res["old"]["c"]
+    bonded = B.match(c0, st)[0]
+    n = model.n
+    lab = plan.label
+    inc = np.isin(c0.body_a * n + c0.body_b, plan.include_pairs[:, 0] * n + plan.include_pairs[:, 1])
+    kept = c0.select(bonded | (lab[c0.body_a] != lab[c0.body_b]) | inc)
+    c1 = res["new"]["c"]
+    res["same"] = len(kept) == len(c1) and all(np.array_equal(getattr(kept, f), getattr(c1, f)) for f in FIELDS)
+    res["kept"] = len(kept)
+    res["bond_points_found"] = int(B.match(c1, st)[0].sum())
+    res["bond_points_intact"] = int(bstate.intact.sum())
+    return res
+
+
+def report(label: str, threads: int, res: dict) -> None:
+    """Print one bond state x thread count."""
+    tag = f"[{label} | {'serial' if threads == 1 else f'{threads} threads'}]"
+    for name in ("old", "new"):
+        r = res[name]
+        cpu = f", cpu {r['cpu'] * 1e3:.1f}" if threads == 1 else ""
+        extra = f" + {r['faces']} face contacts" if name == "new" else ""
+        tot = r["broad"] + r["narrow"]
+        print(f"{tag} {name}: {tot * 1e3:6.1f} ms per step = broad {r['broad'] * 1e3:.1f} + narrow "
+              f"{r['narrow'] * 1e3:.1f} (detect() wall {r['wall'] * 1e3:.1f}{cpu}) | {r['pairs']} narrow-phase "
+              f"(SAT) pairs{extra}, {r['contacts']} contacts")
+    o, w = res["old"], res["new"]
+    ratio = (o["broad"] + o["narrow"]) / (w["broad"] + w["narrow"])
+    cpu_ratio = f", cpu {o['cpu'] / w['cpu']:.2f}" if threads == 1 else ""
+    verdict = "meets" if w["broad"] + w["narrow"] <= TARGET else "MISSES"
+    print(f"{tag} old / new {ratio:.2f}{cpu_ratio} | new {verdict} the 30 ms target | same contacts as the old "
+          f"path keeps ({res['kept']}): {res['same']} | bond points found {res['bond_points_found']} of "
+          f"{res['bond_points_intact']} intact | fragments {res['fragments']}, plan {res['plan_s'] * 1e3:.1f} ms "
+          f"(recomputed only when a point breaks)")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
+    ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--threads", type=int, default=2, help="numba threads of the parallel runs (default 2)")
+    ap.add_argument("--broken", type=float, default=0.3, help="fraction of faces broken (default 0.3)")
+    ap.add_argument("--partial", type=float, default=0.1, help="fraction of the others with one point broken")
+    ap.add_argument("--grains", type=int, default=850)
+    ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     import numba
-    if args.threads:
-        numba.set_num_threads(args.threads)
-    t0 = time.perf_counter()
-    grains, top, phi = packing()
-    tets = np.concatenate([g.tet_points for g in grains])
-    shapes = ShapeTable.from_tetrahedra(tets)
-    t_pack = time.perf_counter() - t0
-    n = shapes.n_bodies
-    deq = np.mean([g.equivalent_diameter for g in grains])
-    dmax = np.mean([g.d for g in grains])
-    print(f"packing: {len(grains)} grains, {n} tetrahedra, box {BOX * 100:.0f} x {BOX * 100:.0f} x "
-          f"{top * 100:.1f} cm, solid fraction {phi:.3f} (e = {1 / phi - 1:.2f}), equivalent diameter "
-          f"{deq * 100:.2f} cm, largest dimension {dmax * 100:.2f} cm, built in {t_pack:.1f} s")
-    try:
-        import os
-        load = os.getloadavg()[0]
-    except OSError:  # pragma: no cover
-        load = float("nan")
-    print(f"numba threads {numba.get_num_threads()}, load average {load:.2f} on {os.cpu_count()} cpus "
-          f"(wall times below include whatever else runs; cpu = this thread's time)")
-    pos, rot = shapes.centroid, shapes.rotation
-    n_bond_pts = sum(3 * len(g.bonds) for g in grains)
-    for alert in (ALERT, 5 * ALERT):
-        for parallel in (False, True):
-            opts = DetectionOptions(parallel=parallel)
-            t0 = time.perf_counter()
-            detect(shapes, pos, rot, alert, options=opts)  # JIT compile or cache load
-            t_first = time.perf_counter() - t0
-            wb, cb, pairs = _best(lambda: broad_phase(shapes, pos, rot, alert, opts), args.repeat)
-            wn, cn, c = _best(lambda: narrow_phase(shapes, pos, rot, alert, pairs, opts), args.repeat)
-            wt, ct, _ = _best(lambda: detect(shapes, pos, rot, alert, options=opts), args.repeat)
-            npairs = len(pairs)
-            same = c.body_a // 12 == c.body_b // 12
-            big = (c.kind == KIND_FACE) & (c.area > 1e-9)
-            npair_c = np.unique(c.body_a * n + c.body_b).size
-            label = f"alert {alert * 1e3:.0f} mm, {'parallel' if parallel else 'serial'}"
-            print(f"[{label}] first call {t_first:.2f} s | candidate pairs {npairs} | pairs in contact {npair_c} | "
-                  f"contacts {len(c)} (face {np.sum(c.kind == KIND_FACE)}, vertex "
-                  f"{np.sum(c.kind == KIND_VERTEX)}, edge {np.sum(c.kind == KIND_EDGE)}; between grains "
-                  f"{np.sum(~same)}; in-grain face points with area {np.sum(big & same)} = 3 x bonds "
-                  f"{n_bond_pts}: {np.sum(big & same) == n_bond_pts})")
-            cpu = "" if parallel else f" | cpu {cb * 1e3:.2f} + {cn * 1e3:.2f} = {(cb + cn) * 1e3:.2f} ms"
-            print(f"[{label}] broad {wb * 1e3:.2f} ms + narrow {wn * 1e3:.2f} ms = {(wb + wn) * 1e3:.2f} ms "
-                  f"per step (detect {wt * 1e3:.2f} ms){cpu} | narrow {wn / max(npairs, 1) * 1e6:.3f} us "
-                  f"per candidate pair")
-    print("target (issue): <= 30 ms per step broad + narrow at 1 mm alert; prototype here 34 + 16 ms")
+
+    threads = min(args.threads, numba.config.NUMBA_NUM_THREADS)
+    box = (0.3, 0.3, None) if args.grains == 850 else (0.3 * (args.grains / 850) ** 0.5,) * 2 + (None,)
+    pk, model, t_build = build_sample(args.grains, box, args.seed)
+    lx, ly, h = pk.box
+    print(f"sample: {pk.n_grains} grains, {model.n} tetrahedra, {model.bonds.n_faces} bond faces "
+          f"({len(model.bonds)} points), box {lx * 100:.0f} x {ly * 100:.0f} x {h * 100:.1f} cm, solid fraction "
+          f"{pk.solid_fraction:.3f}, alert {model.alert * 1e3:.2f} mm; built in {t_build:.1f} s")
+    print(f"{os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} at start; best of {args.repeat} after a "
+          f"warm-up; broad + narrow from detect()'s own stage timings")
+    for label, bs in bond_states(model, args.broken, args.partial, args.seed + 1):
+        for nt in sorted({1, threads}):
+            numba.set_num_threads(max(nt, 1))
+            report(label, nt, time_paths(model, bs, nt > 1, args.repeat))
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    print(f"load average {os.getloadavg()[0]:.2f} at the end")
 
 
 if __name__ == "__main__":

@@ -116,3 +116,108 @@ def test_bad_bonds_raise():
     with pytest.raises(BondError, match="area"):
         build_bonds(model.shapes, model.shapes.centroid, model.shapes.rotation, [[0, 0]], np.zeros((1, 3, 3)), [0.0],
                     [0], C_n=1e6, dt=1e-4, alert=1e-3)
+
+
+# ---------------------------------------------------------------- detection of bonded grains
+def test_bond_faces_are_generated_from_the_table():
+    g = random_grain(1, d=0.04)
+    model, _ = grain_model([g], True, dt=1e-4)
+    B = model.bonds
+    assert np.all(B.face_ref >= 0) and np.all(B.face_inc >= 0)
+    # the reference face is on body_a, the incident face on body_b, and they are anti-parallel
+    s = model.shapes
+    body = np.searchsorted(s.face_start, np.c_[B.face_ref, B.face_inc], side="right") - 1
+    np.testing.assert_array_equal(np.sort(body, axis=1), np.sort(B.face_bodies, axis=1))
+    nr = np.einsum("kij,kj->ki", s.rotation[body[:, 0]], s.face_normals[B.face_ref])
+    ni = np.einsum("kij,kj->ki", s.rotation[body[:, 1]], s.face_normals[B.face_inc])
+    np.testing.assert_allclose(np.einsum("ki,ki->k", nr, ni), -1.0, atol=1e-12)
+
+
+def test_detection_plan_follows_the_broken_points():
+    gs = [random_grain(1, d=0.04), random_grain(2, d=0.04).transformed(translation=(0.05, 0, 0))]
+    model, _ = grain_model(gs, True, dt=1e-4)
+    B = model.bonds
+    st = initial_state(model)
+    bs = st.bond_state
+    plan = B.detection_plan(bs)
+    assert plan.n_fragments == 2 and len(plan.face_contacts) == B.n_faces and len(plan.include_pairs) == 0
+    np.testing.assert_array_equal(plan.label, np.repeat([0, 1], 12))
+    assert B.detection_plan(bs) is plan  # cached
+    # break face 0 entirely and one point of face 1, in place
+    bs.intact[B.face == 0] = False
+    bs.intact[np.flatnonzero(B.face == 1)[0]] = False
+    plan2 = B.detection_plan(bs)
+    assert plan2 is not plan
+    assert len(plan2.face_contacts) == B.n_faces - 2
+    np.testing.assert_array_equal(plan2.include_pairs, np.sort(B.face_bodies[[1]], axis=1))
+    refs = set(plan2.face_contacts[:, 0].tolist())
+    assert B.face_ref[0] not in refs and B.face_ref[1] not in refs
+    # every other face is there, ordered by its pair of bodies
+    body = np.searchsorted(model.shapes.face_start, plan2.face_contacts, side="right") - 1
+    key = body.min(1) * model.n + body.max(1)
+    assert np.all(np.diff(key) > 0)
+    assert B.fragments(bs)[0] == 2
+    with pytest.raises(ValueError):
+        plan2.label[0] = 5  # shared, read-only
+
+
+def _plate_scene():
+    """Three bonded grains on a floor, a plate coming down at 0.5 m/s: resting, then breaking."""
+    gs = [rest_on_largest_face(random_grain(k, d=0.02)) for k in (3, 4, 5)]
+    gs = [gr.transformed(translation=(0.025 * i, 0, 0)) for i, gr in enumerate(gs)]
+    top = max(gr.hull.vertices[:, 2].max() for gr in gs)
+    walls = [Wall((0, 0, 0), (0, 0, 1), name="floor"),
+             Wall((0, 0, top + 1e-4), (0, 0, -1), mode="velocity", velocity=(0, 0, -0.5), name="plate")]
+    return grain_model(gs, True, walls=walls, dt=1e-5, C_n=1e5, tol=1e-8)
+
+
+def test_bonds_detection_gives_the_same_steps_as_detecting_every_pair():
+    """Old path (every pair detected, same-fragment contacts dropped) against the new one, step by step."""
+    from lcpgrain.dynamics.step import step
+
+    model, _ = _plate_scene()
+    sa = sb = initial_state(model)
+    resting = broke = 0
+    for k in range(70):
+        na, ra = step(model, sa, detection="all")
+        nb, rb = step(model, sb, detection="bonds")
+        assert rb.n_detected < ra.n_detected
+        np.testing.assert_array_equal(rb.contacts.key, ra.contacts.key)
+        for name in ("point", "normal", "gap"):
+            np.testing.assert_array_equal(getattr(rb.contacts, name), getattr(ra.contacts, name))
+        np.testing.assert_array_equal(rb.r, ra.r)
+        np.testing.assert_array_equal(nb.x, na.x)
+        np.testing.assert_array_equal(nb.v, na.v)
+        np.testing.assert_array_equal(nb.bond_state.intact, na.bond_state.intact)
+        assert nb.bond_state.lost == na.bond_state.lost
+        on_plate = np.any(ra.contacts.body_b == model.n + 1)
+        resting += not on_plate
+        broke = int((~nb.bond_state.intact).sum())
+        sa, sb = na, nb
+    assert resting >= 10 and broke >= 20  # both regimes were run
+    assert model.bonds.fragments(sb.bond_state)[0] > 3
+
+
+def test_an_intact_face_is_not_lost_when_its_features_change():
+    """A drift that makes the narrow phase re-label a face's points loses them on the old path only."""
+    from lcpgrain.dynamics.step import detect_step
+
+    g = random_grain(4, d=0.04)
+    model, _ = grain_model([g], True, dt=1e-4)
+    B = model.bonds
+    st = initial_state(model)
+    f = 0
+    a, b = sorted(B.face_bodies[f].tolist())
+    nrm = st.R[a] @ model.shapes.face_normals[B.face_ref[f]]
+    t = np.cross(nrm, [1.0, 0.0, 0.0])
+    st.x[b] += 1e-3 * g.d * t / np.linalg.norm(t)  # 100 x the clipping slop, in the face's plane
+    old = detect_step(model, st, "all")
+    new = detect_step(model, st, "bonds")
+    kept_old = B.match(old, st)[0]
+    kept_new = B.match(new, st)[0]
+    # the new path finds every bond point (the moved body's other faces too) ...
+    assert kept_new.sum() == len(B) and np.isin(B.keys, new.key[kept_new]).all()
+    # ... the old one loses some of face f's, and finds all those of the faces away from body b
+    assert not np.isin(B.keys[B.face == f], old.key[kept_old]).all()
+    away = ~np.isin(B.face, np.flatnonzero((B.face_bodies == b).any(1)))
+    assert away.any() and np.isin(B.keys[away], old.key[kept_old]).all()

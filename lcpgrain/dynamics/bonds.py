@@ -33,6 +33,18 @@ A face is broken when its 3 points are; dS, the crack area, is the sum of the
 broken faces' areas (the free surface created is 2 dS). Gamma in lcpgrain is
 per crack area: Gamma = E_rupt / dS. Fragments are the connected components of
 the tetrahedra linked by faces with at least one intact point.
+
+Detection of bonded grains (:meth:`BondTable.detection_plan`). Inside an intact
+fragment the engine keeps only the bonded points (every other contact between two
+of its tetrahedra is dropped, :mod:`lcpgrain.dynamics.step`), so the detection need
+not look for them: pairs of tetrahedra of one fragment are left out of the broad
+phase (``groups`` = fragment labels); the 3 points of a face whose points are all
+intact are generated from the table (``face_contacts``: the face of body_a it was
+detected on at bonding and the shared face of body_b; same point, normal, gap and
+key as the narrow phase gives for a shared face, whatever the drift, so such a
+point is never lost to a change of the detected features); the pair of a face with
+some points broken goes through the narrow phase (``include_pairs``), as do all
+pairs of different fragments.
 """
 from __future__ import annotations
 
@@ -42,7 +54,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["BondTable", "BondState", "BondError", "build_bonds", "DELTA"]
+__all__ = ["BondTable", "BondState", "BondError", "DetectionPlan", "build_bonds", "DELTA"]
 
 #: relative margin of "strictly inside the shifted cone"
 DELTA = 1e-6
@@ -74,6 +86,30 @@ class BondState:
 
 
 @dataclass(frozen=True, eq=False)
+class DetectionPlan:
+    """What the detection needs from the bonds at one bond state (see the module notes).
+
+    Attributes
+    ----------
+    n_fragments : int
+    label : (n,) int64, read-only
+        Fragment of each body (connected components over faces with an intact point).
+    face_contacts : (k, 2) int64
+        [reference face, incident face] (global face indices of the ShapeTable) of the
+        faces whose points are all intact, generated without the narrow phase; sorted by
+        their pair of bodies.
+    include_pairs : (j, 2) int64
+        Body pairs (i < j, sorted) of the other faces with an intact point: through the
+        narrow phase although inside a fragment.
+    """
+
+    n_fragments: int
+    label: np.ndarray
+    face_contacts: np.ndarray
+    include_pairs: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class BondTable:
     """Bond points of the breakable grains (constant part of the model).
 
@@ -98,6 +134,11 @@ class BondTable:
         The two tetrahedra of each point (body_a < body_b, as in the contacts).
     anchor_a, anchor_b : (nbp, 3) m
         The point in each body's frame at bonding.
+    face_ref, face_inc : (nf,) int64 or None
+        Reference face (the face the 3 points were detected on at bonding) and incident
+        face (the other body's face holding them) of each bond face, global face indices
+        of the ShapeTable; -1 where the points are not generated from the table (not a
+        plain shared face: they are always detected). None: every face is detected.
     """
 
     keys: np.ndarray
@@ -113,6 +154,9 @@ class BondTable:
     body_b: np.ndarray
     anchor_a: np.ndarray
     anchor_b: np.ndarray
+    face_ref: np.ndarray | None = None
+    face_inc: np.ndarray | None = None
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.keys.size)
@@ -149,7 +193,7 @@ class BondTable:
             Xa = state.x[a] + np.einsum("kij,kj->ki", state.R[a], self.anchor_a[j])
             Xb = state.x[b] + np.einsum("kij,kj->ki", state.R[b], self.anchor_b[j])
             d = Xb - Xa
-            F = contacts.frames()[bonded]
+            F = np.stack([contacts.normal[bonded], contacts.t1[bonded], contacts.t2[bonded]], axis=1)
             w[bonded] = np.einsum("kij,kj->ki", F, d) / self.dt
         return bonded, c, w
 
@@ -203,12 +247,47 @@ class BondTable:
         return float(self.face_area[self.broken_faces(bstate)].sum())
 
     def fragments(self, bstate: BondState) -> tuple[int, np.ndarray]:
-        """(count, label per body): connected components of tetrahedra over faces with an intact point."""
-        alive = ~self.broken_faces(bstate)
+        """(count, label per body): connected components of tetrahedra over faces with an intact point.
+
+        The labels are read-only (cached with :meth:`detection_plan`)."""
+        plan = self.detection_plan(bstate)
+        return plan.n_fragments, plan.label
+
+    def detection_plan(self, bstate: BondState) -> DetectionPlan:
+        """Fragments, directly generated faces and narrow-phase pairs at ``bstate`` (module notes).
+
+        Cached: recomputed only when ``bstate.intact`` differs from the last call's.
+        """
+        hit = self._cache.get("plan")
+        if hit is not None and np.array_equal(hit[0], bstate.intact):
+            return hit[1]
+        nf = self.n_faces
+        n_int = np.bincount(self.face, weights=bstate.intact.astype(float), minlength=nf)
+        n_pts = np.bincount(self.face, minlength=nf)
+        alive = n_int > 0
         fb = self.face_bodies[alive]
         n = self.n_bodies
         G = coo_matrix((np.ones(len(fb)), (fb[:, 0], fb[:, 1])), shape=(n, n))
-        return connected_components(G, directed=False)
+        count, label = connected_components(G, directed=False)
+        label = label.astype(np.int64)
+        label.setflags(write=False)
+        full = alive & (n_int == n_pts)
+        if self.face_ref is not None:
+            full &= self.face_ref >= 0
+        else:
+            full[:] = False
+        pairs = np.sort(self.face_bodies, axis=1)
+        key = pairs[:, 0] * n + pairs[:, 1]
+        f_full = np.flatnonzero(full)
+        f_full = f_full[np.argsort(key[f_full], kind="stable")]
+        f_part = np.flatnonzero(alive & ~full)
+        f_part = f_part[np.argsort(key[f_part], kind="stable")]
+        fc = (np.stack([self.face_ref[f_full], self.face_inc[f_full]], axis=1) if f_full.size
+              else np.zeros((0, 2), dtype=np.int64))
+        plan = DetectionPlan(int(count), label, np.ascontiguousarray(fc, dtype=np.int64),
+                             np.ascontiguousarray(pairs[f_part], dtype=np.int64))
+        self._cache["plan"] = (bstate.intact.copy(), plan)
+        return plan
 
 
 def build_bonds(shapes, positions, rotations, faces_bodies, faces_vertices, faces_area, faces_grain, *, C_n: float,
@@ -287,8 +366,57 @@ def build_bonds(shapes, positions, rotations, faces_bodies, faces_vertices, face
     anchor_b = np.einsum("kji,kj->ki", rot[bb], pt - pos[bb])
     if np.unique(keys).size != keys.size:
         raise BondError("two bond points share a contact key")
-    return BondTable(keys=keys[o], area=np.array(area)[o], face=np.array(face, dtype=np.int64)[o],
+    face = np.array(face, dtype=np.int64)
+    face_ref, face_inc = _shared_faces(shapes, positions, rotations, alert, keys, face, faces_bodies.shape[0])
+    return BondTable(keys=keys[o], area=np.array(area)[o], face=face[o],
                      face_area=faces_area.copy(), face_bodies=faces_bodies.copy(),
                      face_grain=np.asarray(faces_grain, dtype=np.int64).reshape(-1), n_bodies=shapes.n_bodies,
                      C_n=float(C_n), dt=float(dt), body_a=ba[o], body_b=bb[o], anchor_a=anchor_a[o],
-                     anchor_b=anchor_b[o])
+                     anchor_b=anchor_b[o], face_ref=face_ref, face_inc=face_inc)
+
+
+def _shared_faces(shapes, positions, rotations, alert, keys, face, nf) -> tuple[np.ndarray, np.ndarray]:
+    """(face_ref, face_inc) of each bond face from its points' keys; -1 where they cannot be generated.
+
+    A face is generated from the table when its 3 keys say "incident vertex inside the
+    reference face" (type 0) with one reference face, the incident body has a face whose
+    loop is exactly those 3 vertices, and generating the points at the bonding pose gives
+    back exactly the 3 keys detected.
+    """
+    from lcpgrain.dynamics.detection import decode_key, detect
+
+    ref = np.full(nf, -1, dtype=np.int64)
+    inc = np.full(nf, -1, dtype=np.int64)
+    if nf == 0:
+        return ref, inc
+    o = np.argsort(face, kind="stable")
+    K = keys[o].reshape(nf, 3)  # build_bonds keeps exactly 3 points per face
+    a, b, side, typ, i1, i2 = (x.reshape(nf, 3) for x in decode_key(K.reshape(-1)))
+    ok = (typ == 0).all(1) & (side == side[:, :1]).all(1) & (i2 == i2[:, :1]).all(1)
+    s0 = side[:, 0]
+    rb = np.where(s0 == 0, a[:, 0], b[:, 0])
+    ib = np.where(s0 == 0, b[:, 0], a[:, 0])
+    fs, fls, fv, vs = shapes.face_start, shapes.face_loop_start, shapes.face_vertices, shapes.vertex_start
+    # each face's loop as a sorted vertex triple (-1 rows for faces that are not triangles)
+    tri = np.full((fs[-1], 3), -1, dtype=np.int64)
+    is3 = np.diff(fls) == 3
+    tri[is3] = np.sort(fv[fls[:-1][is3, None] + np.arange(3)], axis=1)
+    want = np.sort(i1 + vs[ib][:, None], axis=1)
+    nmax = int(np.diff(fs).max())
+    for t in range(nmax):
+        g = fs[ib] + t
+        valid = ok & (inc < 0) & (g < fs[ib + 1])
+        gg = np.where(valid, g, 0)
+        hit = valid & (tri[gg] == want).all(1)
+        inc[hit] = g[hit]
+    good = ok & (inc >= 0)
+    ref[good] = fs[rb[good]] + i2[good, 0]
+    inc[~good] = -1
+    f_ok = np.flatnonzero(good)
+    if f_ok.size:
+        con = detect(shapes, positions, rotations, alert, groups=np.zeros(shapes.n_bodies, dtype=np.int64),
+                     face_contacts=np.stack([ref[f_ok], inc[f_ok]], axis=1))
+        same = np.isin(K[f_ok], con.key).all(1)
+        ref[f_ok[~same]] = -1
+        inc[f_ok[~same]] = -1
+    return ref, inc

@@ -103,6 +103,7 @@ Keys are unique within one call. :func:`decode_key` unpacks them.
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numba
@@ -130,6 +131,9 @@ MAX_BODIES = 1 << 20
 
 PARALLEL_MIN_PAIRS = 4096
 """Below this many candidate pairs the narrow phase runs on one thread."""
+
+PARALLEL_MIN_GROUP_PAIRS = 512
+"""Below this many overlapping group pairs the two-level broad phase runs on one thread."""
 
 
 # ---------------------------------------------------------------------- records
@@ -548,6 +552,204 @@ def _grid_pairs(lo, hi):
     return _order_pairs(buf, m, n)
 
 
+@njit(**NJIT)
+def _group_setup(lo, hi, groups, n_groups, use_grid):
+    """Level 1 of the two-level broad phase (:func:`_group_chunk`).
+
+    Returns the members of each group (CSR: ``members[cnt[g]:cnt[g + 1]]``, bodies
+    ascending), the group boxes (union of the members' boxes), the overlapping group
+    pairs (uniform grid, :func:`_grid_pairs`, or all pairs when ``use_grid`` is False),
+    and per group pair the number of members of each side whose box overlaps the other
+    group's box and the first output row of the pair (prefix sum of their products).
+    """
+    n = lo.shape[0]
+    cnt = np.zeros(n_groups + 1, dtype=np.int64)
+    for i in range(n):
+        cnt[groups[i] + 1] += 1
+    for g in range(n_groups):
+        cnt[g + 1] += cnt[g]
+    members = np.empty(n, dtype=np.int64)
+    fill = cnt[:-1].copy()
+    for i in range(n):  # ascending bodies within each group
+        g = groups[i]
+        members[fill[g]] = i
+        fill[g] += 1
+    glo = np.empty((n_groups, 3))
+    ghi = np.empty((n_groups, 3))
+    for g in range(n_groups):
+        for k in range(3):
+            glo[g, k] = np.inf
+            ghi[g, k] = -np.inf
+        for t in range(cnt[g], cnt[g + 1]):
+            i = members[t]
+            for k in range(3):
+                glo[g, k] = min(glo[g, k], lo[i, k])
+                ghi[g, k] = max(ghi[g, k], hi[i, k])
+    if use_grid:
+        gp = _grid_pairs(glo, ghi)
+    else:
+        gp = _all_pairs(glo, ghi)
+    nq = gp.shape[0]
+    nf_ = np.zeros(nq, dtype=np.int64)
+    ng_ = np.zeros(nq, dtype=np.int64)
+    off = np.zeros(nq + 1, dtype=np.int64)
+    for q in range(nq):
+        f = gp[q, 0]
+        g = gp[q, 1]
+        nf_[q] = _count_in(lo, hi, members, cnt[f], cnt[f + 1], glo, ghi, g)
+        if nf_[q]:
+            ng_[q] = _count_in(lo, hi, members, cnt[g], cnt[g + 1], glo, ghi, f)
+        off[q + 1] = off[q] + nf_[q] * ng_[q]
+    return members, cnt, glo, ghi, gp, nf_, ng_, off
+
+
+@njit(**NJIT)
+def _group_chunk(q0, q1, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0, fac,
+                 buf):
+    """Level 2 of the two-level broad phase for group pairs q0:q1, rows from off[q0]; returns the row after the last.
+
+    Per group pair (F, G): the members of F whose box overlaps G's box against the
+    members of G whose box overlaps F's; a pair (i, j) is kept when their boxes overlap
+    and they are not separated along the line of their centroids d (unit) by more than
+    ``thr0 + fac * max(radius_i, radius_j)``: min_j d.x - max_i d.x is a lower bound of
+    their distance, and that threshold is above the largest distance at which the
+    narrow phase can report a point (module notes), so no point is lost.
+    """
+    gmax = 0
+    for q in range(q0, q1):
+        gmax = max(gmax, nf_[q], ng_[q])
+    lf = np.empty(gmax, dtype=np.int64)
+    lg = np.empty(gmax, dtype=np.int64)
+    m = off[q0]
+    for q in range(q0, q1):
+        if nf_[q] == 0 or ng_[q] == 0:
+            continue
+        f = gp[q, 0]
+        g = gp[q, 1]
+        nf = _list_in(lo, hi, members, cnt[f], cnt[f + 1], glo, ghi, g, lf)
+        ng = _list_in(lo, hi, members, cnt[g], cnt[g + 1], glo, ghi, f, lg)
+        for u in range(nf):
+            i = lf[u]
+            for v in range(ng):
+                j = lg[v]
+                if not ((lo[i, 0] <= hi[j, 0]) & (lo[j, 0] <= hi[i, 0]) & (lo[i, 1] <= hi[j, 1])
+                        & (lo[j, 1] <= hi[i, 1]) & (lo[i, 2] <= hi[j, 2]) & (lo[j, 2] <= hi[i, 2])):
+                    continue
+                dx = pos[j, 0] - pos[i, 0]
+                dy = pos[j, 1] - pos[i, 1]
+                dz = pos[j, 2] - pos[i, 2]
+                dd = dx * dx + dy * dy + dz * dz
+                if dd > 0.0:
+                    inv = 1.0 / np.sqrt(dd)
+                    dx *= inv
+                    dy *= inv
+                    dz *= inv
+                    top = -np.inf
+                    for t in range(vertex_start[i], vertex_start[i + 1]):
+                        top = max(top, dx * vw[t, 0] + dy * vw[t, 1] + dz * vw[t, 2])
+                    bot = np.inf
+                    for t in range(vertex_start[j], vertex_start[j + 1]):
+                        bot = min(bot, dx * vw[t, 0] + dy * vw[t, 1] + dz * vw[t, 2])
+                    if bot - top > thr0 + fac * max(radius[i], radius[j]):
+                        continue
+                if i < j:
+                    buf[m, 0] = i
+                    buf[m, 1] = j
+                else:
+                    buf[m, 0] = j
+                    buf[m, 1] = i
+                m += 1
+    return m
+
+
+@njit(**NJIT_PARALLEL)
+def _group_parallel(bounds, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0,
+                    fac, buf, ends):
+    """Chunk c handles group pairs bounds[c]:bounds[c + 1]; ends[c] = its last row."""
+    for c in prange(bounds.shape[0] - 1):
+        ends[c] = _group_chunk(bounds[c], bounds[c + 1], gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos, vw,
+                               vertex_start, radius, thr0, fac, buf)
+
+
+@njit(**NJIT)
+def _group_finish(buf, starts, ends, n):
+    """The rows starts[c]:ends[c] of every chunk, together, sorted by (i, j)."""
+    m = 0
+    for c in range(starts.shape[0]):
+        for r in range(starts[c], ends[c]):
+            buf[m, 0] = buf[r, 0]
+            buf[m, 1] = buf[r, 1]
+            m += 1
+    return _order_pairs(buf, m, n)
+
+
+@njit(**NJIT)
+def _count_in(lo, hi, members, t0, t1, glo, ghi, g):
+    """How many of members[t0:t1] have a box overlapping group g's box."""
+    c = 0
+    for t in range(t0, t1):
+        i = members[t]
+        if ((lo[i, 0] <= ghi[g, 0]) & (glo[g, 0] <= hi[i, 0]) & (lo[i, 1] <= ghi[g, 1]) & (glo[g, 1] <= hi[i, 1])
+                & (lo[i, 2] <= ghi[g, 2]) & (glo[g, 2] <= hi[i, 2])):  # branchless: & not and
+            c += 1
+    return c
+
+
+@njit(**NJIT)
+def _list_in(lo, hi, members, t0, t1, glo, ghi, g, out):
+    """Members of members[t0:t1] whose box overlaps group g's box, into out; returns their count."""
+    c = 0
+    for t in range(t0, t1):
+        i = members[t]
+        if ((lo[i, 0] <= ghi[g, 0]) & (glo[g, 0] <= hi[i, 0]) & (lo[i, 1] <= ghi[g, 1]) & (glo[g, 1] <= hi[i, 1])
+                & (lo[i, 2] <= ghi[g, 2]) & (glo[g, 2] <= hi[i, 2])):  # branchless: & not and
+            out[c] = i
+            c += 1
+    return c
+
+
+@njit(**NJIT)
+def _merge_pairs(p1, p2, f2):
+    """Union of two sorted pair lists (rows (i, j) ascending), sorted; p2's rows carry faces f2 (-1: none).
+
+    Returns (pairs (m, 2), pface (m, 2)): a pair in both lists appears once, with p2's faces.
+    """
+    n1 = p1.shape[0]
+    n2 = p2.shape[0]
+    out = np.empty((n1 + n2, 2), dtype=np.int64)
+    pf = np.empty((n1 + n2, 2), dtype=np.int64)
+    i = 0
+    j = 0
+    m = 0
+    while i < n1 or j < n2:
+        if j >= n2:
+            take = 1
+        elif i >= n1:
+            take = 2
+        elif p1[i, 0] < p2[j, 0] or (p1[i, 0] == p2[j, 0] and p1[i, 1] < p2[j, 1]):
+            take = 1
+        elif p1[i, 0] == p2[j, 0] and p1[i, 1] == p2[j, 1]:
+            take = 3
+        else:
+            take = 2
+        if take == 1:
+            out[m, 0] = p1[i, 0]
+            out[m, 1] = p1[i, 1]
+            pf[m, 0] = -1
+            pf[m, 1] = -1
+            i += 1
+        else:
+            out[m, 0] = p2[j, 0]
+            out[m, 1] = p2[j, 1]
+            pf[m, 0] = f2[j, 0]
+            pf[m, 1] = f2[j, 1]
+            j += 1
+            if take == 3:
+                i += 1
+        m += 1
+    return out[:m], pf[:m]
+
+
 # ---------------------------------------------------------------------- kernels: narrow phase
 @njit(**NJIT)
 def _pack(a, b, side, typ, i1, i2):
@@ -580,13 +782,82 @@ def _segments_closest(p0x, p0y, p0z, p1x, p1y, p1z, q0x, q0y, q0z, q1x, q1y, q1z
 
 
 @njit(**NJIT)
-def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start, face_loop_start, face_vertices,
-                  face_edges, edge_start, edges, edge_faces, radius, alert, rel_slop, rel_tie, cos_face, max_faces,
-                  max_fv, max_edges, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind):
+def _face_rows(a, b, ref, inc, m, vw, nw, dw, vertex_start, face_start, face_loop_start, face_vertices, alert,
+               cos_face, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind):
+    """Points of a prescribed face contact (reference face ``ref``, incident face ``inc``), from row m.
+
+    The rows the narrow phase writes for that pair when it picks these two faces and
+    the incident face lies inside the reference face's side planes (no vertex clipped,
+    none merged): one point per incident vertex with gap <= alert, in loop order, each
+    the same arithmetic as in :func:`_narrow_chunk` (gap to the reference plane, the
+    midpoint, the clipped area shared by the points kept, key type 0). Returns the row
+    after the last.
+    """
+    if face_start[a] <= ref < face_start[a + 1]:
+        rb, ib, side, sgn = a, b, 0, 1.0
+    else:
+        rb, ib, side, sgn = b, a, 1, -1.0
+    nfx, nfy, nfz = nw[ref, 0], nw[ref, 1], nw[ref, 2]
+    dref = dw[ref]
+    il0, il1 = face_loop_start[inc], face_loop_start[inc + 1]
+    npoly = il1 - il0
+    v0 = face_vertices[il0]
+    area = 0.0
+    for i in range(1, npoly - 1):
+        vi = face_vertices[il0 + i]
+        vj = face_vertices[il0 + i + 1]
+        ux = vw[vi, 0] - vw[v0, 0]
+        uy = vw[vi, 1] - vw[v0, 1]
+        uz = vw[vi, 2] - vw[v0, 2]
+        wx = vw[vj, 0] - vw[v0, 0]
+        wy = vw[vj, 1] - vw[v0, 1]
+        wz = vw[vj, 2] - vw[v0, 2]
+        area += nfx * (uy * wz - uz * wy) + nfy * (uz * wx - ux * wz) + nfz * (ux * wy - uy * wx)
+    area = 0.5 * abs(area)
+    face = -(nfx * nw[inc, 0] + nfy * nw[inc, 1] + nfz * nw[inc, 2]) >= cos_face
+    nkeep = 0
+    for t in range(il0, il1):
+        v = face_vertices[t]
+        if nfx * vw[v, 0] + nfy * vw[v, 1] + nfz * vw[v, 2] - dref <= alert:
+            nkeep += 1
+    if nkeep == 0:
+        return m
+    per = area / nkeep if face else 0.0
+    iv0 = vertex_start[ib]
+    rloc = ref - face_start[rb]
+    for t in range(il0, il1):
+        v = face_vertices[t]
+        x, y, z = vw[v, 0], vw[v, 1], vw[v, 2]
+        g = nfx * x + nfy * y + nfz * z - dref
+        if g > alert:
+            continue
+        o_a[m] = a
+        o_b[m] = b
+        o_p[m, 0] = x - 0.5 * g * nfx
+        o_p[m, 1] = y - 0.5 * g * nfy
+        o_p[m, 2] = z - 0.5 * g * nfz
+        o_n[m, 0] = sgn * nfx
+        o_n[m, 1] = sgn * nfy
+        o_n[m, 2] = sgn * nfz
+        _basis(o_n, o_t1, o_t2, m)
+        o_g[m] = g
+        o_area[m] = per
+        o_key[m] = _pack(a, b, side, 0, v - iv0, rloc)
+        o_kind[m] = 0 if face else 1
+        m += 1
+    return m
+
+
+@njit(**NJIT)
+def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start, face_loop_start,
+                  face_vertices, face_edges, edge_start, edges, edge_faces, radius, alert, rel_slop, rel_tie, cos_face,
+                  max_faces, max_fv, max_edges, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind):
     """Contact points of pairs p0:p1 (a < b), written from row row0; returns the row after the last.
 
     Allocation-free per pair: all scratch (separations, clipping buffers) is allocated
-    once here. Each pair writes at most 4 rows.
+    once here. Each pair writes at most 4 rows. A pair with ``pface[k, 0] >= 0`` is a
+    prescribed face contact (reference face pface[k, 0], incident face pface[k, 1]):
+    its rows come from :func:`_face_rows`, without the separating axis test.
     """
     cap = 2 * max_fv + 8
     sep = np.empty(2 * max_faces, dtype=np.float64)
@@ -610,6 +881,10 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
     for k in range(p0, p1):
         a = pairs[k, 0]
         b = pairs[k, 1]
+        if pface[k, 0] >= 0:
+            m = _face_rows(a, b, pface[k, 0], pface[k, 1], m, vw, nw, dw, vertex_start, face_start, face_loop_start,
+                           face_vertices, alert, cos_face, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind)
+            continue
         L = max(radius[a], radius[b])
         slop = rel_slop * L
         tie = rel_tie * L
@@ -620,6 +895,7 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
         nfa = fa1 - fa0
         # ---- face axes of a: normal of a, body b beyond it
         best_face = -np.inf
+        bf = -1
         out = False
         for f in range(fa0, fa1):
             nx, ny, nz = nw[f, 0], nw[f, 1], nw[f, 2]
@@ -635,6 +911,7 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
             sep[f - fa0] = s
             if s > best_face:
                 best_face = s
+                bf = f
         if out:
             continue
         # ---- face axes of b: normal of b, body a beyond it
@@ -652,6 +929,7 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
             sep[nfa + f - fb0] = s
             if s > best_face:
                 best_face = s
+                bf = f
         if out:
             continue
         # ---- edge-edge axes, only for edge pairs that build a face of the Minkowski
@@ -674,7 +952,38 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
                 if d2 < d2min:
                     d2min = d2
         ub = np.sqrt(d2min)
-        if best_face < ub - tie:
+        run_edges = best_face < ub - tie
+        if run_edges and 0.0 <= best_face <= alert - tie:
+            # Also skip them when the other body's support vertex along the best face axis lies
+            # above that face: then the distance is best_face itself, no edge axis can beat it
+            # (nor separate by more than alert): the points are those the edge axes would give.
+            if bf < fa1:
+                ov0, ov1 = vb0, vb1
+            else:
+                ov0, ov1 = va0, va1
+            nx, ny, nz = nw[bf, 0], nw[bf, 1], nw[bf, 2]
+            vs_ = -1
+            hs_ = np.inf
+            for v in range(ov0, ov1):
+                d = nx * vw[v, 0] + ny * vw[v, 1] + nz * vw[v, 2]
+                if d < hs_:
+                    hs_ = d
+                    vs_ = v
+            above = True
+            l0, l1 = face_loop_start[bf], face_loop_start[bf + 1]
+            for t in range(l0, l1):
+                v0 = face_vertices[t]
+                v1 = face_vertices[t + 1] if t + 1 < l1 else face_vertices[l0]
+                ex = vw[v1, 0] - vw[v0, 0]
+                ey = vw[v1, 1] - vw[v0, 1]
+                ez = vw[v1, 2] - vw[v0, 2]
+                if ((ey * nz - ez * ny) * (vw[vs_, 0] - vw[v0, 0]) + (ez * nx - ex * nz) * (vw[vs_, 1] - vw[v0, 1])
+                        + (ex * ny - ey * nx) * (vw[vs_, 2] - vw[v0, 2])) > 0.0:
+                    above = False
+                    break
+            if above:
+                run_edges = False
+        if run_edges:
             for eb in range(eb0, eb1):  # b's edges: c, d = minus its face normals, d x c, direction
                 g1, g2 = edge_faces[eb, 0], edge_faces[eb, 1]
                 t = eb - eb0
@@ -1131,13 +1440,13 @@ def _narrow_chunk(pairs, p0, p1, row0, pos, vw, nw, dw, vertex_start, face_start
 
 
 @njit(**NJIT_PARALLEL)
-def _narrow_parallel(pairs, bounds, pos, vw, nw, dw, vertex_start, face_start, face_loop_start, face_vertices,
+def _narrow_parallel(pairs, pface, bounds, pos, vw, nw, dw, vertex_start, face_start, face_loop_start, face_vertices,
                      face_edges, edge_start, edges, edge_faces, radius, alert, rel_slop, rel_tie, cos_face, max_faces,
                      max_fv, max_edges, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind, ends):
     """Chunk c handles pairs bounds[c]:bounds[c+1] into rows from 4 * bounds[c]; ends[c] = its last row."""
     nch = bounds.shape[0] - 1
     for c in prange(nch):
-        ends[c] = _narrow_chunk(pairs, bounds[c], bounds[c + 1], 4 * bounds[c], pos, vw, nw, dw, vertex_start,
+        ends[c] = _narrow_chunk(pairs, pface, bounds[c], bounds[c + 1], 4 * bounds[c], pos, vw, nw, dw, vertex_start,
                                 face_start, face_loop_start, face_vertices, face_edges, edge_start, edges,
                                 edge_faces, radius, alert, rel_slop, rel_tie, cos_face, max_faces, max_fv,
                                 max_edges, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind)
@@ -1313,7 +1622,7 @@ def _world_geometry(shapes: ShapeTable, pos, rot, alert, opts: DetectionOptions)
 
 
 def broad_phase(shapes: ShapeTable, positions, rotations, alert: float,
-                options: DetectionOptions | None = None) -> np.ndarray:
+                options: DetectionOptions | None = None, *, groups=None) -> np.ndarray:
     """Candidate body pairs whose boxes, inflated by alert / 2 (+ slop), overlap.
 
     Parameters
@@ -1325,6 +1634,9 @@ def broad_phase(shapes: ShapeTable, positions, rotations, alert: float,
         Body-to-world rotations.
     alert : float, m
     options : DetectionOptions, optional
+    groups : (n,) int array_like, optional
+        Group of each body (0 <= groups < n): pairs inside a group are left out, and
+        never tested (two-level broad phase, see :func:`detect`).
 
     Returns
     -------
@@ -1332,18 +1644,123 @@ def broad_phase(shapes: ShapeTable, positions, rotations, alert: float,
     """
     opts = options or DetectionOptions()
     pos, rot, alert = _check_pose(shapes, positions, rotations, alert)
-    return _broad(_world_geometry(shapes, pos, rot, alert, opts), shapes.n_bodies, opts)
+    g = _check_groups(groups, shapes.n_bodies)
+    return _broad(_world_geometry(shapes, pos, rot, alert, opts), shapes.n_bodies, opts, g, shapes, alert)
 
 
-def _broad(w: _World, n: int, opts: DetectionOptions) -> np.ndarray:
+def _broad(w: _World, n: int, opts: DetectionOptions, groups=None, shapes: ShapeTable | None = None,
+           alert: float = 0.0) -> np.ndarray:
     mode = opts.broad
-    if mode == "auto":
-        mode = "all" if n < opts.all_pairs_below else "grid"
     if n < 2:
         return np.zeros((0, 2), dtype=np.int64)
+    if groups is not None:
+        g, n_groups = groups
+        if mode == "auto":
+            mode = "all" if n_groups < opts.all_pairs_below else "grid"
+        setup = _group_setup(w.lo, w.hi, g, n_groups, mode == "grid")
+        gp, off = setup[4], setup[7]
+        nq = gp.shape[0]
+        buf = np.empty((int(off[-1]), 2), dtype=np.int64)
+        fac = _reach_factor(shapes) * opts.rel_slop
+        args = (gp, *setup[:4], *setup[5:], w.lo, w.hi, w.positions, w.vertices, shapes.vertex_start, shapes.radius,
+                alert, fac, buf)
+        nthreads = numba.get_num_threads() if opts.parallel else 1
+        if nthreads > 1 and nq >= PARALLEL_MIN_GROUP_PAIRS:
+            bounds = np.linspace(0, nq, 4 * nthreads + 1).astype(np.int64)
+            ends = np.empty(bounds.size - 1, dtype=np.int64)
+            _group_parallel(bounds, *args, ends)
+            starts = off[bounds[:-1]]
+        else:
+            ends = np.array([_group_chunk(0, nq, *args)], dtype=np.int64)
+            starts = np.zeros(1, dtype=np.int64)
+        return _group_finish(buf, starts, ends, n)
+    if mode == "auto":
+        mode = "all" if n < opts.all_pairs_below else "grid"
     if mode == "all":
         return _all_pairs(w.lo, w.hi)
     return _grid_pairs(w.lo, w.hi)
+
+
+_REACH = weakref.WeakKeyDictionary()
+
+
+def _reach_factor(shapes: ShapeTable) -> float:
+    """Bound c of the distance (in slops) beyond alert at which the narrow phase can report a point.
+
+    A clipped point lies within ``slop`` of every side plane of the reference face, hence
+    within slop / sin(theta / 2) of the face, theta its smallest angle; merging moves it
+    by slop at most: c = 1 / sin(theta_min / 2) + 2 over all faces of the table (cached
+    per table). Edge, vertex and wall points are exact (their gap is >= the distance).
+    """
+    c = _REACH.get(shapes)
+    if c is None:
+        fls, fv, V = shapes.face_loop_start, shapes.face_vertices, shapes.vertices
+        nl = np.diff(fls)
+        f = np.repeat(np.arange(nl.size), nl)
+        pos = np.arange(fv.size) - fls[f]
+        prev = fv[fls[f] + (pos - 1) % nl[f]]
+        nxt = fv[fls[f] + (pos + 1) % nl[f]]
+        u = V[prev] - V[fv]
+        v = V[nxt] - V[fv]
+        cos = np.einsum("ij,ij->i", u, v) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
+        theta = float(np.arccos(np.clip(cos, -1.0, 1.0)).min()) if cos.size else np.pi
+        c = 1.0 / max(np.sin(0.5 * theta), 1e-12) + 2.0
+        _REACH[shapes] = c
+    return c
+
+
+def _check_groups(groups, n):
+    """(groups as contiguous int64, number of groups) or None."""
+    if groups is None:
+        return None
+    g = np.ascontiguousarray(groups, dtype=np.int64).reshape(-1)
+    if g.shape != (n,):
+        raise GeometryError(f"groups must have shape ({n},), one per body, got {np.shape(groups)}")
+    if n and (g.min() < 0 or g.max() >= n):
+        raise GeometryError(f"groups must be in [0, {n}), got range [{g.min()}, {g.max()}]")
+    return g, (int(g.max()) + 1 if n else 0)
+
+
+def _check_extra(shapes: ShapeTable, include_pairs, face_contacts):
+    """Sorted (pairs (k, 2), faces (k, 2)) of the prescribed pairs (faces -1 for include_pairs), or None."""
+    n = shapes.n_bodies
+    parts_p, parts_f = [], []
+    if include_pairs is not None and np.size(include_pairs):
+        ip = np.asarray(include_pairs, dtype=np.int64)
+        if ip.ndim != 2 or ip.shape[1] != 2:
+            raise GeometryError(f"include_pairs must have shape (k, 2), got {ip.shape}")
+        if ip.min() < 0 or ip.max() >= n or np.any(ip[:, 0] == ip[:, 1]):
+            raise GeometryError(f"include_pairs must be pairs of two different bodies in [0, {n})")
+        parts_p.append(np.sort(ip, axis=1))
+        parts_f.append(np.full(ip.shape, -1, dtype=np.int64))
+    if face_contacts is not None and np.size(face_contacts):
+        fc = np.asarray(face_contacts, dtype=np.int64)
+        nf = shapes.face_start[-1]
+        if fc.ndim != 2 or fc.shape[1] != 2:
+            raise GeometryError(f"face_contacts must have shape (k, 2) [reference face, incident face], got {fc.shape}")
+        if fc.min() < 0 or fc.max() >= nf:
+            raise GeometryError(f"face_contacts must be face indices in [0, {nf})")
+        body = np.searchsorted(shapes.face_start, fc, side="right") - 1
+        if np.any(body[:, 0] == body[:, 1]):
+            k = int(np.flatnonzero(body[:, 0] == body[:, 1])[0])
+            raise GeometryError(f"face_contacts row {k}: faces {fc[k].tolist()} are on the same body {body[k, 0]}")
+        loop = np.diff(shapes.face_loop_start)[fc[:, 1]]
+        if loop.max() > 4:
+            raise GeometryError("face_contacts: incident faces must have at most 4 vertices")
+        parts_p.append(np.sort(body, axis=1))
+        parts_f.append(fc)
+    if not parts_p:
+        return None
+    p = np.concatenate(parts_p)
+    f = np.concatenate(parts_f)
+    key = p[:, 0] * n + p[:, 1]
+    if key.size > 1 and not np.all(key[1:] > key[:-1]):
+        o = np.argsort(key, kind="stable")
+        p, f, key = p[o], f[o], key[o]
+        if np.any(key[1:] == key[:-1]):
+            k = int(np.flatnonzero(key[1:] == key[:-1])[0])
+            raise GeometryError(f"include_pairs and face_contacts name the pair {p[k].tolist()} twice")
+    return np.ascontiguousarray(p), np.ascontiguousarray(f)
 
 
 def _exclude_keys(pairs_exclude, n_total):
@@ -1394,8 +1811,11 @@ def narrow_phase(shapes: ShapeTable, positions, rotations, alert: float, pairs,
     return _narrow(shapes, _world_geometry(shapes, pos, rot, alert, opts), pairs, alert, opts)
 
 
-def _narrow(shapes: ShapeTable, w: _World, pairs: np.ndarray, alert: float, opts: DetectionOptions) -> Contacts:
+def _narrow(shapes: ShapeTable, w: _World, pairs: np.ndarray, alert: float, opts: DetectionOptions,
+            pface: np.ndarray | None = None) -> Contacts:
     n_pairs = pairs.shape[0]
+    if pface is None:
+        pface = np.full((n_pairs, 2), -1, dtype=np.int64)
     bufs = _alloc(4 * n_pairs + 4)
     cos_face = float(np.cos(opts.face_angle))
     max_faces = int(np.diff(shapes.face_start).max())
@@ -1409,14 +1829,14 @@ def _narrow(shapes: ShapeTable, w: _World, pairs: np.ndarray, alert: float, opts
         nch = 4 * nthreads
         bounds = np.linspace(0, n_pairs, nch + 1).astype(np.int64)
         ends = np.empty(nch, dtype=np.int64)
-        _narrow_parallel(pairs, bounds, *args, *bufs, ends)
+        _narrow_parallel(pairs, pface, bounds, *args, *bufs, ends)
         counts = ends - 4 * bounds[:-1]
         dest = np.zeros(nch + 1, dtype=np.int64)
         np.cumsum(counts, out=dest[1:])
         out = _alloc(int(dest[-1]))
         _compact(bounds, dest, *bufs, *out)
     else:
-        m = _narrow_chunk(pairs, 0, n_pairs, 0, *args, *bufs)
+        m = _narrow_chunk(pairs, pface, 0, n_pairs, 0, *args, *bufs)
         out = tuple(x[:m] for x in bufs)
     return Contacts(*out, n_bodies=shapes.n_bodies, stats={"pairs": n_pairs})
 
@@ -1442,7 +1862,7 @@ def _concat(parts, n_bodies, stats) -> Contacts:
 
 
 def detect(shapes: ShapeTable, positions, rotations, alert: float, planes=None, pairs_exclude=None, *,
-           options: DetectionOptions | None = None) -> Contacts:
+           groups=None, include_pairs=None, face_contacts=None, options: DetectionOptions | None = None) -> Contacts:
     """Contact points between convex bodies (and walls) within the alert distance.
 
     Parameters
@@ -1460,6 +1880,22 @@ def detect(shapes: ShapeTable, positions, rotations, alert: float, planes=None, 
         Walls: [point, normal into the sample] per plane; wall k is body n + k.
     pairs_exclude : (k, 2) int array_like, optional
         Pairs to skip (order-free; may include walls as n + k).
+    groups : (n,) int array_like, optional
+        Group of each body, in [0, n) (e.g. the intact fragment of each tetrahedron of a
+        breakable grain, a group of its own for every other body). Pairs of bodies of the
+        same group are not candidates: the broad phase works on two levels (the boxes of
+        the groups, then the bodies of overlapping groups) and never tests them.
+    include_pairs : (k, 2) int array_like, optional
+        Body pairs handed to the narrow phase whatever the broad phase says (pairs inside
+        a group whose contacts are wanted). A pair whose boxes do not overlap gives no
+        point anyway, so adding a pair never changes its points.
+    face_contacts : (k, 2) int array_like, optional
+        Prescribed face contacts, rows [reference face, incident face] (global face
+        indices of two different bodies; incident faces of at most 4 vertices). Each
+        replaces the narrow phase of its pair: one point per incident vertex within alert,
+        with the point, normal, frame, gap, area, kind and key that the narrow phase gives
+        when it picks these two faces and no incident vertex is clipped (two tetrahedra
+        sharing a face). The pairs of ``include_pairs`` and ``face_contacts`` must be distinct.
     options : DetectionOptions, optional
         Tolerances (relative to each pair's size) and broad-phase choice.
 
@@ -1467,14 +1903,16 @@ def detect(shapes: ShapeTable, positions, rotations, alert: float, planes=None, 
     -------
     Contacts
         Body-body points by increasing (a, b), then wall points. ``stats`` holds the
-        number of candidate pairs and the wall-clock time (s) of the broad phase (world
+        number of pairs through the separating axis test (``pairs``), of prescribed face
+        contacts (``face_contacts``), and the wall-clock time (s) of the broad phase (world
         geometry, boxes, grid), the narrow phase and the walls.
 
     Raises
     ------
     GeometryError
         Bad shapes of the inputs, non-finite values, non-orthonormal rotations,
-        negative alert, too many bodies (n + walls >= 2**20).
+        negative alert, too many bodies (n + walls >= 2**20), groups out of range, bad
+        or repeated prescribed pairs.
 
     Notes
     -----
@@ -1495,13 +1933,26 @@ def detect(shapes: ShapeTable, positions, rotations, alert: float, planes=None, 
     n_total = n + (len(planes) if planes is not None else 0)
     if n_total >= MAX_BODIES:
         raise GeometryError(f"too many bodies for the contact keys: {n_total} >= {MAX_BODIES}")
+    grp = _check_groups(groups, n)
+    extra = _check_extra(shapes, include_pairs, face_contacts)
     t0 = time.perf_counter()
     w = _world_geometry(shapes, pos, rot, alert, opts)
-    pairs = _broad(w, n, opts)
+    pairs = _broad(w, n, opts, grp, shapes, alert)
     ex = _exclude_keys(pairs_exclude, n_total)
     pairs = _filter_pairs(pairs, ex, n_total)
+    pface = None
+    n_face = 0
+    if extra is not None:
+        xp, xf = extra
+        if ex is not None:
+            k = xp[:, 0] * n_total + xp[:, 1]
+            loc = np.minimum(np.searchsorted(ex, k), ex.size - 1)
+            keep = ex[loc] != k
+            xp, xf = xp[keep], xf[keep]
+        pairs, pface = _merge_pairs(pairs, xp, xf)
+        n_face = int(np.count_nonzero(pface[:, 0] >= 0))
     t1 = time.perf_counter()
-    parts = [_narrow(shapes, w, pairs, alert, opts)]
+    parts = [_narrow(shapes, w, pairs, alert, opts, pface)]
     t2 = time.perf_counter()
     if planes is not None and len(planes):
         pc = _plane_contacts(shapes, w, pos, planes, alert, opts)
@@ -1511,5 +1962,5 @@ def detect(shapes: ShapeTable, positions, rotations, alert: float, planes=None, 
             pc = pc.select(ex[loc] != k)
         parts.append(pc)
     t3 = time.perf_counter()
-    return _concat(parts, n, {"pairs": int(pairs.shape[0]), "time_broad": t1 - t0, "time_narrow": t2 - t1,
-                              "time_planes": t3 - t2})
+    return _concat(parts, n, {"pairs": int(pairs.shape[0]) - n_face, "face_contacts": n_face,
+                              "time_broad": t1 - t0, "time_narrow": t2 - t1, "time_planes": t3 - t2})

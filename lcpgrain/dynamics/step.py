@@ -11,6 +11,13 @@ Contacts are detected at the beginning of the step within the alert distance;
 a contact enters the problem when its predicted gap g + h (1 - theta) u-_n is
 <= 0 (Moreau's index set; 0 up to ``model.gap_tol``, 1e-6 of the body size, so
 that round-off in a resting contact does not switch it off), or when it is bonded.
+Between two tetrahedra of one intact fragment only the bonded points enter. With
+bonds, detection (``detection="bonds"``, the default) therefore skips the pairs
+inside a fragment and takes the points of the fully intact bond faces from the
+bond table (:meth:`lcpgrain.dynamics.bonds.BondTable.detection_plan`);
+``detection="all"`` detects every pair and drops the same contacts afterwards
+(the former path: same active contacts, same order, same values, except that a
+fully intact face can no longer lose its points to a change of detected features).
 The gyroscopic pseudo-torque -W x I W enters the free velocity explicitly. A step with no active contact
 makes no solver call. The solver is warm-started from the previous step's
 reactions of the contacts with the same persistent key.
@@ -26,9 +33,15 @@ import lcpgrain
 from lcpgrain.dynamics.assembly import assemble, generalized_velocity
 from lcpgrain.dynamics.detection import Contacts, Planes, detect
 from lcpgrain.dynamics.energy import StepEnergy, kinetic_energy, step_energy
-from lcpgrain.dynamics.model import Model, State, rodrigues
+from lcpgrain.dynamics.model import Model, ModelError, State, rodrigues
 
-__all__ = ["StepReport", "step", "wall_planes"]
+__all__ = ["StepReport", "step", "detect_step", "wall_planes", "DETECTION_MODES"]
+
+DETECTION_MODES = ("bonds", "all")
+"""How :func:`step` detects the contacts of bonded grains (see the module notes)."""
+
+_DETECTION = "bonds"
+"""The mode :func:`step` uses when none is given (tests and benchmarks switch it)."""
 
 
 @dataclass
@@ -86,8 +99,31 @@ def _warm_start(state: State, keys: np.ndarray) -> np.ndarray | None:
     return r0.reshape(-1)
 
 
-def step(model: Model, state: State, *, keep_problem: bool = False, solver_options: dict | None = None
-         ) -> tuple[State, StepReport]:
+def detect_step(model: Model, state: State, detection: str | None = None) -> Contacts:
+    """The contacts :func:`step` detects at ``state`` (mode ``detection``, default :data:`_DETECTION`).
+
+    "bonds": pairs inside an intact fragment are skipped, the fully intact bond faces
+    come from the bond table; "all": every pair. Without bonds both are plain
+    :func:`lcpgrain.dynamics.detection.detect`.
+
+    Raises
+    ------
+    ModelError
+        Unknown mode.
+    """
+    mode = _DETECTION if detection is None else detection
+    if mode not in DETECTION_MODES:
+        raise ModelError(f"detection must be one of {DETECTION_MODES}, got {mode!r}")
+    planes = wall_planes(model, state)
+    if model.bonds is None or mode == "all":
+        return detect(model.shapes, state.x, state.R, model.alert, planes=planes, pairs_exclude=model.exclude_pairs)
+    plan = model.bonds.detection_plan(state.bond_state)
+    return detect(model.shapes, state.x, state.R, model.alert, planes=planes, pairs_exclude=model.exclude_pairs,
+                  groups=plan.label, include_pairs=plan.include_pairs, face_contacts=plan.face_contacts)
+
+
+def step(model: Model, state: State, *, keep_problem: bool = False, solver_options: dict | None = None,
+         detection: str | None = None) -> tuple[State, StepReport]:
     """Advance ``state`` by one step of ``model``; returns the new state and a report.
 
     Parameters
@@ -99,12 +135,13 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
         Keep the step's ContactProblem in the report (for dumping to FCLIB).
     solver_options : dict, optional
         Extra options for :func:`lcpgrain.solve`.
+    detection : {"bonds", "all"}, optional
+        How bonded grains are detected (:func:`detect_step`); default :data:`_DETECTION`.
     """
     h, theta, n = model.dt, model.theta, model.n
     times = {}
     t0 = time.perf_counter()
-    contacts = detect(model.shapes, state.x, state.R, model.alert, planes=wall_planes(model, state),
-                      pairs_exclude=model.exclude_pairs)
+    contacts = detect_step(model, state, detection)
     t1 = time.perf_counter()
     times["detect"] = t1 - t0
     Minv = model.Minv
