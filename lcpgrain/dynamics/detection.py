@@ -12,6 +12,16 @@ Pipeline
    is reported only by the cell holding the lower corner of the two boxes'
    intersection, so exactly once (Ericson 2005, Real-Time Collision Detection,
    7.1). Below ``all_pairs_below`` bodies: all pairs, box against box.
+
+   With ``groups`` (bodies that move together, e.g. the tetrahedra of an intact
+   fragment, whose mutual contacts the caller does not need), a two-level broad phase
+   instead: the grid on the boxes of the groups; then, per overlapping group pair,
+   the bodies of each side whose box overlaps the other group's box, box against box,
+   and a pair is dropped when it is separated along the line of the two bodies'
+   centroids by more than ``alert + c slop`` (the largest distance at which the narrow
+   phase can report a point, below). No pair inside a group is ever tested; the
+   result is exactly the points of the plain detection between groups. Pairs given
+   in ``include_pairs`` are added as they are.
 3. Narrow phase, per candidate pair (a, b), a < b, allocation-free scalar code:
 
    - Separating axis test (Gottschalk, Lin, Manocha 1996; Ericson 2005, 5.2.1) on
@@ -48,8 +58,22 @@ Pipeline
      the bodies overlap, the deepest gap of a face contact is the reference face's
      separation. The clipped points alone share the area.
 
-   Every reported gap is >= the true distance of the bodies when they are apart, so
-   the box culling of step 2 never drops a pair that would give a point.
+   Every reported gap is >= the true distance of the bodies when they are apart, up to
+   the clipping slop: a clipped point lies within slop of every side plane of the
+   reference face, hence within slop / sin(theta / 2) of the face (theta its smallest
+   angle), and merging moves it by slop at most; so no point is reported for bodies
+   farther apart than alert + c slop, c = 1 / sin(theta_min / 2) + 2 over the shape
+   table (edge, vertex and wall points are exact). The centroid-line culling of the
+   two-level broad phase never drops a pair that would give a point; the box culling of
+   step 2 (boxes inflated by 2 slop each side) could only miss a point of a pair
+   farther apart than alert + 4 slop (a corner of a face sharper than 30 degrees, within
+   its corner excess), the same pairs with or without groups.
+   - Prescribed face contacts (``face_contacts``, two tetrahedra sharing a face: the
+     bonds of a breakable grain): no separating axis test; one point per vertex of the
+     incident face with the same arithmetic as a face clip that keeps every incident
+     vertex (gap to the reference plane, midpoint, area shared, key type 0), so the
+     same rows as the narrow phase gives for the shared face, and the same keys
+     whatever the drift.
 4. Walls: every vertex within ``alert`` of a plane is a point.
 
 Conventions
@@ -639,18 +663,16 @@ def _group_chunk(q0, q1, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos,
                 dy = pos[j, 1] - pos[i, 1]
                 dz = pos[j, 2] - pos[i, 2]
                 dd = dx * dx + dy * dy + dz * dz
-                if dd > 0.0:
-                    inv = 1.0 / np.sqrt(dd)
-                    dx *= inv
-                    dy *= inv
-                    dz *= inv
+                if dd > 0.0:  # along d unnormalised: cut when (bot - top) / |d| > threshold
                     top = -np.inf
                     for t in range(vertex_start[i], vertex_start[i + 1]):
                         top = max(top, dx * vw[t, 0] + dy * vw[t, 1] + dz * vw[t, 2])
                     bot = np.inf
                     for t in range(vertex_start[j], vertex_start[j + 1]):
                         bot = min(bot, dx * vw[t, 0] + dy * vw[t, 1] + dz * vw[t, 2])
-                    if bot - top > thr0 + fac * max(radius[i], radius[j]):
+                    thr = thr0 + fac * max(radius[i], radius[j])
+                    sep = bot - top
+                    if sep > 0.0 and sep * sep > thr * thr * dd:
                         continue
                 if i < j:
                     buf[m, 0] = i
@@ -825,6 +847,7 @@ def _face_rows(a, b, ref, inc, m, vw, nw, dw, vertex_start, face_start, face_loo
     per = area / nkeep if face else 0.0
     iv0 = vertex_start[ib]
     rloc = ref - face_start[rb]
+    m0 = m
     for t in range(il0, il1):
         v = face_vertices[t]
         x, y, z = vw[v, 0], vw[v, 1], vw[v, 2]
@@ -839,7 +862,12 @@ def _face_rows(a, b, ref, inc, m, vw, nw, dw, vertex_start, face_start, face_loo
         o_n[m, 0] = sgn * nfx
         o_n[m, 1] = sgn * nfy
         o_n[m, 2] = sgn * nfz
-        _basis(o_n, o_t1, o_t2, m)
+        if m == m0:
+            _basis(o_n, o_t1, o_t2, m)
+        else:  # the same normal: the same tangents
+            for d in range(3):
+                o_t1[m, d] = o_t1[m0, d]
+                o_t2[m, d] = o_t2[m0, d]
         o_g[m] = g
         o_area[m] = per
         o_key[m] = _pack(a, b, side, 0, v - iv0, rloc)
@@ -877,6 +905,7 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
     sz = np.empty(max_fv)
     so = np.empty(max_fv)
     keep = np.empty(cap, dtype=np.int64)
+    passing = np.empty(max_edges + 1, dtype=np.int64)  # b's edges passing the Gauss-map test
     m = row0
     for k in range(p0, p1):
         a = pairs[k, 0]
@@ -1018,15 +1047,17 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
                 uy = vw[i1, 1] - p0y
                 uz = vw[i1, 2] - p0z
                 uu = ux * ux + uy * uy + uz * uz
+                # the Gauss-map tests of all of b's edges first, branch-free, then the passing ones
+                npass = 0
                 for t in range(neb):
                     cba = eg[t, 0] * bax + eg[t, 1] * bay + eg[t, 2] * baz
                     dba = eg[t, 3] * bax + eg[t, 4] * bay + eg[t, 5] * baz
-                    if cba * dba >= 0.0:
-                        continue
                     adc = n1x * eg[t, 6] + n1y * eg[t, 7] + n1z * eg[t, 8]
                     bdc = n2x * eg[t, 6] + n2y * eg[t, 7] + n2z * eg[t, 8]
-                    if adc * bdc >= 0.0 or cba * bdc <= 0.0:
-                        continue
+                    passing[npass] = t
+                    npass += (cba * dba < 0.0) & (adc * bdc < 0.0) & (cba * bdc > 0.0)
+                for tt in range(npass):
+                    t = passing[tt]
                     wx, wy, wz = eg[t, 9], eg[t, 10], eg[t, 11]
                     cx = uy * wz - uz * wy
                     cy = uz * wx - ux * wz
@@ -1682,6 +1713,17 @@ def _broad(w: _World, n: int, opts: DetectionOptions, groups=None, shapes: Shape
 
 
 _REACH = weakref.WeakKeyDictionary()
+_FACE_BODY = weakref.WeakKeyDictionary()
+
+
+def _face_body(shapes: ShapeTable) -> np.ndarray:
+    """(nf,) int64: the body of each face (cached per table)."""
+    fb = _FACE_BODY.get(shapes)
+    if fb is None:
+        fb = np.repeat(np.arange(shapes.n_bodies, dtype=np.int64), np.diff(shapes.face_start))
+        fb.setflags(write=False)
+        _FACE_BODY[shapes] = fb
+    return fb
 
 
 def _reach_factor(shapes: ShapeTable) -> float:
@@ -1721,46 +1763,88 @@ def _check_groups(groups, n):
     return g, (int(g.max()) + 1 if n else 0)
 
 
+@njit(**NJIT)
+def _extra_rows(n, face_body, face_loop_start, include_pairs, face_contacts, pairs, faces):
+    """Prescribed pairs as rows (i < j) with their faces (-1 for include_pairs), checked.
+
+    Returns 0 when the rows are valid and sorted, 1 valid but unsorted, or -(k + 1)
+    for the first bad row k (-(1 + k) with k counted over include_pairs then
+    face_contacts), -10**18 - k for a face contact on one body, -2 * 10**18 - k for an
+    incident face of more than 4 vertices.
+    """
+    ni = include_pairs.shape[0]
+    nfc = face_contacts.shape[0]
+    nf = face_body.shape[0]
+    status = 0
+    for k in range(ni):
+        i, j = include_pairs[k, 0], include_pairs[k, 1]
+        if i < 0 or j < 0 or i >= n or j >= n or i == j:
+            return -(k + 1)
+        pairs[k, 0] = min(i, j)
+        pairs[k, 1] = max(i, j)
+        faces[k, 0] = -1
+        faces[k, 1] = -1
+    for k in range(nfc):
+        fr, fi = face_contacts[k, 0], face_contacts[k, 1]
+        if fr < 0 or fi < 0 or fr >= nf or fi >= nf:
+            return -(ni + k + 1)
+        if face_loop_start[fi + 1] - face_loop_start[fi] > 4:
+            return -2 * 10 ** 18 - k
+        br = face_body[fr]
+        bi = face_body[fi]
+        if br == bi:
+            return -10 ** 18 - k
+        r = ni + k
+        pairs[r, 0] = min(br, bi)
+        pairs[r, 1] = max(br, bi)
+        faces[r, 0] = fr
+        faces[r, 1] = fi
+    for r in range(1, ni + nfc):
+        if pairs[r, 0] * n + pairs[r, 1] <= pairs[r - 1, 0] * n + pairs[r - 1, 1]:
+            status = 1
+    return status
+
+
 def _check_extra(shapes: ShapeTable, include_pairs, face_contacts):
     """Sorted (pairs (k, 2), faces (k, 2)) of the prescribed pairs (faces -1 for include_pairs), or None."""
     n = shapes.n_bodies
-    parts_p, parts_f = [], []
+    ip = np.zeros((0, 2), dtype=np.int64)
+    fc = np.zeros((0, 2), dtype=np.int64)
     if include_pairs is not None and np.size(include_pairs):
-        ip = np.asarray(include_pairs, dtype=np.int64)
+        ip = np.ascontiguousarray(include_pairs, dtype=np.int64)
         if ip.ndim != 2 or ip.shape[1] != 2:
             raise GeometryError(f"include_pairs must have shape (k, 2), got {ip.shape}")
-        if ip.min() < 0 or ip.max() >= n or np.any(ip[:, 0] == ip[:, 1]):
-            raise GeometryError(f"include_pairs must be pairs of two different bodies in [0, {n})")
-        parts_p.append(np.sort(ip, axis=1))
-        parts_f.append(np.full(ip.shape, -1, dtype=np.int64))
     if face_contacts is not None and np.size(face_contacts):
-        fc = np.asarray(face_contacts, dtype=np.int64)
-        nf = shapes.face_start[-1]
+        fc = np.ascontiguousarray(face_contacts, dtype=np.int64)
         if fc.ndim != 2 or fc.shape[1] != 2:
             raise GeometryError(f"face_contacts must have shape (k, 2) [reference face, incident face], got {fc.shape}")
-        if fc.min() < 0 or fc.max() >= nf:
-            raise GeometryError(f"face_contacts must be face indices in [0, {nf})")
-        body = np.searchsorted(shapes.face_start, fc, side="right") - 1
-        if np.any(body[:, 0] == body[:, 1]):
-            k = int(np.flatnonzero(body[:, 0] == body[:, 1])[0])
-            raise GeometryError(f"face_contacts row {k}: faces {fc[k].tolist()} are on the same body {body[k, 0]}")
-        loop = np.diff(shapes.face_loop_start)[fc[:, 1]]
-        if loop.max() > 4:
-            raise GeometryError("face_contacts: incident faces must have at most 4 vertices")
-        parts_p.append(np.sort(body, axis=1))
-        parts_f.append(fc)
-    if not parts_p:
+    k = ip.shape[0] + fc.shape[0]
+    if k == 0:
         return None
-    p = np.concatenate(parts_p)
-    f = np.concatenate(parts_f)
-    key = p[:, 0] * n + p[:, 1]
-    if key.size > 1 and not np.all(key[1:] > key[:-1]):
+    p = np.empty((k, 2), dtype=np.int64)
+    f = np.empty((k, 2), dtype=np.int64)
+    status = _extra_rows(n, _face_body(shapes), shapes.face_loop_start, ip, fc, p, f)
+    if status <= -2 * 10 ** 18:
+        raise GeometryError(f"face_contacts row {-status - 2 * 10 ** 18}: incident faces must have at most 4 vertices")
+    if status <= -10 ** 18:
+        r = -status - 10 ** 18
+        raise GeometryError(f"face_contacts row {r}: faces {fc[r].tolist()} are on the same body")
+    if status < 0:
+        r = -status - 1
+        if r < ip.shape[0]:
+            raise GeometryError(f"include_pairs must be pairs of two different bodies in [0, {n}), got row {r}: "
+                                f"{ip[r].tolist()}")
+        nf = int(shapes.face_start[-1])
+        raise GeometryError(f"face_contacts must be face indices in [0, {nf}), got row {r - ip.shape[0]}: "
+                            f"{fc[r - ip.shape[0]].tolist()}")
+    if status == 1:
+        key = p[:, 0] * n + p[:, 1]
         o = np.argsort(key, kind="stable")
         p, f, key = p[o], f[o], key[o]
         if np.any(key[1:] == key[:-1]):
-            k = int(np.flatnonzero(key[1:] == key[:-1])[0])
-            raise GeometryError(f"include_pairs and face_contacts name the pair {p[k].tolist()} twice")
-    return np.ascontiguousarray(p), np.ascontiguousarray(f)
+            r = int(np.flatnonzero(key[1:] == key[:-1])[0])
+            raise GeometryError(f"include_pairs and face_contacts name the pair {p[r].tolist()} twice")
+    return p, f
 
 
 def _exclude_keys(pairs_exclude, n_total):
