@@ -105,15 +105,15 @@ def time_paths(model, bstate, parallel: bool, repeat: int) -> dict:
     res = {"plan_s": t_plan, "fragments": plan.n_fragments}
     for name, fn in (("old", old), ("new", new)):
         fn()  # JIT compile or cache load
-        best_b = best_n = np.inf
-        wall = cpu = np.inf
-        c = None
+        best = None
+        cpu = np.inf
         for _ in range(repeat):
-            w, cp, c = _best(fn, 1)
-            wall, cpu = min(wall, w), min(cpu, cp)
-            best_b = min(best_b, c.stats["time_broad"])
-            best_n = min(best_n, c.stats["time_narrow"])
-        res[name] = {"wall": wall, "cpu": cpu, "broad": best_b, "narrow": best_n, "pairs": c.stats["pairs"],
+            _, cp, c = _best(fn, 1)
+            cpu = min(cpu, cp)
+            tot = c.stats["time_broad"] + c.stats["time_narrow"]
+            if best is None or tot < best[0]:
+                best = (tot, c.stats["time_broad"], c.stats["time_narrow"])
+        res[name] = {"cpu": cpu, "total": best[0], "broad": best[1], "narrow": best[2], "pairs": c.stats["pairs"],
                      "faces": c.stats.get("face_contacts", 0), "contacts": len(c), "c": c}
     # the contacts the engine keeps from the old path: bonded, between fragments, of a partly broken face
     st = initial_state(model)
@@ -137,20 +137,22 @@ def report(label: str, threads: int, res: dict) -> None:
     tag = f"[{label} | {'serial' if threads == 1 else f'{threads} threads'}]"
     for name in ("old", "new"):
         r = res[name]
-        cpu = f", cpu {r['cpu'] * 1e3:.1f}" if threads == 1 else ""
+        cpu = f"; cpu {r['cpu'] * 1e3:.1f} ms" if threads == 1 else ""
         extra = f" + {r['faces']} face contacts" if name == "new" else ""
-        tot = r["broad"] + r["narrow"]
-        print(f"{tag} {name}: {tot * 1e3:6.1f} ms per step = broad {r['broad'] * 1e3:.1f} + narrow "
-              f"{r['narrow'] * 1e3:.1f} (detect() wall {r['wall'] * 1e3:.1f}{cpu}) | {r['pairs']} narrow-phase "
-              f"(SAT) pairs{extra}, {r['contacts']} contacts")
+        print(f"{tag} {name}: broad {r['broad'] * 1e3:.1f} + narrow {r['narrow'] * 1e3:.1f} = {r['total'] * 1e3:.1f} ms "
+              f"per step (wall, best call){cpu} | {r['pairs']} narrow-phase (SAT) pairs{extra}, {r['contacts']} "
+              "contact points")
     o, w = res["old"], res["new"]
-    ratio = (o["broad"] + o["narrow"]) / (w["broad"] + w["narrow"])
-    cpu_ratio = f", cpu {o['cpu'] / w['cpu']:.2f}" if threads == 1 else ""
-    verdict = "meets" if w["broad"] + w["narrow"] <= TARGET else "MISSES"
-    print(f"{tag} old / new {ratio:.2f}{cpu_ratio} | new {verdict} the 30 ms target | same contacts as the old "
-          f"path keeps ({res['kept']}): {res['same']} | bond points found {res['bond_points_found']} of "
-          f"{res['bond_points_intact']} intact | fragments {res['fragments']}, plan {res['plan_s'] * 1e3:.1f} ms "
-          f"(recomputed only when a point breaks)")
+    if threads == 1:
+        ratio = f"old / new {o['total'] / w['total']:.2f} wall, {o['cpu'] / w['cpu']:.2f} cpu"
+        verdict = (f"new {'meets' if w['cpu'] <= TARGET else 'MISSES'} the 30 ms target in cpu time, "
+                   f"{'meets' if w['total'] <= TARGET else 'misses'} it in wall time")
+    else:
+        ratio = f"old / new {o['total'] / w['total']:.2f} wall"
+        verdict = f"new {'meets' if w['total'] <= TARGET else 'MISSES'} the 30 ms target (wall)"
+    print(f"{tag} {ratio} | {verdict} | same contacts as the old path keeps ({res['kept']}): {res['same']} | bond "
+          f"points found {res['bond_points_found']} of {res['bond_points_intact']} intact | fragments "
+          f"{res['fragments']}, plan {res['plan_s'] * 1e3:.1f} ms (recomputed only at steps where a point breaks)")
 
 
 def main(argv=None):
@@ -171,8 +173,9 @@ def main(argv=None):
     print(f"sample: {pk.n_grains} grains, {model.n} tetrahedra, {model.bonds.n_faces} bond faces "
           f"({len(model.bonds)} points), box {lx * 100:.0f} x {ly * 100:.0f} x {h * 100:.1f} cm, solid fraction "
           f"{pk.solid_fraction:.3f}, alert {model.alert * 1e3:.2f} mm; built in {t_build:.1f} s")
-    print(f"{os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} at start; best of {args.repeat} after a "
-          f"warm-up; broad + narrow from detect()'s own stage timings")
+    print(f"{os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} at start; best of {args.repeat} calls after a "
+          "warm-up; broad + narrow from detect()'s own stage timings (wall) of the best call; cpu = this thread's "
+          "time of the best call (serial runs; it leaves out the time the thread waits for a core)")
     for label, bs in bond_states(model, args.broken, args.partial, args.seed + 1):
         for nt in sorted({1, threads}):
             numba.set_num_threads(max(nt, 1))

@@ -9,11 +9,15 @@ Figures go to stdout, progress to stderr. Not a test. Three parts:
 
 (a) Detection on the oedometer sample: 850 star grains of 12 tetrahedra (10,200
     bodies), packed by :func:`lcpgrain.geometry.packing.pack_grains` at solid fraction
-    0.52 in a 30 x 30 cm box (height as needed), each grain's tetrahedra touching by
-    their shared faces (and at the centroid, along edges). ``detect`` on all bodies,
-    alert 1 mm, best of ``--repeat`` after the JIT warm-up, broad phase (world geometry,
-    boxes, grid) and narrow phase (SAT + clipping) apart, serial and on all numba
-    threads. Target: <= 30 ms per step broad + narrow (a prototype here: 34 + 16 ms).
+    0.52 in a 30 x 30 cm box (height as needed), breakable (bonded by their shared
+    faces), the engine's alert (0.92 mm); intact, and with 30 % of the faces broken and
+    10 % partly. Old path (``detect`` on every pair, as the engine did) against the new
+    one (the bond table's plan: pairs inside a fragment never tested, intact faces from
+    the table, as :func:`lcpgrain.dynamics.step.step` now does), best of ``--repeat``
+    after the JIT warm-up, broad and narrow phase apart, serial and on all numba
+    threads, with the narrow-phase pairs and a check that the new contacts are those the
+    engine kept from the old ones (``benchmarks/detection.py``, which also runs alone).
+    Target: <= 30 ms per step broad + narrow.
 
 (b) Per-step cost on three scenes of about 1k, 10k and 50k contacts: breakable grains
     (tetrahedra bonded by their faces, :func:`lcpgrain.scenes.build.grain_model`, C_n =
@@ -46,7 +50,6 @@ about 15-20 minutes on this 2-core shared machine.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import resource
 import subprocess
@@ -109,55 +112,35 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 # ---------------------------------------------------------------------- (a) detection
+def _detection_bench():
+    """benchmarks/detection.py as a module (the figures of part (a))."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("lcpgrain_bench_detection", Path(__file__).with_name("detection.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def part_a(args) -> None:
     import numba
 
-    from lcpgrain.dynamics.detection import KIND_EDGE, KIND_FACE, KIND_VERTEX, DetectionOptions, detect
-    from lcpgrain.dynamics.shapes import ShapeTable
-    from lcpgrain.geometry.packing import pack_grains
-
+    det = _detection_bench()
     n_grains, box = (200, (0.15, 0.15, None)) if args.quick else (850, (0.3, 0.3, None))
-    print(f"\n=== (a) detection: {n_grains} star grains of 12 tetrahedra packed at solid fraction 0.52")
-    log(f"(a) packing {n_grains} grains ...")
-    t0 = time.perf_counter()
-    pk = pack_grains(n_grains, box=box, d=D, seed=args.seed)
-    t_pack = time.perf_counter() - t0
-    _print_packing(pk, t_pack)
-    tets = pk.tetrahedra()
-    grain_of = pk.grain_of_tetrahedron()
-    shapes = ShapeTable.from_tetrahedra(tets)
-    n = shapes.n_bodies
-    pos, rot = shapes.centroid, shapes.rotation
-    print(f"bodies {n} tetrahedra; alert {ALERT_A * 1e3:.1f} mm; numba threads {numba.get_num_threads()}; "
-          f"best of {args.repeat} after one warm-up call")
-    for parallel in (False, True):
-        label = "parallel" if parallel else "serial"
-        opts = DetectionOptions(parallel=parallel)
-        log(f"(a) detect, {label}: warm-up (JIT or cache load) ...")
-        t0 = time.perf_counter()
-        c = detect(shapes, pos, rot, ALERT_A, options=opts)
-        t_first = time.perf_counter() - t0
-        best_b = best_n = best_t = math.inf
-        for _ in range(args.repeat):
-            t0 = time.perf_counter()
-            c = detect(shapes, pos, rot, ALERT_A, options=opts)
-            tt = time.perf_counter() - t0
-            best_b = min(best_b, c.stats["time_broad"])
-            best_n = min(best_n, c.stats["time_narrow"])
-            best_t = min(best_t, tt)
-        npairs = c.stats["pairs"]
-        same = grain_of[c.body_a] == grain_of[c.body_b]
-        print(f"[{label:8s}] first call {t_first:.2f} s | candidate pairs {npairs} | contacts {len(c)} "
-              f"(face {int(np.sum(c.kind == KIND_FACE))}, vertex {int(np.sum(c.kind == KIND_VERTEX))}, "
-              f"edge {int(np.sum(c.kind == KIND_EDGE))}; inside grains {int(same.sum())}, "
-              f"between grains {int((~same).sum())})")
-        tot = best_b + best_n
-        verdict = "meets" if tot <= 0.030 else "MISSES"
-        print(f"[{label:8s}] broad {best_b * 1e3:.2f} ms + narrow {best_n * 1e3:.2f} ms = {tot * 1e3:.2f} ms per step "
-              f"({verdict} the 30 ms target; detect() total {best_t * 1e3:.2f} ms); narrow "
-              f"{best_n / max(npairs, 1) * 1e6:.3f} us per candidate pair")
-    face_pts = int(np.sum(same & (c.kind == KIND_FACE)))
-    print(f"check: face points inside grains {face_pts} vs 3 x bonds {3 * sum(len(g.bonds) for g in pk.grains)}")
+    print(f"\n=== (a) detection: {n_grains} breakable star grains of 12 tetrahedra packed at solid fraction 0.52, "
+          "old path (every pair) against new (bond table)")
+    log(f"(a) packing {n_grains} grains and building their bonds ...")
+    pk, model, t_build = det.build_sample(n_grains, box, args.seed)
+    _print_packing(pk, t_build)
+    threads = numba.get_num_threads()
+    print(f"bodies {model.n} tetrahedra, {model.bonds.n_faces} bond faces; alert {model.alert * 1e3:.2f} mm; numba "
+          f"threads {threads}; best of {args.repeat} after one warm-up call")
+    for label, bs in det.bond_states(model, 0.3, 0.1, args.seed + 1):
+        for nt in sorted({1, threads}):
+            numba.set_num_threads(nt)
+            log(f"(a) {label}, {nt} thread(s) ...")
+            det.report(label, nt, det.time_paths(model, bs, nt > 1, args.repeat))
+    numba.set_num_threads(threads)
     print(f"peak memory so far {peak_mib():.0f} MiB")
 
 
@@ -168,7 +151,7 @@ def _print_packing(pk, t_pack: float) -> None:
     print(f"packing: {pk.n_grains} grains (d = {np.mean(pk.d) * 100:.2f} cm largest dimension, "
           f"d_eq {deq * 100:.2f} cm, {vol * 1e6:.1f} cm^3 each), box {lx * 100:.0f} x {ly * 100:.0f} x "
           f"{h * 100:.1f} cm, solid fraction {pk.solid_fraction:.3f}, e0 = {pk.void_ratio:.3f}, "
-          f"min gap {pk.min_gap * 1e6:.3g} um, built in {t_pack:.1f} s "
+          f"min gap {pk.min_gap * 1e6:.3g} um, built with its bonds in {t_pack:.1f} s "
           f"(grains {pk.stats['time_grains']:.1f} s, compression {pk.stats['time_compress']:.1f} s in "
           f"{pk.stats['stages']} stages / {pk.stats['rounds']} rounds, SAT check {pk.stats['time_validate']:.2f} s)")
 

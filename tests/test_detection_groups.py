@@ -79,7 +79,7 @@ def test_groups_under_rotation_of_one_group_and_with_included_pairs():
     assert_same(c, expect)
 
 
-def shared_faces(s, tets):
+def shared_faces(s):
     """(ref, inc) global faces of every face shared by two tetrahedra a < b, ref on a."""
     n = s.n_bodies
     loops = {}
@@ -96,7 +96,7 @@ def shared_faces(s, tets):
 def test_face_contacts_are_the_narrow_phase_points_of_shared_faces(seed):
     g = random_grain(seed, n_vertices=8 + seed)
     s = ShapeTable.from_tetrahedra(g.tet_points)
-    fc = shared_faces(s, g.tet_points)
+    fc = shared_faces(s)
     assert len(fc) == len(g.bonds)
     rng = np.random.default_rng(seed)
     R0 = Rotation.random(random_state=rng).as_matrix()
@@ -124,7 +124,7 @@ def test_face_contacts_are_the_narrow_phase_points_of_shared_faces(seed):
 def test_face_contact_keeps_its_keys_when_the_narrow_phase_clips():
     g = random_grain(4)
     s = ShapeTable.from_tetrahedra(g.tet_points)
-    fc = shared_faces(s, g.tet_points)[:1]
+    fc = shared_faces(s)[:1]
     body = np.searchsorted(s.face_start, fc[0], side="right") - 1
     pos = s.centroid.copy()
     # slide body b in the plane of the face by 1e-3 d (100 x the slop): a vertex leaves the
@@ -148,7 +148,7 @@ def test_face_contact_keeps_its_keys_when_the_narrow_phase_clips():
 
 def test_serial_parallel_identical_with_groups():
     s, group, _ = grains_scene(64, 0.029, 7, jitter=0.002)
-    fc = shared_faces(s, None)
+    fc = shared_faces(s)
     serial = detect(s, s.centroid, s.rotation, 2e-3, groups=group, face_contacts=fc, options=SERIAL)
     par = detect(s, s.centroid, s.rotation, 2e-3, groups=group, face_contacts=fc,
                  options=DetectionOptions(parallel=True))
@@ -183,7 +183,7 @@ def test_bad_groups_and_prescribed_pairs_raise():
         detect(s, pos, rot, 1e-3, face_contacts=[[0, 1]])
     with pytest.raises(GeometryError, match="face_contacts"):
         detect(s, pos, rot, 1e-3, face_contacts=[[0, 10 ** 6]])
-    fc = shared_faces(s, None)[:1]
+    fc = shared_faces(s)[:1]
     body = np.searchsorted(s.face_start, fc[0], side="right") - 1
     with pytest.raises(GeometryError, match="twice"):
         detect(s, pos, rot, 1e-3, include_pairs=[sorted(body.tolist())], face_contacts=fc)
