@@ -4,6 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/engine.py [--quick] [--parts abc] [--repeat 5] [--steps 3]
         [--solver nsgs] [--tol 1e-4] [--max-iter 500] [--dump-dir DIR] [--threads N] [--profile]
+        [--detection bonds|all]
 
 Figures go to stdout, progress to stderr. Not a test. Three parts:
 
@@ -98,6 +99,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="(c) iteration cap of every solver in the comparison (default 1000)")
     p.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
     p.add_argument("--profile", action="store_true", help="(b) cProfile one step of the largest scene")
+    p.add_argument("--detection", choices=("bonds", "all"), default="bonds",
+                   help="(b, c) how the steps detect bonded grains: the bond table's plan (default) or every pair "
+                        "(the former path)")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     if set(a.parts) - set("abc"):
@@ -343,10 +347,13 @@ def main(argv=None) -> int:
 
         numba.set_num_threads(args.threads)
     import lcpgrain
+    import lcpgrain.dynamics.step as step_module
 
+    step_module._DETECTION = args.detection
     t_start = time.perf_counter()
     print(f"lcpgrain {lcpgrain.__version__} engine benchmark{' (quick)' if args.quick else ''}; "
-          f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start; parts {args.parts}")
+          f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start; parts {args.parts}; steps detect "
+          f"bonded grains with {'the bond table' if args.detection == 'bonds' else 'every pair'}")
     keep = None
     if "a" in args.parts:
         part_a(args)

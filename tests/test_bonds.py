@@ -159,6 +159,11 @@ def test_detection_plan_follows_the_broken_points():
     assert B.fragments(bs)[0] == 2
     with pytest.raises(ValueError):
         plan2.label[0] = 5  # shared, read-only
+    from lcpgrain.dynamics.model import ModelError
+    from lcpgrain.dynamics.step import detect_step
+
+    with pytest.raises(ModelError, match="detection"):
+        detect_step(model, st, "some")
 
 
 def _plate_scene():

@@ -159,6 +159,22 @@ PARALLEL_MIN_PAIRS = 4096
 PARALLEL_MIN_GROUP_PAIRS = 512
 """Below this many overlapping group pairs the two-level broad phase runs on one thread."""
 
+PARALLEL_CHUNKS = 16
+"""Chunks per thread of the parallel kernels, handed out one at a time (dynamic scheduling, so a
+thread that loses its core to another process does not hold the others up). Each chunk writes
+its own rows, gathered in chunk order: the output does not depend on the threads."""
+
+
+class _dynamic_chunks:
+    """Context: the prange loops launched inside hand out their iterations one at a time."""
+
+    def __enter__(self):
+        self._old = numba.set_parallel_chunksize(1)
+
+    def __exit__(self, *exc):
+        numba.set_parallel_chunksize(self._old)
+        return False
+
 
 # ---------------------------------------------------------------------- records
 @dataclass(frozen=True, eq=False)
@@ -1697,9 +1713,10 @@ def _broad(w: _World, n: int, opts: DetectionOptions, groups=None, shapes: Shape
                 alert, fac, buf)
         nthreads = numba.get_num_threads() if opts.parallel else 1
         if nthreads > 1 and nq >= PARALLEL_MIN_GROUP_PAIRS:
-            bounds = np.linspace(0, nq, 4 * nthreads + 1).astype(np.int64)
+            bounds = np.linspace(0, nq, PARALLEL_CHUNKS * nthreads + 1).astype(np.int64)
             ends = np.empty(bounds.size - 1, dtype=np.int64)
-            _group_parallel(bounds, *args, ends)
+            with _dynamic_chunks():
+                _group_parallel(bounds, *args, ends)
             starts = off[bounds[:-1]]
         else:
             ends = np.array([_group_chunk(0, nq, *args)], dtype=np.int64)
@@ -1910,10 +1927,11 @@ def _narrow(shapes: ShapeTable, w: _World, pairs: np.ndarray, alert: float, opts
             shapes.max_face_vertices, max_edges)
     nthreads = numba.get_num_threads() if opts.parallel else 1
     if nthreads > 1 and n_pairs >= PARALLEL_MIN_PAIRS:
-        nch = 4 * nthreads
+        nch = PARALLEL_CHUNKS * nthreads
         bounds = np.linspace(0, n_pairs, nch + 1).astype(np.int64)
         ends = np.empty(nch, dtype=np.int64)
-        _narrow_parallel(pairs, pface, bounds, *args, *bufs, ends)
+        with _dynamic_chunks():
+            _narrow_parallel(pairs, pface, bounds, *args, *bufs, ends)
         counts = ends - 4 * bounds[:-1]
         dest = np.zeros(nch + 1, dtype=np.int64)
         np.cumsum(counts, out=dest[1:])
