@@ -39,10 +39,12 @@ fragment the engine keeps only the bonded points (every other contact between tw
 of its tetrahedra is dropped, :mod:`lcpgrain.dynamics.step`), so the detection need
 not look for them: pairs of tetrahedra of one fragment are left out of the broad
 phase (``groups`` = fragment labels); the 3 points of a face whose points are all
-intact are generated from the table (``face_contacts``: the face of body_a it was
-detected on at bonding and the shared face of body_b; same point, normal, gap and
-key as the narrow phase gives for a shared face, whatever the drift, so such a
-point is never lost to a change of the detected features); the pair of a face with
+intact are generated from the table (``face_contacts``: the reference face the
+points were detected on at bonding and the other tetrahedron's shared face; same
+point, normal, gap and key as the narrow phase gives for a shared face, whatever
+the drift, so such a point is never lost to a change of the detected features;
+it is still lost when the two tetrahedra move apart beyond the alert distance);
+the pair of a face with
 some points broken goes through the narrow phase (``include_pairs``), as do all
 pairs of different fragments.
 """
@@ -92,7 +94,7 @@ class DetectionPlan:
     Attributes
     ----------
     n_fragments : int
-    label : (n,) int64, read-only
+    label : (n,) int64
         Fragment of each body (connected components over faces with an intact point).
     face_contacts : (k, 2) int64
         [reference face, incident face] (global face indices of the ShapeTable) of the
@@ -101,6 +103,8 @@ class DetectionPlan:
     include_pairs : (j, 2) int64
         Body pairs (i < j, sorted) of the other faces with an intact point: through the
         narrow phase although inside a fragment.
+
+    The arrays are read-only: the plan is cached and shared between steps.
     """
 
     n_fragments: int
@@ -284,8 +288,11 @@ class BondTable:
         f_part = f_part[np.argsort(key[f_part], kind="stable")]
         fc = (np.stack([self.face_ref[f_full], self.face_inc[f_full]], axis=1) if f_full.size
               else np.zeros((0, 2), dtype=np.int64))
-        plan = DetectionPlan(int(count), label, np.ascontiguousarray(fc, dtype=np.int64),
-                             np.ascontiguousarray(pairs[f_part], dtype=np.int64))
+        fc = np.ascontiguousarray(fc, dtype=np.int64)
+        inc = np.ascontiguousarray(pairs[f_part], dtype=np.int64)
+        fc.setflags(write=False)
+        inc.setflags(write=False)
+        plan = DetectionPlan(int(count), label, fc, inc)
         self._cache["plan"] = (bstate.intact.copy(), plan)
         return plan
 

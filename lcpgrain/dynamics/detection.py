@@ -288,7 +288,8 @@ class Contacts:
     n_bodies : int
         Number of (non-wall) bodies of the call.
     stats : dict
-        Candidate pairs and stage timings of the call (not part of the result proper).
+        Pairs through the separating axis test (``pairs``), prescribed face contacts
+        (``face_contacts``) and stage timings of the call (not part of the result proper).
 
     Notes
     -----
