@@ -10,8 +10,11 @@ flush on close left h5py's objects in a state that crashed the interpreter
 from __future__ import annotations
 
 import os
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
 
-__all__ = ["write_bytes_durably"]
+__all__ = ["write_bytes_durably", "atomic_hdf5"]
 
 
 def write_bytes_durably(path, data: bytes) -> None:
@@ -31,3 +34,28 @@ def write_bytes_durably(path, data: bytes) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+@contextmanager
+def atomic_hdf5(path):
+    """``with atomic_hdf5(path) as h:`` fill the h5py File ``h``; on success it replaces ``path``.
+
+    The file is built in memory, written durably to a temporary file beside
+    ``path`` and renamed into place; on any error nothing is left (the temporary
+    file is removed, a previous ``path`` stays intact). The folder is created.
+    """
+    import h5py
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with h5py.File(tmp, "w", driver="core", backing_store=False) as h:
+            yield h
+            h.flush()
+            image = h.id.get_file_image()
+        write_bytes_durably(tmp, image)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()

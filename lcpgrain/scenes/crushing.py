@@ -324,36 +324,28 @@ def save_results(results, path, params: dict | None = None) -> Path:
     params : dict, optional
         The run parameters, stored as JSON in the root attribute ``params``.
     """
-    import h5py
-
     import lcpgrain
+    from lcpgrain.io._atomic import atomic_hdf5
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_path(path)
-    try:
-        with h5py.File(tmp, "w") as h:
-            h.attrs["schema"] = SCHEMA
-            h.attrs["lcpgrain_version"] = lcpgrain.__version__
-            h.attrs["params"] = json.dumps(params or {}, default=float)
-            for k, res in enumerate(results):
-                grp = h.create_group(f"run_{k}")
-                for key, val in res.scalars().items():
-                    if key == "energy_at_failure":
-                        grp.attrs[key] = json.dumps(val, default=float)
-                    else:
-                        grp.attrs[key] = -1 if val is None else val
-                for key, arr in res.curve.items():
-                    grp.create_dataset(key, data=arr)
-                if res.grain is not None:
-                    grp["grain/points"] = res.grain.points
-                    grp["grain/tets"] = res.grain.tets
-                for key, arr in res.frames.items():
-                    grp.create_dataset(f"frames/{key}", data=arr, compression="gzip")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_hdf5(path) as h:
+        h.attrs["schema"] = SCHEMA
+        h.attrs["lcpgrain_version"] = lcpgrain.__version__
+        h.attrs["params"] = json.dumps(params or {}, default=float)
+        for k, res in enumerate(results):
+            grp = h.create_group(f"run_{k}")
+            for key, val in res.scalars().items():
+                if key == "energy_at_failure":
+                    grp.attrs[key] = json.dumps(val, default=float)
+                else:
+                    grp.attrs[key] = -1 if val is None else val
+            for key, arr in res.curve.items():
+                grp.create_dataset(key, data=arr)
+            if res.grain is not None:
+                grp["grain/points"] = res.grain.points
+                grp["grain/tets"] = res.grain.tets
+            for key, arr in res.frames.items():
+                grp.create_dataset(f"frames/{key}", data=arr, compression="gzip")
     return path
 
 

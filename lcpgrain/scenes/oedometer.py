@@ -118,25 +118,18 @@ class OedometerSample:
 
     def save(self, path) -> Path:
         """Write the sample (HDF5, schema :data:`SAMPLE_SCHEMA`) atomically."""
-        import h5py
+        from lcpgrain.io._atomic import atomic_hdf5
 
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            with h5py.File(tmp, "w") as h:
-                h.attrs["schema"] = SAMPLE_SCHEMA
-                h.attrs["box"] = np.asarray(self.box, dtype=float)
-                h.attrs["grain_kw"] = json.dumps(self.grain_kw)
-                h.attrs["info"] = json.dumps(self.info, default=float)
-                h["seeds"] = self.seeds
-                h["d"] = self.d
-                h["points"] = np.concatenate([g.points for g in self.grains])
-                h["n_points"] = np.array([len(g.points) for g in self.grains])
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        with atomic_hdf5(path) as h:
+            h.attrs["schema"] = SAMPLE_SCHEMA
+            h.attrs["box"] = np.asarray(self.box, dtype=float)
+            h.attrs["grain_kw"] = json.dumps(self.grain_kw)
+            h.attrs["info"] = json.dumps(self.info, default=float)
+            h["seeds"] = self.seeds
+            h["d"] = self.d
+            h["points"] = np.concatenate([g.points for g in self.grains])
+            h["n_points"] = np.array([len(g.points) for g in self.grains])
         return path
 
 
@@ -453,27 +446,20 @@ def save_result(results: dict, path, params: dict | None = None) -> Path:
     name with attrs = :meth:`OedometerResult.scalars` (times as JSON) and
     datasets ``curves/<key>`` and ``fragments_before``, ``fragments_after`` (m).
     """
-    import h5py
+    from lcpgrain.io._atomic import atomic_hdf5
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with h5py.File(tmp, "w") as h:
-            h.attrs["schema"] = RESULT_SCHEMA
-            h.attrs["params"] = json.dumps(params or {}, default=float)
-            for name, res in results.items():
-                g = h.create_group(name)
-                for k, v in res.scalars().items():
-                    g.attrs[k] = json.dumps(v, default=float) if isinstance(v, dict) else v
-                for k, v in res.curves.items():
-                    g[f"curves/{k}"] = v
-                g["fragments_before"] = res.fragments_before
-                g["fragments_after"] = res.fragments_after
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_hdf5(path) as h:
+        h.attrs["schema"] = RESULT_SCHEMA
+        h.attrs["params"] = json.dumps(params or {}, default=float)
+        for name, res in results.items():
+            g = h.create_group(name)
+            for k, v in res.scalars().items():
+                g.attrs[k] = json.dumps(v, default=float) if isinstance(v, dict) else v
+            for k, v in res.curves.items():
+                g[f"curves/{k}"] = v
+            g["fragments_before"] = res.fragments_before
+            g["fragments_after"] = res.fragments_after
     return path
 
 
