@@ -27,6 +27,8 @@ its material anchor on both tetrahedra (body frames, at bonding); at every step
 the separation d = X_b(anchor_b) - X_a(anchor_a), in the contact frame, enters the
 law's constant term as w_bond = d / h, so that a sticking bond closes any drift
 within a step (a Baumgarte-type correction with full gain on bonded points only).
+A separation within :data:`ROUNDOFF_ULPS` ulps of the coordinates is the round-off of
+evaluating the anchors, not a drift, and is not corrected.
 Its work, W_stab = -r . w_bond, is reported by the energy ledger.
 
 A face is broken when its 3 points are; dS, the crack area, is the sum of the
@@ -46,6 +48,10 @@ __all__ = ["BondTable", "BondState", "BondError", "build_bonds", "DELTA"]
 
 #: relative margin of "strictly inside the shifted cone"
 DELTA = 1e-6
+
+EPS = float(np.finfo(np.float64).eps)
+#: a bond point's separation below this many ulps of its coordinates is round-off, not drift
+ROUNDOFF_ULPS = 16.0
 
 
 class BondError(ValueError):
@@ -146,9 +152,17 @@ class BondTable:
             j = idx[bonded]
             c[bonded] = self.C_n * self.area[j] * self.dt
             a, b = self.body_a[j], self.body_b[j]
-            Xa = state.x[a] + np.einsum("kij,kj->ki", state.R[a], self.anchor_a[j])
-            Xb = state.x[b] + np.einsum("kij,kj->ki", state.R[b], self.anchor_b[j])
-            d = Xb - Xa
+            Ra = np.einsum("kij,kj->ki", state.R[a], self.anchor_a[j])
+            Rb = np.einsum("kij,kj->ki", state.R[b], self.anchor_b[j])
+            d = (state.x[b] + Rb) - (state.x[a] + Ra)
+            # the round-off of evaluating the anchors (a few ulps of |x| + |R anchor|) is no
+            # drift: divided by h it would be a velocity no rigid motion of the bodies follows
+            # (outside the range of W), a floor on the solver's error growing as 1/h (found by
+            # verification/stability.py, dt-1e-7: 1.8e-18 m gave 1.8e-11 m/s against |q| 3.7e-6
+            # m/s, and no method reached 1e-8 below h = 1e-6 s)
+            size = (np.linalg.norm(state.x[a], axis=1) + np.linalg.norm(state.x[b], axis=1)
+                    + np.linalg.norm(Ra, axis=1) + np.linalg.norm(Rb, axis=1))
+            d[np.linalg.norm(d, axis=1) <= ROUNDOFF_ULPS * EPS * size] = 0.0
             F = contacts.frames()[bonded]
             w[bonded] = np.einsum("kij,kj->ki", F, d) / self.dt
         return bonded, c, w
