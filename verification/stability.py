@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Stability suite: named stiff and extreme cases, every method, one table.
 
-    python verification/stability.py                       # full sizes (about 10 min on 2 loaded cores)
+    python verification/stability.py                       # full sizes (about 20 min on 2 shared cores)
     python verification/stability.py --quick               # reduced sizes (about a minute)
     python verification/stability.py --quick --json        # one JSON object per case and method, nothing else
     python verification/stability.py --cases impact-100 mu-10 --methods nsgs newton
@@ -424,11 +424,11 @@ def cube_grid_under_plate(quick: bool) -> Scene:
 
 
 def mm_on_m(quick: bool) -> Scene:
-    """Millimetre tetrahedra on a 1 m block on the floor: lengths in mm against m.
+    """Sub-millimetre tetrahedra on a 1 m block on the floor: lengths in mm against m.
 
-    The block's density (1e8 kg/m^3, a mass of 5e7 kg) puts W's entries for it near
-    1e-8 while those of the 1 mm tetrahedra (3e-7 kg) reach 1e7-1e8; a 0.1 m
-    tetrahedron sits in between. Check: nothing moves by more than 1e-6 of its size.
+    The block's density (6e8 kg/m^3, a mass of 3e8 kg) puts W's diagonal for its floor
+    contacts near 1e-8 while that of the 0.6 mm tetrahedra (7e-8 kg) reaches 1e8; a
+    0.1 m tetrahedron sits in between. Check: nothing moves by more than 1e-6 of its size.
     """
     from lcpgrain.dynamics.model import initial_state, make_model
     from lcpgrain.dynamics.shapes import ShapeTable
@@ -436,10 +436,10 @@ def mm_on_m(quick: bool) -> Scene:
 
     H = 0.5
     blk = box(1.0, 1.0, H, (-0.5, -0.5, 0.0))
-    small = [regular_tet(1e-3, (0.1 * i - 0.1, 0.05 * (i % 2), H), yaw=0.7 * i) for i in range(3 if quick else 8)]
+    small = [regular_tet(6e-4, (0.1 * i - 0.1, 0.05 * (i % 2), H), yaw=0.7 * i) for i in range(3 if quick else 8)]
     mid = [regular_tet(0.1, (0.3, 0.3, H), yaw=0.2)]
     polys = [blk] + mid + small
-    dens = np.r_[1e8, np.full(len(polys) - 1, 2650.0)]
+    dens = np.r_[6e8, np.full(len(polys) - 1, 2650.0)]
     model = make_model(ShapeTable.from_polyhedra(polys), density=dens, walls=[floor()], dt=1e-4, mu=0.4,
                        alert=2e-5)
     st = initial_state(model)
@@ -602,7 +602,7 @@ CASES: dict[str, tuple[str, Callable[[bool], Scene]]] = {
     "dt-1e-2": ("bonded grain (C_n 1e6 Pa) at rest, dt = 1e-2 s", lambda q: resting_bonded_grain(1e-2, q)),
     "redundant-face": ("plate on a grid of cubes: hundreds of points on one face, W strongly rank-deficient",
                        cube_grid_under_plate),
-    "scaling-mm-m": ("1 mm tetrahedra on a 1 m block (5e7 kg): W diagonal from 1e-8 to 1e8", mm_on_m),
+    "scaling-mm-m": ("0.6 mm tetrahedra on a 1 m block (3e8 kg): W diagonal from 1e-8 to 1e8", mm_on_m),
     "impact-100": ("1 cm tetrahedron at 100 m/s onto a bonded grain", impact),
     "interpenetration": ("cubes sunk by the alert distance into the floor and each other", interpenetration),
     "hyperstatic-stack": ("pyramid of bricks, each on two below", pyramid),
@@ -756,7 +756,7 @@ def run_case(name: str, quick: bool, methods, tol: float, log, scene_methods=Non
     what, build = CASES[name]
     t0 = time.perf_counter()
     scene = build(quick)
-    time_limit, budget = (2.0, 5.0) if quick else (30.0, 600.0)
+    time_limit, budget = (2.0, 3.0) if quick else (10.0, 90.0)
     order = ["auto"] + [m for m in methods if m != "auto"] if "auto" in methods else list(methods)
     runs: dict[str, SceneRun] = {}
     for meth in order:
@@ -923,13 +923,17 @@ def _cell(v) -> str:
     return "" if v is None else str(v)
 
 
-TABLE = ("case", "method", "contacts", "converged", "status", "error", "error_q", "iterations", "wall_s",
-         "agrees_clarabel", "nan_seen", "ledger_closure", "ledger_residual", "scene_not_converged", "check_ok")
+#: (row key, Markdown header)
+TABLE = (("case", "case"), ("method", "method"), ("contacts", "m"), ("converged", "converged"), ("status", "status"),
+         ("error", "error"), ("error_q", "error_q"), ("iterations", "iter"), ("wall_s", "wall_s"),
+         ("agrees_clarabel", "agrees"), ("reference", "agreement by"), ("nan_seen", "NaN"),
+         ("ledger_closure", "ledger closure"), ("ledger_static", "at rest"), ("ledger_drift_ref", "drift/E_ref"),
+         ("scene_not_converged", "steps not conv."), ("check_ok", "check"))
 
 
 def markdown(rows: list[dict], advice: dict, args) -> str:
-    head = "| " + " | ".join(TABLE) + " |\n|" + "---|" * len(TABLE)
-    lines = [head] + ["| " + " | ".join(_cell(r.get(k)) for k in TABLE) + " |" for r in rows]
+    head = "| " + " | ".join(h for _, h in TABLE) + " |\n|" + "---|" * len(TABLE)
+    lines = [head] + ["| " + " | ".join(_cell(r.get(k)) for k, _ in TABLE) + " |" for r in rows]
     adv = ["| case | recommended | auto matches | auto path | auto / best time |", "|---|---|---|---|---|"]
     for case, a in advice.items():
         adv.append(f"| {case} | {a.get('recommended') or '-'} | {a['auto_matches']} | {a.get('auto_path', '')} | "
@@ -937,7 +941,15 @@ def markdown(rows: list[dict], advice: dict, args) -> str:
     checks = [f"- {r['case']} / {r['method']}: {r.get('check')}: {'ok' if r.get('check_ok') else 'FAILED'}"
               for r in rows if r.get("check") and not r.get("check_ok")]
     cases = "\n".join(f"- {n}: {CASES[n][0]}" for n in dict.fromkeys(r["case"] for r in rows))
-    return (f"# Stability suite ({'quick' if args.quick else 'full'}, tol {args.tol:g})\n\n{cases}\n\n"
+    legend = ("Columns: the kept problem solved from r = 0 (converged, status, error = Siconos 4.4, error_q = by "
+              "||q||, iterations, best wall time); agrees: with Clarabel, by reactions where r is unique "
+              "(frictionless, W_nn definite; within kappa x errors), else by certificates at "
+              f"{CERT_TOL:g}; NaN: seen anywhere (problem or scene); ledger closure = |sum E_drift| / sum of step "
+              f"scales of the scene run with that method; at rest: sum |W_ext| < {STATIC:g} E_ref, where the "
+              "closure is residual over residual and drift/E_ref (E_ref = K0 + sum m g R) is what counts; "
+              "check: the case's physical expectation (below when failed). Empty cells: not run "
+              "(cvxpy is not an engine solver).")
+    return (f"# Stability suite ({'quick' if args.quick else 'full'}, tol {args.tol:g})\n\n{cases}\n\n{legend}\n\n"
             + "\n".join(lines) + "\n\n## Advice\n\n" + "\n".join(adv)
             + "\n\n## Failed physical checks\n\n" + ("\n".join(checks) or "none") + "\n")
 
