@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Stability suite: named stiff and extreme cases, every method, one table.
 
-    python verification/stability.py                       # full sizes (about 20 min on 2 shared cores)
+    python verification/stability.py                       # full sizes (about 15 min on 2 shared cores)
     python verification/stability.py --quick               # reduced sizes (about a minute)
     python verification/stability.py --quick --json        # one JSON object per case and method, nothing else
     python verification/stability.py --cases impact-100 mu-10 --methods nsgs newton
@@ -436,7 +436,7 @@ def mm_on_m(quick: bool) -> Scene:
 
     H = 0.5
     blk = box(1.0, 1.0, H, (-0.5, -0.5, 0.0))
-    small = [regular_tet(6e-4, (0.1 * i - 0.1, 0.05 * (i % 2), H), yaw=0.7 * i) for i in range(3 if quick else 8)]
+    small = [regular_tet(6e-4, (0.08 * i - 0.3, 0.05 * (i % 2) - 0.2, H), yaw=0.7 * i) for i in range(3 if quick else 8)]
     mid = [regular_tet(0.1, (0.3, 0.3, H), yaw=0.2)]
     polys = [blk] + mid + small
     dens = np.r_[6e8, np.full(len(polys) - 1, 2650.0)]
