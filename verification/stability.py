@@ -5,6 +5,7 @@
     python verification/stability.py --quick               # reduced sizes (about a minute)
     python verification/stability.py --quick --json        # one JSON object per case and method, nothing else
     python verification/stability.py --cases impact-100 mu-10 --methods nsgs newton
+    python verification/stability.py --cases mu-mixed --update   # re-run one case into the existing table
 
 Each case is a scene built with the engine (:mod:`lcpgrain.dynamics`: Model, Wall,
 State, one Moreau-Jean ``step`` at a time; breakable grains by
@@ -899,7 +900,8 @@ def advise(rows: list[dict]) -> dict:
         if auto is None:
             entry["auto_matches"] = "not run"
         else:
-            ratio = auto["wall_s"] / best["wall_s"] if best["wall_s"] > 0 else float("nan")
+            ratio = (auto["wall_s"] / best["wall_s"] if auto["wall_s"] is not None and best["wall_s"] > 0
+                     else float("nan"))
             good = auto["converged"] and auto.get("agrees_clarabel") and not auto["nan_seen"]
             path = auto.get("final_method", "")
             final = path.split("->")[-1]
@@ -964,6 +966,8 @@ def main(argv=None) -> int:
                     help="run the scenes with these methods only (default: every method but cvxpy; auto always)")
     ap.add_argument("--tol", type=float, default=1e-8)
     ap.add_argument("--out", default=str(ROOT / "verification" / "out"), help="folder of stability.{md,csv,json}")
+    ap.add_argument("--update", action="store_true",
+                    help="replace only the rows of --cases in OUT/stability.json (same mode) and rewrite the table")
     args = ap.parse_args(argv)
     import lcpgrain
 
@@ -987,18 +991,25 @@ def main(argv=None) -> int:
             rows.append({"case": name, "method": "-", "converged": False, "status": f"case crashed: {exc}",
                          "error": float("nan"), "error_q": float("nan"), "iterations": 0, "wall_s": float("nan"),
                          "nan_seen": False, "ledger_closure": None})
+    out = Path(args.out)
+    if args.update and (out / "stability.json").is_file():
+        old = json.loads((out / "stability.json").read_text())
+        if old.get("mode", "full") != ("quick" if args.quick else "full"):
+            ap.error(f"--update: {out / 'stability.json'} holds a {old.get('mode', 'full')} run")
+        done = set(names)
+        keep = [r for r in old["rows"] if r["case"] not in done]
+        rows = sorted(keep + rows, key=lambda r: list(CASES).index(r["case"]) if r["case"] in CASES else len(CASES))
     advice = advise(rows)
     for r in rows:
         a = advice.get(r["case"], {})
         r["recommended"] = a.get("recommended")
         r["auto_matches"] = a.get("auto_matches")
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "stability.csv", rows)
     md = markdown(rows, advice, args)
     (out / "stability.md").write_text(md)
-    (out / "stability.json").write_text(json.dumps(_jsonable({"rows": rows, "advice": advice}), indent=1,
-                                                   allow_nan=False))
+    record = {"mode": "quick" if args.quick else "full", "tol": args.tol, "rows": rows, "advice": advice}
+    (out / "stability.json").write_text(json.dumps(_jsonable(record), indent=1, allow_nan=False))
     if args.json:
         print(json.dumps(_jsonable(rows), allow_nan=False))
     else:
