@@ -167,12 +167,17 @@ def test_detection_plan_follows_the_broken_points():
 
 
 def _plate_scene():
-    """Three bonded grains on a floor, a plate coming down at 0.5 m/s: resting, then breaking."""
+    """Three bonded grains on a floor, a plate driven down at 0.5 m/s through a spring: resting, then breaking.
+
+    (A kinematic rigid plate on rigid grains is an infeasible constraint: its reactions
+    grow without bound and the run blows up, whichever detection path.)
+    """
     gs = [rest_on_largest_face(random_grain(k, d=0.02)) for k in (3, 4, 5)]
     gs = [gr.transformed(translation=(0.025 * i, 0, 0)) for i, gr in enumerate(gs)]
     top = max(gr.hull.vertices[:, 2].max() for gr in gs)
     walls = [Wall((0, 0, 0), (0, 0, 1), name="floor"),
-             Wall((0, 0, top + 1e-4), (0, 0, -1), mode="velocity", velocity=(0, 0, -0.5), name="plate")]
+             Wall((0, 0, top + 1e-4), (0, 0, -1), mode="force", velocity=(0, 0, -0.5), mass=0.05,
+                  stiffness=1e6, damping=2 * np.sqrt(1e6 * 0.05), name="plate")]
     return grain_model(gs, True, walls=walls, dt=1e-5, C_n=1e5, tol=1e-8)
 
 

@@ -163,7 +163,7 @@ def analyse() -> str:
                        f" (fit over {len(ss)} grains)")
             ax[0].loglog(dd, ss, "o", ms=3, alpha=0.6)
             xs = np.array([min(dd), max(dd)])
-            ax[0].loglog(xs, np.exp(fit.intercept) * xs ** fit.slope, "-", label=f"slope {fit.slope:.2f}")
+            ax[0].loglog(xs, fit.prefactor * xs ** fit.slope, "-", label=f"slope {fit.slope:.2f}")
             ax[0].legend()
         ax[0].set_xlabel("d, m")
         ax[0].set_ylabel("sigma_R, Pa")
