@@ -2,8 +2,10 @@
 
 Scene: two breakable 1 cm grains (12 bonded tetrahedra each, 108 bond points), the
 lower one resting on the floor, the upper one 0.1 mm above it and thrown down at
-1 m/s: it hits at the first steps and breaks about a third of the bonds within 60
-steps (dt 1e-4 s, C_n 1e6 Pa, tol 1e-6). About 25 ms per step.
+1 m/s: it hits at the first steps and breaks about a quarter of the bonds within 40
+steps (dt 1e-4 s, C_n 1e5 Pa, tol 1e-6). About 25 ms per step. (With C_n = 1e6 Pa
+no bond breaks: the bonds the former detection path "broke" there were lost by
+the detection, which the bond-table path no longer does.)
 
 Run as a script (the tests start it with ``sys.executable``, cwd the repository)::
 
@@ -37,7 +39,7 @@ def scene():
     g2 = random_grain(5, d=0.01)
     g2 = g2.transformed(translation=(0.001, 0.0, top + 1e-4 - float(g2.hull.vertices[:, 2].min())))
     model, info = grain_model([g, g2], [True, True], walls=[Wall((0, 0, 0), (0, 0, 1), name="floor")], dt=1e-4,
-                              C_n=1e6, tol=1e-6)
+                              C_n=1e5, tol=1e-6)
     v = np.zeros((model.n, 3))
     v[info.body_grain == 1, 2] = -1.0
     return model, initial_state(model, v=v)

@@ -164,6 +164,8 @@ def _feed(h, obj, where: str) -> None:
     elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         h.update(b"D" + type(obj).__qualname__.encode() + b":")
         for f in dataclasses.fields(obj):
+            if not f.compare:  # caches (e.g. BondTable._cache, the detection plan) follow from the fields
+                continue
             _feed(h, f.name, where)
             _feed(h, getattr(obj, f.name), f"{where}.{f.name}")
     else:
