@@ -88,6 +88,7 @@ _REGISTRY: dict[str, str] = {
     "prox": "lcpgrain.solvers.nsgs:solve_prox",
     "newton": "lcpgrain.solvers.newton:solve_newton",
     "auto": "lcpgrain.solvers.auto:solve_auto",
+    "condensed": "lcpgrain.solvers.condensed:solve_condensed",
     "clarabel": "lcpgrain.solvers.clarabel:solve_clarabel",
     "clarabel+nsgs": "lcpgrain.solvers.clarabel:solve_clarabel_polished",
     "cvxpy": "lcpgrain.solvers.cvxpy_ref:solve_cvxpy",

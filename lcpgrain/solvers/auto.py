@@ -47,6 +47,11 @@ class Options:
     fallback_start : str
         Start of the fallback method: "zero" (r = 0), "r0" (the caller's r0, zero if
         none) or "nsgs" (NSGS's best iterate); see the module docstring.
+    bonded : str
+        What a problem with cohesion gets: "condensed" (the rigid-fragment
+        condensation, :mod:`lcpgrain.solvers.condensed`, whose coarse problem is
+        solved by this same auto strategy) or "nsgs" (NSGS then the fallback, as
+        any other problem).
     """
 
     nsgs_sweeps: int = 2000
@@ -54,6 +59,7 @@ class Options:
     predict_sweeps: int = 1000
     fallback: str = "newton"
     fallback_start: str = "zero"
+    bonded: str = "condensed"
 
 
 _DEFAULTS = Options()
@@ -67,6 +73,17 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     if opts.fallback_start not in ("zero", "r0", "nsgs"):
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option fallback_start must be 'zero', 'r0' or 'nsgs', got {opts.fallback_start!r}")
+    if opts.bonded not in ("condensed", "nsgs"):
+        from lcpgrain.solvers import SolverOptionError
+        raise SolverOptionError(f"option bonded must be 'condensed' or 'nsgs', got {opts.bonded!r}")
+    if opts.bonded == "condensed" and problem.cohesion is not None:
+        from lcpgrain.solvers.condensed import solve_condensed
+
+        res = solve_condensed(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
+                              coarse="auto")
+        res.info["phases"] = [("condensed", res.status, res.iterations, res.error)]
+        res.method = "auto"
+        return res
     t0 = time.perf_counter()
     first = solve_nsgs(problem, tol=tol, max_iter=min(opts.nsgs_sweeps, max_iter or opts.nsgs_sweeps), r0=r0,
                        time_limit=time_limit, history=history, stall_sweeps=opts.stall_sweeps,

@@ -1,0 +1,570 @@
+"""Rigid-fragment condensation for bonded problems (``method="condensed"``).
+
+Why bonded problems are slow
+----------------------------
+A breakable grain is a cluster of tetrahedra held by cohesive bond points (3 per
+internal face, 54 per star grain of 12 tetrahedra). While its bonds stick the
+cluster moves as ONE rigid body: the bond points of an intact fragment F carry
+3 |F| unknowns but W_FF = H_F^T M^-1 H_F has rank 6 n_F - 6 only (66 of 162 for
+a 12-tetrahedron grain). Gauss-Seidel over these points sees each contact with
+the compliance of two light tetrahedra, not of the whole grain, and must
+rebuild the rigid-body response of every grain from its bonds, sweep after
+sweep: on a 10k-contact sample W (diagonally scaled) has its smallest nonzero
+eigenvalues 10-100x below those of the same packing with rigid grains, and
+NSGS stalls near 1e-3 (benchmarks/bonded_solve.py prints the figures).
+
+What this method does
+---------------------
+It eliminates the sticking bonds exactly (static condensation, the rigid
+motions of each intact fragment as the coarse space) and solves the problem of
+the rigid fragments, then recovers the bond reactions:
+
+1. Fragments: connected components of the cohesive contacts (c_a > 0) over the
+   block graph of W (two bond points share a block when they share a body;
+   bond points of different fragments never do). All other contacts form E.
+2. Per fragment, a pivoted Cholesky of the diagonally scaled W_FF
+   (LAPACK ``dpstrf``: D^-1 W_FF D^-1 = L_f L_f^T with rank k) gives, exactly on
+   the range of W_FF (where W_FE and, up to round-off, q_F lie),
+
+       W_EF W_FF^+ W_FE = C^T C,   C = L11^-1 (D^-1 W_FE)[piv]     (k x 3|E_F|)
+
+   (the same for every generalised inverse, since W_FE lies in range(W_FF)).
+3. Condensed problem on E, u_E = S r_E + q_c with S = W_EE - sum_F C_F^T C_F
+   and q_c = q_E - sum_F C_F^T g_F (g_F = L11^-1 (D^-1 q_F)[piv]): the same
+   Coulomb law (and cohesion for bond points of released fragments, below).
+   It is the problem of the packing with every intact fragment rigid; it is
+   solved by ``coarse`` (NSGS by default), warm-started from r0.
+4. Recovery: the minimum-norm (in D-scaled variables) reactions that keep every
+   fragment rigid, r_F = -D^-1 L_f (L_f^T L_f)^-1 (g_F + C_F r_E). Then
+   u_F = 0 up to the part of q_F outside range(W_FF) (round-off), and u_E and
+   the residual on E are those of the condensed problem.
+5. The recovered bond reactions must lie in their shifted cones. Where they do
+   not, the null space of W_FF (the redundancy of the bonds) is used: NSGS on
+   the fragment's own bond problem with r_E frozen (well conditioned: a rigid
+   cluster alone), warm-started from the minimum-norm reactions. A fragment
+   whose bonds cannot hold it rigid (that NSGS does not reach its target in
+   ``fragment_sweeps`` sweeps) is released: its bond points join E, as
+   ordinary cohesive contacts, and the next round condenses the others again.
+6. Rounds stop when the error of the whole problem (measured on it, every
+   round) is <= tol. The condensed problem's tolerance is set from the ratio
+   of the two problems' normalisations and tightened, from the current
+   iterate, while the residual left is on E.
+
+Everything is bounded by counts (rounds, sweeps), never by the clock (the
+caller's ``time_limit`` excepted). On a problem without cohesion the method is
+the coarse method on the whole problem.
+
+References
+----------
+Static condensation of rigid clusters: Wilson E. L. (1974) The static
+condensation algorithm, IJNME 8; two-level methods with rigid-body coarse spaces:
+Farhat C., Roux F.-X. (1991) A method of finite element tearing and
+interconnecting, IJNME 32 (the rigid-body modes of floating subdomains);
+pivoted Cholesky of a semidefinite matrix: Higham N. J. (1990) Analysis of the
+Cholesky decomposition of a semi-definite matrix, in Reliable Numerical
+Computation, Oxford.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+from scipy.linalg.lapack import dpstrf
+from scipy.sparse.csgraph import connected_components
+
+from lcpgrain._numba import njit
+from lcpgrain.problem import ContactProblem
+from lcpgrain.residual import fc3d_error, natural_map
+from lcpgrain.solvers import SolverOptionError, finish, make_options
+
+__all__ = ["Options", "solve_condensed", "fragments"]
+
+_COARSE = ("nsgs", "newton", "auto", "prox")
+
+
+@dataclass(frozen=True)
+class Options:
+    """Options of ``method="condensed"``.
+
+    Attributes
+    ----------
+    coarse : str
+        Method for the condensed problem: "auto" (NSGS with ``coarse_iter`` sweeps,
+        then, if NSGS stalls or hits that cap, Newton on the condensed problem, as
+        :mod:`lcpgrain.solvers.auto` does), "nsgs" (NSGS only: bounded cost),
+        "newton" or "prox".
+    coarse_iter : int
+        Iteration cap of one coarse solve (sweeps for NSGS); ``max_iter`` of the
+        call caps the total over the rounds.
+    rounds : int
+        Condense-solve-recover rounds at most.
+    rank_tol : float
+        Relative pivot threshold of the pivoted Cholesky of each scaled W_FF
+        (whose nonzero eigenvalues are about 0.2-7 on star grains).
+    fragment_sweeps : int
+        Sweep cap of the NSGS on one fragment's bonds (r_E frozen); a fragment
+        that does not reach its target within it is released.
+    tighten : float
+        In (0, 1): when the residual left is on E, the next coarse tolerance is
+        the current one times max(tighten, 0.5 tol / error).
+    polish_sweeps : int
+        After the rounds, if the whole problem is still above tol: NSGS sweeps
+        on the whole problem from the best iterate (0: none).
+    """
+
+    coarse: str = "auto"
+    coarse_iter: int = 5000
+    rounds: int = 8
+    rank_tol: float = 1e-10
+    fragment_sweeps: int = 300
+    tighten: float = 0.1
+    polish_sweeps: int = 0
+
+    def __post_init__(self):
+        if self.coarse not in _COARSE:
+            raise SolverOptionError(f"condensed option 'coarse' must be one of {_COARSE}, got {self.coarse!r}")
+        for name in ("coarse_iter", "rounds", "fragment_sweeps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise SolverOptionError(f"condensed option '{name}' must be an integer >= 1, got {v!r}")
+        v = self.polish_sweeps
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise SolverOptionError(f"condensed option 'polish_sweeps' must be an integer >= 0, got {v!r}")
+        if not (isinstance(self.rank_tol, float) and 0.0 < self.rank_tol < 1e-2):
+            raise SolverOptionError(f"condensed option 'rank_tol' must be a float in (0, 1e-2), got {self.rank_tol!r}")
+        if not (isinstance(self.tighten, float) and 0.0 < self.tighten < 1.0):
+            raise SolverOptionError(f"condensed option 'tighten' must be a float in (0, 1), got {self.tighten!r}")
+
+
+# --------------------------------------------------------------------------- structure
+
+def fragments(problem: ContactProblem) -> list[np.ndarray]:
+    """Intact fragments of a bonded problem: the cohesive contacts, grouped.
+
+    Two cohesive contacts (c_a > 0) are in the same fragment when W couples them
+    (they share a body), and by transitivity.
+
+    Parameters
+    ----------
+    problem : ContactProblem
+
+    Returns
+    -------
+    list of (k,) int64 arrays
+        The contacts of each fragment, sorted; fragments ordered by their first contact.
+    """
+    coh = problem.c > 0
+    if not coh.any():
+        return []
+    B = problem.blocks
+    m = problem.m
+    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
+    keep = coh[rows] & coh[B.indices]
+    G = sp.csr_matrix((np.ones(int(keep.sum())), (rows[keep], B.indices[keep])), shape=(m, m))
+    _, lab = connected_components(G, directed=False)
+    idx = np.flatnonzero(coh)
+    lab = lab[idx]
+    order = np.argsort(lab, kind="stable")
+    cuts = np.flatnonzero(np.diff(lab[order])) + 1
+    groups = np.split(idx[order], cuts)
+    groups.sort(key=lambda g: int(g[0]))
+    return groups
+
+
+@njit
+def _gather(indptr, indices, data, F, mark, nmark):
+    """Dense W_FF and W_FE of the fragment F (contacts), E_F its neighbours.
+
+    ``mark`` (m,) int64 is all -1 on entry and on return; ``nmark`` (m,) int64
+    likewise. Returns (WFF (3f, 3f), WFE (3f, 3e), E_F (e,) sorted).
+    """
+    f = F.shape[0]
+    for i in range(f):
+        mark[F[i]] = i
+    ne = 0
+    for i in range(f):
+        a = F[i]
+        for k in range(indptr[a], indptr[a + 1]):
+            b = indices[k]
+            if mark[b] < 0 and nmark[b] < 0:
+                nmark[b] = ne
+                ne += 1
+    E = np.empty(ne, dtype=np.int64)
+    j = 0
+    for i in range(f):
+        a = F[i]
+        for k in range(indptr[a], indptr[a + 1]):
+            b = indices[k]
+            if mark[b] < 0 and nmark[b] >= 0:
+                E[j] = b
+                j += 1
+                nmark[b] = -2 - nmark[b]   # seen: stored once
+    E.sort()
+    for j in range(ne):
+        nmark[E[j]] = j
+    WFF = np.zeros((3 * f, 3 * f))
+    WFE = np.zeros((3 * f, 3 * ne))
+    for i in range(f):
+        a = F[i]
+        for k in range(indptr[a], indptr[a + 1]):
+            b = indices[k]
+            if mark[b] >= 0:
+                jb = mark[b]
+                for p in range(3):
+                    for q in range(3):
+                        WFF[3 * i + p, 3 * jb + q] = data[k, p, q]
+            else:
+                jb = nmark[b]
+                for p in range(3):
+                    for q in range(3):
+                        WFE[3 * i + p, 3 * jb + q] = data[k, p, q]
+    for i in range(f):
+        mark[F[i]] = -1
+    for j in range(ne):
+        nmark[E[j]] = -1
+    return WFF, WFE, E
+
+
+class _Fragment:
+    """One intact fragment's condensation (see the module docstring)."""
+
+    __slots__ = ("F", "dofs", "E", "dofs_E", "C", "g", "R", "rank", "range_defect")
+
+    def __init__(self, F, WFF, WFE, E, qF, rank_tol):
+        self.F = F
+        self.dofs = _dofs(F)
+        self.E = E
+        self.dofs_E = _dofs(E)
+        d = np.sqrt(np.maximum(np.diag(WFF), 0.0))
+        if not np.all(d > 0):
+            raise _Singular
+        dinv = 1.0 / d
+        A = WFF * dinv[:, None] * dinv[None, :]
+        c, piv, k, info = dpstrf(A, tol=rank_tol, lower=1)
+        if info < 0 or k < 1:
+            raise _Singular
+        p = piv - 1                      # A[p][:, p] = L L^T, L (3f, k) in pivot order
+        L = np.tril(c)[:, :k]
+        L11 = L[:k]
+        Lf = np.empty_like(L)
+        Lf[p] = L                        # A = Lf Lf^T
+        pk = p[:k]
+        self.C = sla.solve_triangular(L11, (dinv[:, None] * WFE)[pk], lower=True, check_finite=False)
+        y = dinv * qF
+        self.g = sla.solve_triangular(L11, y[pk], lower=True, check_finite=False)
+        cf = sla.cho_factor(Lf.T @ Lf, lower=True, check_finite=False)
+        self.R = dinv[:, None] * sla.cho_solve(cf, Lf.T, check_finite=False).T     # (3f, k)
+        self.rank = int(k)
+        # the part of q_F outside range(W_FF): what is left of u_F after the recovery
+        self.range_defect = float(np.linalg.norm(d * (y - Lf @ self.g)))
+
+    def recover(self, rE: np.ndarray) -> np.ndarray:
+        """r_F = -R (g + C r_E): the minimum-norm reactions that keep F rigid."""
+        return -(self.R @ (self.g + self.C @ rE))
+
+
+class _Singular(Exception):
+    """A fragment whose scaled W_FF cannot be factorised (a zero diagonal)."""
+
+
+def _dofs(idx: np.ndarray) -> np.ndarray:
+    """The 3 rows (n, t1, t2) of each contact of idx."""
+    return (3 * np.asarray(idx, dtype=np.int64)[:, None] + np.arange(3)).ravel()
+
+
+def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
+    """The condensed problem on E (contacts outside the condensed fragments).
+
+    Returns (E, coarse ContactProblem, internal (nE,) bool: contacts whose
+    condensed diagonal block vanishes, i.e. that lie inside a condensed fragment).
+    """
+    from lcpgrain.problem import BlockStructure
+
+    m = problem.m
+    B = problem.blocks
+    inF = np.zeros(m, dtype=bool)
+    for fr, on in zip(frs, condensed):
+        if on:
+            inF[fr.F] = True
+    E = np.flatnonzero(~inF)
+    nE = E.size
+    if nE == 0:
+        return E, None, np.zeros(0, dtype=bool)
+    posE = np.full(m, -1, dtype=np.int64)
+    posE[E] = np.arange(nE)
+    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
+    keep = ~inF[rows] & ~inF[B.indices]
+    br = [posE[rows[keep]]]
+    bc = [posE[B.indices[keep]]]
+    bd = [B.data[keep]]
+    qc = problem.q[_dofs(E)].copy()
+    for fr, on in zip(frs, condensed):
+        if not on or fr.E.size == 0:
+            continue
+        pe = posE[fr.E]
+        e = pe.size
+        S = fr.C.T @ fr.C
+        br.append(np.repeat(pe, e))
+        bc.append(np.tile(pe, e))
+        bd.append(-S.reshape(e, 3, e, 3).transpose(0, 2, 1, 3).reshape(e * e, 3, 3))
+        np.subtract.at(qc, _dofs(pe), fr.C.T @ fr.g)
+    br = np.concatenate(br)
+    bc = np.concatenate(bc)
+    bd = np.concatenate(bd)
+    key = br * max(nE, 1) + bc
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    data = np.add.reduceat(bd[order], start, axis=0)
+    urow = br[order][start]
+    ucol = bc[order][start]
+    indptr = np.zeros(nE + 1, dtype=np.int64)
+    np.cumsum(np.bincount(urow, minlength=nE), out=indptr[1:])
+    Wc = sp.bsr_matrix((data, ucol, indptr), shape=(3 * nE, 3 * nE)).tocsr()
+    cohesion = None if problem.cohesion is None else problem.cohesion[E]
+    coarse = ContactProblem(Wc, qc, problem.mu[E], cohesion, None if problem.ids is None else problem.ids[E],
+                            source=problem.source)
+    # the block structure is known: seed the cached property (saves a BSR conversion)
+    diag = np.full(nE, -1, dtype=np.int64)
+    on = np.flatnonzero(urow == ucol)
+    diag[urow[on]] = on
+    coarse.__dict__["blocks"] = BlockStructure(indptr, ucol.astype(np.int64), np.ascontiguousarray(data), diag)
+    # internal contacts: the condensed diagonal block vanishes against W's
+    Wdiag = np.abs(B.data[B.diag[E]]).reshape(nE, 9).max(axis=1) if nE else np.zeros(0)
+    Sdiag = np.zeros(nE)
+    ok = diag >= 0
+    Sdiag[ok] = np.abs(data[diag[ok]]).reshape(-1, 9).max(axis=1)
+    internal = Sdiag <= 1e-9 * Wdiag
+    return E, coarse, internal
+
+
+def _norms(problem: ContactProblem, r: np.ndarray, u: np.ndarray) -> float:
+    """The normaliser of the fc3d error, max(||q||, ||r + c e_n||, ||u||)."""
+    rt = r.copy()
+    rt[0::3] += problem.c
+    return max(float(np.linalg.norm(problem.q)), float(np.linalg.norm(rt)), float(np.linalg.norm(u)))
+
+
+def _fix_fragment(problem: ContactProblem, fr: _Fragment, r: np.ndarray, target: float, sweeps: int):
+    """NSGS on the fragment's own bond problem, r_E frozen; (r_F, ok).
+
+    ok: the fragment's residual AND its velocities (it must stay rigid for the
+    condensation to hold) are below ``target`` (absolute), or below 10 times the
+    fragment's range defect when that is larger (a rigid fragment cannot do better:
+    the fragment is kept, the tolerance is out of the condensation's reach).
+    """
+    from lcpgrain.solvers.nsgs import solve_nsgs
+
+    d = fr.dofs
+    Wd = problem.W[d]
+    qF = problem.q[d] + Wd[:, fr.dofs_E] @ r[fr.dofs_E]
+    sub = ContactProblem(Wd[:, d], qF, problem.mu[fr.F], problem.c[fr.F])
+    rF = r[d].copy()
+    uF = sub.velocity(rF)
+    scale = _norms(sub, rF, uF)
+    res = solve_nsgs(sub, tol=max(target / max(scale, 1e-300), 1e-15), max_iter=int(sweeps), r0=rF,
+                     time_limit=None, history=False)
+    e = float(np.linalg.norm(natural_map(sub, res.r, res.u)))
+    bound = max(target, 10.0 * fr.range_defect)
+    ok = e <= bound and float(np.linalg.norm(res.u)) <= bound
+    return res.r, ok, res.iterations
+
+
+def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None, r0: np.ndarray | None,
+                    time_limit: float | None, history: bool, **options):
+    """Rigid-fragment condensation, coarse solve, recovery (see the module docstring).
+
+    Parameters
+    ----------
+    problem : ContactProblem
+    tol, max_iter, r0, time_limit, history
+        See :func:`lcpgrain.solve`; ``max_iter`` caps the coarse iterations summed
+        over the rounds (default ``rounds * coarse_iter``).
+    **options
+        See :class:`Options`.
+
+    Returns
+    -------
+    SolveResult
+        ``iterations``: coarse iterations (sweeps for NSGS) over all rounds, plus the
+        polishing sweeps. ``history``: the whole problem's error at the start and
+        after every round. ``info``: ``fragments``, ``released``, ``rounds`` (per
+        round: coarse contacts, coarse tol, status, iterations, error after the round),
+        ``fragment_fixes`` (NSGS runs on single fragments), ``range_defect`` (largest
+        ||u_F|| the recovery leaves, m/s), ``times`` (s: condense, coarse, recover, fix).
+    """
+    from lcpgrain.solvers import _load
+
+    opt = make_options(Options, "condensed", options)
+    t0 = time.perf_counter()
+    m = problem.m
+    r = np.zeros(3 * m) if r0 is None else np.array(r0, dtype=np.float64).reshape(-1)
+    budget = opt.rounds * opt.coarse_iter if max_iter is None else int(max_iter)
+    coarse_fn = _load(opt.coarse)
+    # the condensed problem's auto: NSGS gets the whole sweep budget (no early switch on
+    # a predicted rate: Newton on a condensed 10k-contact problem costs 0.1-0.3 s a step)
+    coarse_kw = ({"bonded": "nsgs", "nsgs_sweeps": opt.coarse_iter, "stall_sweeps": 2000, "predict_sweeps": 0}
+                 if opt.coarse == "auto" else {})
+
+    def left():
+        return None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
+
+    groups = fragments(problem)
+    if not groups:  # nothing to condense: the coarse method on the whole problem
+        res = coarse_fn(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
+                        **coarse_kw)
+        res.info = {"fragments": 0, "coarse": res.method, "coarse_info": res.info}
+        res.method = "condensed"
+        return res
+
+    times = {"condense": 0.0, "coarse": 0.0, "recover": 0.0, "fix": 0.0}
+    tc = time.perf_counter()
+    B = problem.blocks
+    mark = np.full(m, -1, dtype=np.int64)
+    nmark = np.full(m, -1, dtype=np.int64)
+    frs = []
+    condensed = np.ones(len(groups), dtype=bool)
+    for i, F in enumerate(groups):
+        WFF, WFE, E = _gather(B.indptr, B.indices, B.data, F, mark, nmark)
+        try:
+            frs.append(_Fragment(F, WFF, WFE, E, problem.q[_dofs(F)], opt.rank_tol))
+        except _Singular:
+            frs.append(None)
+            condensed[i] = False
+    neighbours = {}
+    for i, fr in enumerate(frs):
+        if fr is not None:
+            for e in fr.E.tolist():
+                neighbours.setdefault(e, []).append(i)
+    times["condense"] += time.perf_counter() - tc
+
+    u = problem.velocity(r)
+    err, err_q = fc3d_error(problem, r, u)
+    hist = [(time.perf_counter() - t0, err)] if history else []
+    best = (err, err_q, r.copy(), u.copy())
+    rounds_info = []
+    n_fix = 0
+    used = 0
+    status = None
+    tol_c = None
+    coarse = None
+    E = None
+    rebuild = True
+    for rnd in range(opt.rounds):
+        if err <= tol:
+            status = "converged"
+            break
+        if used >= budget:
+            status = "max_iter"
+            break
+        if time_limit is not None and time.perf_counter() - t0 >= time_limit:
+            status = "time_limit"
+            break
+        tc = time.perf_counter()
+        if rebuild:
+            while True:
+                E, coarse, internal = _coarse_problem(problem, frs, condensed)
+                hit = {i for e in E[internal].tolist() for i in neighbours.get(e, []) if condensed[i]}
+                if not hit:
+                    break
+                condensed[sorted(hit)] = False
+            rebuild = False
+            tol_c = None
+        dE = _dofs(E)
+        times["condense"] += time.perf_counter() - tc
+        if tol_c is None:  # the coarse tolerance from the ratio of the two normalisations
+            rE = r[dE]
+            uE = coarse.velocity(rE) if E.size else np.zeros(0)
+            tol_c = 0.7 * tol * _norms(problem, r, u) / max(_norms(coarse, rE, uE), 1e-300) if E.size else tol
+        tc = time.perf_counter()
+        if E.size:
+            cres = coarse_fn(coarse, tol=min(float(tol_c), 1.0), max_iter=int(min(opt.coarse_iter, budget - used)),
+                             r0=r[dE], time_limit=left(), history=False, **coarse_kw)
+            r[dE] = cres.r
+            used += cres.iterations
+            c_status, c_iter, c_err = cres.status, cres.iterations, cres.error
+        else:
+            c_status, c_iter, c_err = "converged", 0, 0.0
+        times["coarse"] += time.perf_counter() - tc
+        tc = time.perf_counter()
+        for fr, on in zip(frs, condensed):
+            if on:
+                r[fr.dofs] = fr.recover(r[fr.dofs_E])
+        u = problem.velocity(r)
+        err, err_q = fc3d_error(problem, r, u)
+        times["recover"] += time.perf_counter() - tc
+        released = 0
+        fixed = 0
+        if err > tol:
+            # where is the residual? fragments with large bond residuals get their own solve
+            tc = time.perf_counter()
+            A = tol * _norms(problem, r, u)
+            e = natural_map(problem, r, u)
+            onF = [i for i, fr in enumerate(frs) if condensed[i]]
+            eF = np.array([float(np.sum(e[frs[i].F] ** 2)) for i in onF])
+            order = np.argsort(-eF, kind="stable")
+            rest = float(eF.sum())
+            eE2 = float(np.sum(e ** 2)) - rest
+            # the bonds get their own solves only where they, not E, hold the error up
+            floor = max((0.5 * A) ** 2, 0.25 * eE2)
+            flagged = []
+            for j in order:
+                if rest <= floor or eF[j] == 0.0:
+                    break
+                flagged.append(onF[j])
+                rest -= eF[j]
+            if flagged:
+                target = 0.5 * A / math.sqrt(len(flagged))
+                for i in flagged:
+                    rF, ok, _ = _fix_fragment(problem, frs[i], r, target, opt.fragment_sweeps)
+                    n_fix += 1
+                    if ok:
+                        r[frs[i].dofs] = rF
+                        fixed += 1
+                    else:
+                        condensed[i] = False
+                        released += 1
+                u = problem.velocity(r)
+                err, err_q = fc3d_error(problem, r, u)
+            times["fix"] += time.perf_counter() - tc
+        if history:
+            hist.append((time.perf_counter() - t0, err))
+        if err < best[0]:
+            best = (err, err_q, r.copy(), u.copy())
+        rounds_info.append({"coarse_contacts": int(E.size), "coarse_tol": float(tol_c), "coarse_status": c_status,
+                            "coarse_iterations": int(c_iter), "coarse_error": float(c_err), "fixed": fixed,
+                            "released": released, "error": float(err)})
+        if err <= tol:
+            status = "converged"
+            break
+        if released:
+            rebuild = True
+            continue
+        if c_status != "converged":
+            status = "stalled" if c_status in ("stalled", "max_iter") else c_status
+            break
+        tol_c *= max(opt.tighten, 0.5 * tol / err)
+    if status is None:
+        status = "converged" if err <= tol else "max_iter"
+    err, err_q, r, u = best
+    polish = 0
+    if err > tol and opt.polish_sweeps > 0 and (time_limit is None or time.perf_counter() - t0 < time_limit):
+        from lcpgrain.solvers.nsgs import solve_nsgs
+
+        pres = solve_nsgs(problem, tol=tol, max_iter=opt.polish_sweeps, r0=r, time_limit=left(), history=False)
+        polish = pres.iterations
+        if pres.error < err:
+            err, err_q, r, u = pres.error, pres.error_q, pres.r, pres.u
+            status = pres.status
+        if history:
+            hist.append((time.perf_counter() - t0, err))
+    info = {"fragments": len(frs), "condensed": int(condensed.sum()), "released": int((~condensed).sum()),
+            "rounds": rounds_info, "fragment_fixes": n_fix, "polish_sweeps": polish, "coarse": opt.coarse,
+            "range_defect": max((fr.range_defect for fr in frs if fr is not None), default=0.0),
+            "times": times}
+    return finish(problem, r, tol=tol, iterations=used + polish, status=status, t0=t0, history=hist,
+                  method="condensed", info=info, u=u, errors=(err, err_q))
