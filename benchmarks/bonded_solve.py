@@ -17,7 +17,8 @@ is active from the first step) in a box (floor and 4 walls) under a loading plat
 steel plate 1 cm thick (mass 78.5 kg/m^2 times the box area) resting on the top
 grains and pressed by a constant force of ``--pressure`` (default 20 kPa) times the
 box area, plus gravity. The engine (:func:`lcpgrain.dynamics.step.step`) runs
-``--steps`` steps (default 4) solved by ``--build-method`` at ``--build-tol`` (with
+``--steps`` steps (default 4) solved by ``--build-method`` at ``--build-tol`` (default
+``condensed`` with NSGS on the condensed problem, ``--build-coarse``; with
 the engine's warm start from the previous step); the last ``--dump`` steps (default 2)
 are written with :func:`lcpgrain.io.fclib.write_problem`, each with its cohesion,
 the engine's answer as ``/solution`` and the engine's warm start (the previous
@@ -28,7 +29,10 @@ warm start ("warm") at each tolerance, once after a warm-up call of the method o
 the smallest problem (numba JIT), with ``--time-limit`` seconds at most. Methods:
 lcpgrain's ``nsgs`` (sweep cap ``--max-iter``), ``newton``, ``auto[old]`` (``auto``
 as it was before the bonded work: NSGS, then Newton; ``bonded="nsgs"``), ``auto``
-and ``condensed``; Siconos' NSGS and PROX (via :mod:`lcpgrain.extern.siconos`, when
+(now the rigid-fragment condensation with NSGS then Newton on the condensed problem)
+and ``condensed[nsgs]`` (the condensation with NSGS only); Siconos' NSGS (sweep cap
+``--max-iter``) and PROX (``--siconos-prox-iter`` outer steps at most; all Siconos runs of
+one problem and start within ``--siconos-timeout`` seconds) (via :mod:`lcpgrain.extern.siconos`, when
 available) on the shifted problem (W, q - W c e_n, mu) in r~ = r + c e_n (Siconos
 has no cohesion: same solution, same residual vector), re-measured with lcpgrain's
 error on the cohesive problem. Printed per run: the error reached, wall time,
@@ -70,16 +74,23 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--sizes", type=int, nargs="+", default=None, help="target contacts (default 1000 10000)")
     p.add_argument("--large", action="store_true", help="add the ~50k-contact sample")
     p.add_argument("--tols", type=float, nargs="+", default=[1e-4, 1e-6])
-    p.add_argument("--methods", nargs="+", default=["nsgs", "newton", "auto[old]", "auto", "condensed"])
+    p.add_argument("--methods", nargs="+", default=["nsgs", "newton", "auto[old]", "auto", "condensed[nsgs]"],
+                   help="lcpgrain methods; auto[old] = auto with bonded='nsgs' (before the bonded work), "
+                        "condensed[nsgs] = condensed with coarse='nsgs' (default: all five)")
     p.add_argument("--siconos", nargs="*", default=["NSGS", "PROX"], help="Siconos solvers ('' for none)")
     p.add_argument("--starts", nargs="+", default=["zero", "warm"], choices=["zero", "warm"])
     p.add_argument("--max-iter", type=int, default=10000, help="NSGS sweep cap and Siconos iteration cap")
+    p.add_argument("--siconos-prox-iter", type=int, default=50, help="Siconos PROX outer-step cap (default 50)")
+    p.add_argument("--siconos-timeout", type=float, default=1200.0,
+                   help="seconds for all Siconos runs of one problem and start (default 1200)")
     p.add_argument("--time-limit", type=float, default=120.0, help="seconds per solve (default 120)")
     p.add_argument("--pressure", type=float, default=2e4, help="plate pressure, Pa (default 20 kPa)")
     p.add_argument("--steps", type=int, default=4, help="engine steps per sample (default 4)")
     p.add_argument("--dump", type=int, default=2, help="last steps written (default 2)")
     p.add_argument("--build-method", default="condensed")
     p.add_argument("--build-tol", type=float, default=1e-6)
+    p.add_argument("--build-coarse", default="nsgs",
+                   help="coarse method of the build when --build-method is condensed (default nsgs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "bonded"))
     p.add_argument("--rebuild", action="store_true")
@@ -92,6 +103,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         a.sizes.append(50000)
     if a.dump < 1 or a.steps < a.dump:
         p.error("need 1 <= --dump <= --steps")
+    a.build_options = {"coarse": a.build_coarse} if a.build_method == "condensed" else None
     return a
 
 
@@ -153,7 +165,7 @@ def build(args, target: int) -> list[Path]:
     first = args.steps - args.dump
     for k in range(args.steps):
         t0 = time.perf_counter()
-        new, rep = step(model, state, keep_problem=k >= first)
+        new, rep = step(model, state, keep_problem=k >= first, solver_options=args.build_options)
         s = rep.solver or {}
         log(f"  step {k}: {rep.n_active} contacts, {s.get('method')} {s.get('iterations')} it, error "
             f"{s.get('error', 0):.2e}, {time.perf_counter() - t0:.1f} s; intact bond points "
@@ -187,6 +199,8 @@ def run_method(lcpgrain, problem, method: str, tol: float, r0, args) -> dict:
     name, opts = method, {}
     if method == "auto[old]":
         name, opts = "auto", {"bonded": "nsgs"}
+    elif method == "condensed[nsgs]":
+        name, opts = "condensed", {"coarse": "nsgs"}
     if name in ("nsgs",):
         opts["max_iter"] = args.max_iter
     t0 = time.perf_counter()
@@ -199,25 +213,34 @@ def run_method(lcpgrain, problem, method: str, tol: float, r0, args) -> dict:
             "history": res.history, "info": res.info}
 
 
-def run_siconos(problem, solvers, tols, r0, args) -> dict:
+def run_siconos(problem, solvers, tols, r0, args, sol) -> dict:
+    """Siconos on the shifted problem, at the tolerance of its own measure that gives the
+    same absolute residual as ``tol`` on the cohesive problem (normalisers taken at the
+    stored solution, as benchmarks/engine.py does); answers re-measured with lcpgrain."""
     from lcpgrain.extern.siconos import run_siconos as rs
     from lcpgrain.residual import fc3d_error
 
     ce = np.zeros(3 * problem.m)
     ce[0::3] = problem.c
     q_shift = problem.q - problem.W @ ce
+    r_t = sol["r"] + ce
+    u = problem.velocity(sol["r"])
+    n_r, n_u = float(np.linalg.norm(r_t)), float(np.linalg.norm(u))
+    factor = max(float(np.linalg.norm(q_shift)), n_r, n_u) / max(float(np.linalg.norm(problem.q)), n_r, n_u)
     runs = []
     for sv in solvers:
         for tol in tols:
-            run = {"solver": sv, "tol": tol, "max_iter": args.max_iter}
+            run = {"solver": sv, "tol": tol / factor,
+                   "max_iter": args.max_iter if sv.startswith("NSGS") else args.siconos_prox_iter}
             if r0 is not None:
                 run["r0"] = r0 + ce
             runs.append(run)
     out = {}
-    for run, res in zip(runs, rs(problem.W, q_shift, problem.mu, runs, timeout=3600.0)):
+    for run, res, tol in zip(runs, rs(problem.W, q_shift, problem.mu, runs, timeout=args.siconos_timeout),
+                             [t for _ in solvers for t in tols]):
         r = res["r"] - ce
         err = fc3d_error(problem, r)[0]
-        out[(run["solver"], run["tol"])] = {"error": float(err), "wall": res["wall_s"], "it": res["iterations"],
+        out[(run["solver"], tol)] = {"error": float(err), "wall": res["wall_s"], "it": res["iterations"],
                                             "status": "converged" if res["converged"] else f"info {res['info']}",
                                             "history": [(res["wall_s"], float(err))]}
     return out
@@ -241,9 +264,17 @@ def spectrum(path) -> None:
         return ev.size, nz.size, nz.min(), ev.max(), nz[:5]
 
     print(f"\n=== diagnosis on {Path(path).name}: {P.describe()}")
-    n, k, lo, hi, first = scaled(P.W.toarray())
+    W = P.W.toarray()
+    n, k, lo, hi, first = scaled(W)
     print(f"W (diagonally scaled): size {n}, rank {k}; nonzero eigenvalues in [{lo:.3g}, {hi:.3g}], condition on "
           f"the range {hi / lo:.3g}; smallest {np.array2string(first, precision=4)}")
+    d = np.sqrt(np.diag(W))
+    ev, V = np.linalg.eigh(W / np.outer(d, d))
+    slow = np.flatnonzero(ev > 1e-10 * ev.max())[:5]
+    bond = np.repeat(P.c > 0, 3)
+    share = [float(np.sum(V[bond, j] ** 2)) for j in slow]
+    print(f"  the 5 slowest modes: weight on bond rows {', '.join(f'{x:.2f}' for x in share)} (bond rows are "
+          f"{bond.mean():.2f} of all): modes of the grains as rigid bodies, carried through their bonds")
     groups = fragments(P)
     B = P.blocks
     mark = np.full(P.m, -1, dtype=np.int64)
@@ -316,7 +347,7 @@ def main(argv=None) -> int:
             if sic:
                 log(f"{pth.name} {start} Siconos ...")
                 try:
-                    sres = run_siconos(P, sic, args.tols, r0, args)
+                    sres = run_siconos(P, sic, args.tols, r0, args, sol)
                     rows += [(f"siconos {sv}", tol, sres[(sv, tol)]) for sv in sic for tol in args.tols]
                 except Exception as exc:
                     print(f"  Siconos failed: {type(exc).__name__}: {exc}")

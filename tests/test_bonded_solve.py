@@ -12,7 +12,7 @@ from lcpgrain.generate import granular_problem, random_local_problem
 from lcpgrain.geometry.grains import random_grain
 from lcpgrain.scenes.build import grain_model, rest_on_largest_face
 from lcpgrain.solvers import SolverOptionError
-from lcpgrain.solvers.condensed import _coarse_problem, _dofs, _Fragment, _gather, fragments
+from lcpgrain.solvers.condensed import _coarse_problem, _dofs, _Fragment, _gather, _merge_duplicates, fragments
 from lcpgrain.verify import certificates
 
 
@@ -114,6 +114,16 @@ def test_condensed_converges_where_nsgs_stalls(column):
     assert not nsgs.converged and nsgs.error > 10 * res.error
 
 
+def test_rounds_with_fragment_solves_then_tighter_coarse_tolerances(column):
+    # at 1e-10 the bonds' own residual matters: the fragments get their own NSGS
+    # (kept rigid, not released), then the condensed problem is solved again, tighter
+    res = lcpgrain.solve(column, method="condensed", tol=1e-10)
+    rounds = res.info["rounds"]
+    assert len(rounds) >= 2 and rounds[0]["fixed"] >= 1 and res.info["released"] == 0
+    assert rounds[1]["coarse_tol"] < rounds[0]["coarse_tol"]
+    assert res.error <= rounds[0]["error"] and res.error < 1e-9
+
+
 def test_weak_bonds_are_released_and_the_problem_still_solved(column):
     p0 = column
     p = ContactProblem(p0.W, p0.q, p0.mu, p0.c * 1e-2)   # bonds 100 x weaker: the plate breaks a grain
@@ -138,6 +148,32 @@ def test_random_cohesive_problems(seed, mu_hi):
     assert res.converged, res.message
     cert = certificates(p, res.r, res.u, tol=1e-8)
     assert cert.passed, cert.summary()
+
+
+def test_duplicate_contacts_are_merged_and_their_reaction_shared():
+    p = random_local_problem(m=12, mu_range=(0.2, 0.6), rank_deficit=4, seed=2)
+    a = 3
+    idx = np.r_[np.arange(p.m), a, a]       # contact 3 twice more: the same constraint
+    d = _dofs(idx)
+    dup = ContactProblem(p.W.toarray()[np.ix_(d, d)], p.q[d], p.mu[idx])
+    mg = _merge_duplicates(dup, 1e-8)
+    assert mg.problem.m == p.m and mg.count[a] == 3 and (mg.group[[a, p.m, p.m + 1]] == a).all()
+    assert np.array_equal(mg.problem.W.toarray(), p.W.toarray()) and np.array_equal(mg.problem.q, p.q)
+    res = lcpgrain.solve(mg.problem, method="newton", tol=1e-12)
+    assert res.converged
+    r = mg.scatter(res.r)
+    assert np.allclose(r[_dofs([a])], res.r[_dofs([a])] / 3) and np.array_equal(r[_dofs([p.m])], r[_dofs([a])])
+    cert = certificates(dup, r, tol=1e-10)
+    assert cert.passed, cert.summary()
+    # not the same constraint: a different free velocity, friction or a bond
+    for q2, mu2, c2 in [(1e-6, 0.0, None), (0.0, 0.1, None), (0.0, 0.0, 1e-3)]:
+        q = dup.q.copy()
+        q[3 * p.m] += q2
+        mu = dup.mu.copy()
+        mu[p.m] += mu2
+        c = None if c2 is None else np.r_[np.zeros(p.m), c2, 0.0]
+        mg = _merge_duplicates(ContactProblem(dup.W, q, mu, c), 1e-8)
+        assert mg.problem.m == p.m + 1 and mg.count[a] == 2
 
 
 def test_deterministic(column):

@@ -10,6 +10,15 @@ one curve on one clock.
 NSGS has its own stall remedy (relaxed, alternating sweeps from its best
 iterate, :class:`lcpgrain.solvers.nsgs.Options`), tried before giving up.
 
+Bonded problems (any cohesion c_a > 0) go to the rigid-fragment condensation
+(:mod:`lcpgrain.solvers.condensed`; option ``bonded``): the sticking bonds of every
+intact fragment are eliminated exactly and the problem of the rigid fragments is
+solved by this same strategy (NSGS, then Newton if NSGS stalls), then the bond
+reactions are recovered. The choice depends only on the problem (its cohesion) and
+on iteration counts, never on the clock. Measured on engine steps of bonded samples
+(benchmarks/bonded_solve.py): NSGS stalls near 1e-3 on 1k-10k contacts, Newton takes
+1-2 s (1k) to 90 s and more (10k); the condensation reaches 1e-6 in 0.1-0.2 s (1k).
+
 Where the fallback starts (option ``fallback_start``): from r = 0 by default.
 Measured with the current Newton: from NSGS's stalled iterate it took 2.5-20x more
 steps than from r = 0 at tol 1e-8 (Capsules-i125: 32-200 steps against 10;

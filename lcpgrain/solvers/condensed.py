@@ -99,7 +99,9 @@ class Options:
         "newton" or "prox".
     coarse_iter : int
         Iteration cap of one coarse solve (sweeps for NSGS); ``max_iter`` of the
-        call caps the total over the rounds.
+        call caps the total over the rounds. The merged condensed problem of a
+        10k-contact sample has 1/40 of the blocks of the whole problem: 20,000 of
+        its sweeps cost about 500 sweeps of the whole problem.
     rounds : int
         Condense-solve-recover rounds at most.
     rank_tol : float
@@ -114,15 +116,20 @@ class Options:
     polish_sweeps : int
         After the rounds, if the whole problem is still above tol: NSGS sweeps
         on the whole problem from the best iterate (0: none).
+    merge : bool
+        Merge the duplicate contacts of the condensed problem (see
+        :func:`_merge_duplicates`; their free velocities may differ by
+        min(1e-8, 0.01 tol) ||q_c|| at most).
     """
 
     coarse: str = "auto"
-    coarse_iter: int = 5000
+    coarse_iter: int = 20000
     rounds: int = 8
     rank_tol: float = 1e-10
     fragment_sweeps: int = 300
     tighten: float = 0.1
     polish_sweeps: int = 0
+    merge: bool = True
 
     def __post_init__(self):
         if self.coarse not in _COARSE:
@@ -136,6 +143,8 @@ class Options:
             raise SolverOptionError(f"condensed option 'polish_sweeps' must be an integer >= 0, got {v!r}")
         if not (isinstance(self.rank_tol, float) and 0.0 < self.rank_tol < 1e-2):
             raise SolverOptionError(f"condensed option 'rank_tol' must be a float in (0, 1e-2), got {self.rank_tol!r}")
+        if not isinstance(self.merge, bool):
+            raise SolverOptionError(f"condensed option 'merge' must be a bool, got {self.merge!r}")
         if not (isinstance(self.tighten, float) and 0.0 < self.tighten < 1.0):
             raise SolverOptionError(f"condensed option 'tighten' must be a float in (0, 1), got {self.tighten!r}")
 
@@ -232,7 +241,7 @@ def _gather(indptr, indices, data, F, mark, nmark):
 class _Fragment:
     """One intact fragment's condensation (see the module docstring)."""
 
-    __slots__ = ("F", "dofs", "E", "dofs_E", "C", "g", "R", "rank", "range_defect")
+    __slots__ = ("F", "dofs", "E", "dofs_E", "C", "g", "dinv", "Lf", "G", "rank", "range_defect")
 
     def __init__(self, F, WFF, WFE, E, qF, rank_tol):
         self.F = F
@@ -256,15 +265,17 @@ class _Fragment:
         self.C = sla.solve_triangular(L11, (dinv[:, None] * WFE)[pk], lower=True, check_finite=False)
         y = dinv * qF
         self.g = sla.solve_triangular(L11, y[pk], lower=True, check_finite=False)
-        cf = sla.cho_factor(Lf.T @ Lf, lower=True, check_finite=False)
-        self.R = dinv[:, None] * sla.cho_solve(cf, Lf.T, check_finite=False).T     # (3f, k)
+        self.G = sla.cho_factor(Lf.T @ Lf, lower=True, check_finite=False)
+        self.Lf = Lf
+        self.dinv = dinv
         self.rank = int(k)
         # the part of q_F outside range(W_FF): what is left of u_F after the recovery
         self.range_defect = float(np.linalg.norm(d * (y - Lf @ self.g)))
 
     def recover(self, rE: np.ndarray) -> np.ndarray:
-        """r_F = -R (g + C r_E): the minimum-norm reactions that keep F rigid."""
-        return -(self.R @ (self.g + self.C @ rE))
+        """r_F = -D^-1 L_f (L_f^T L_f)^-1 (g + C r_E): the minimum-norm reactions that keep F rigid."""
+        y = sla.cho_solve(self.G, self.g + self.C @ rE, check_finite=False)
+        return -(self.dinv * (self.Lf @ y))
 
 
 class _Singular(Exception):
@@ -340,6 +351,107 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
     Sdiag[ok] = np.abs(data[diag[ok]]).reshape(-1, 9).max(axis=1)
     internal = Sdiag <= 1e-9 * Wdiag
     return E, coarse, internal
+
+
+class _Merge:
+    """Duplicate contacts of a condensed problem merged into one (see :func:`_merge_duplicates`).
+
+    Attributes
+    ----------
+    problem : ContactProblem
+        The merged problem (one contact per group).
+    group : (nE,) int64
+        The merged contact of each contact of E.
+    count : (ng,) float
+        Contacts per group.
+    """
+
+    __slots__ = ("problem", "group", "count")
+
+    def __init__(self, problem, group, count):
+        self.problem = problem
+        self.group = group
+        self.count = count
+
+    def gather(self, rE: np.ndarray) -> np.ndarray:
+        """Total reaction of each group (3 ng,)."""
+        R = np.zeros((self.count.size, 3))
+        np.add.at(R, self.group, rE.reshape(-1, 3))
+        return R.reshape(-1)
+
+    def scatter(self, R: np.ndarray) -> np.ndarray:
+        """Each contact gets its group's reaction / count (3 nE,)."""
+        return (R.reshape(-1, 3)[self.group] / self.count[self.group, None]).reshape(-1)
+
+
+def _merge_duplicates(coarse: ContactProblem, q_rel: float) -> _Merge | None:
+    """Merge the contacts of the condensed problem that are the same constraint.
+
+    Condensation makes exact duplicates: a hull vertex of a grain is a vertex of
+    several of its tetrahedra, and each gives its own contact point at the same
+    place with the same frame; once the grain is rigid, these rows of S are equal
+    (measured on a 10k-contact sample: 3,300 pairs among 1,977 contacts), and NSGS
+    cycles on them (its error stalled near 5e-6 with 99 % of the residual on 26
+    contacts, all duplicates). Contacts a, b are merged when
+
+        ||S_aa + S_bb - S_ab - S_ab^T|| <= 1e-10 max(||S_aa||, ||S_bb||)
+
+    (that is (G_a - G_b)^T M^-1 (G_a - G_b) = 0: the same rows of the rigid-body
+    Jacobian), ||q_a - q_b|| <= q_rel ||q||, mu_a = mu_b and no cohesion on either.
+    The group's total reaction is the unknown of the merged contact; it is shared
+    evenly among the group (every share satisfies the law when the total does: the
+    same u, the same cone). Returns None when nothing merges.
+    """
+    from lcpgrain.problem import BlockStructure
+
+    B = coarse.blocks
+    m = coarse.m
+    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
+    k = np.flatnonzero(rows < B.indices)
+    a, b = rows[k], B.indices[k]
+    ok = coarse.mu[a] == coarse.mu[b]
+    if coarse.cohesion is not None:
+        ok &= (coarse.cohesion[a] == 0.0) & (coarse.cohesion[b] == 0.0)
+    S11 = B.data[B.diag[a]]
+    S22 = B.data[B.diag[b]]
+    S12 = B.data[k]
+    scale = np.maximum(np.abs(S11).reshape(-1, 9).max(axis=1), np.abs(S22).reshape(-1, 9).max(axis=1))
+    Q = S11 + S22 - S12 - S12.transpose(0, 2, 1)
+    ok &= np.abs(Q).reshape(-1, 9).max(axis=1) <= 1e-10 * scale
+    qq = coarse.q.reshape(-1, 3)
+    ok &= np.abs(qq[a] - qq[b]).max(axis=1) <= q_rel * float(np.linalg.norm(coarse.q))
+    if not ok.any():
+        return None
+    G = sp.csr_matrix((np.ones(int(ok.sum())), (a[ok], b[ok])), shape=(m, m))
+    _, lab = connected_components(G, directed=False)
+    first = np.full(lab.max() + 1, m, dtype=np.int64)
+    np.minimum.at(first, lab, np.arange(m, dtype=np.int64))
+    reps = np.sort(first)
+    order = np.argsort(first)   # labels by their first member: merged contacts keep E's order
+    relabel = np.empty_like(order)
+    relabel[order] = np.arange(order.size)
+    group = relabel[lab]
+    count = np.bincount(group).astype(np.float64)
+    isrep = np.zeros(m, dtype=bool)
+    isrep[reps] = True
+    keep = isrep[rows] & isrep[B.indices]
+    pos = np.full(m, -1, dtype=np.int64)
+    pos[reps] = np.arange(reps.size)
+    urow = pos[rows[keep]]
+    ucol = pos[B.indices[keep]]
+    data = np.ascontiguousarray(B.data[keep])
+    ng = reps.size
+    indptr = np.zeros(ng + 1, dtype=np.int64)
+    np.cumsum(np.bincount(urow, minlength=ng), out=indptr[1:])
+    W = sp.bsr_matrix((data, ucol, indptr), shape=(3 * ng, 3 * ng)).tocsr()
+    d = _dofs(reps)
+    merged = ContactProblem(W, coarse.q[d], coarse.mu[reps], None if coarse.cohesion is None else coarse.cohesion[reps],
+                            None if coarse.ids is None else coarse.ids[reps], source=coarse.source)
+    diag = np.full(ng, -1, dtype=np.int64)
+    on = np.flatnonzero(urow == ucol)
+    diag[urow[on]] = on
+    merged.__dict__["blocks"] = BlockStructure(indptr, ucol, data, diag)
+    return _Merge(merged, group, count)
 
 
 def _norms(problem: ContactProblem, r: np.ndarray, u: np.ndarray) -> float:
@@ -452,6 +564,8 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
     status = None
     tol_c = None
     coarse = None
+    merge = None
+    solved = None     # the problem the coarse method gets: the condensed one, merged
     E = None
     rebuild = True
     for rnd in range(opt.rounds):
@@ -472,19 +586,22 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
                 if not hit:
                     break
                 condensed[sorted(hit)] = False
+            merge = _merge_duplicates(coarse, min(1e-8, 0.01 * tol)) if opt.merge and coarse is not None else None
+            solved = merge.problem if merge is not None else coarse
             rebuild = False
             tol_c = None
         dE = _dofs(E)
         times["condense"] += time.perf_counter() - tc
         if tol_c is None:  # the coarse tolerance from the ratio of the two normalisations
-            rE = r[dE]
-            uE = coarse.velocity(rE) if E.size else np.zeros(0)
-            tol_c = 0.7 * tol * _norms(problem, r, u) / max(_norms(coarse, rE, uE), 1e-300) if E.size else tol
+            rE = r[dE] if merge is None else merge.gather(r[dE])
+            uE = solved.velocity(rE) if E.size else np.zeros(0)
+            tol_c = 0.7 * tol * _norms(problem, r, u) / max(_norms(solved, rE, uE), 1e-300) if E.size else tol
         tc = time.perf_counter()
         if E.size:
-            cres = coarse_fn(coarse, tol=min(float(tol_c), 1.0), max_iter=int(min(opt.coarse_iter, budget - used)),
-                             r0=r[dE], time_limit=left(), history=False, **coarse_kw)
-            r[dE] = cres.r
+            cres = coarse_fn(solved, tol=min(float(tol_c), 1.0), max_iter=int(min(opt.coarse_iter, budget - used)),
+                             r0=r[dE] if merge is None else merge.gather(r[dE]), time_limit=left(), history=False,
+                             **coarse_kw)
+            r[dE] = cres.r if merge is None else merge.scatter(cres.r)
             used += cres.iterations
             c_status, c_iter, c_err = cres.status, cres.iterations, cres.error
         else:
@@ -535,7 +652,8 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
             hist.append((time.perf_counter() - t0, err))
         if err < best[0]:
             best = (err, err_q, r.copy(), u.copy())
-        rounds_info.append({"coarse_contacts": int(E.size), "coarse_tol": float(tol_c), "coarse_status": c_status,
+        rounds_info.append({"coarse_contacts": int(E.size),
+                            "merged_contacts": int(E.size if merge is None else merge.count.size), "coarse_tol": float(tol_c), "coarse_status": c_status,
                             "coarse_iterations": int(c_iter), "coarse_error": float(c_err), "fixed": fixed,
                             "released": released, "error": float(err)})
         if err <= tol:
