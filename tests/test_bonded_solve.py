@@ -176,6 +176,12 @@ def test_duplicate_contacts_are_merged_and_their_reaction_shared():
         assert mg.problem.m == p.m + 1 and mg.count[a] == 2
 
 
+def test_fragments_above_max_fragment_stay_whole(column):
+    res = lcpgrain.solve(column, method="condensed", tol=1e-6, max_fragment=53)
+    assert res.converged and res.info["fragments"] == 3 and res.info["condensed"] == 0
+    assert res.info["rounds"][0]["coarse_contacts"] == column.m
+
+
 def test_deterministic(column):
     a = lcpgrain.solve(column, method="condensed", tol=1e-8)
     b = lcpgrain.solve(column, method="condensed", tol=1e-8)
@@ -204,6 +210,8 @@ def test_iteration_cap_is_honoured(column):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(coarse="condensed"), "coarse"),
     (dict(rounds=0), "rounds"),
+    (dict(max_fragment=0), "max_fragment"),
+    (dict(merge=1), "merge"),
     (dict(rank_tol=0.5), "rank_tol"),
     (dict(tighten=1.0), "tighten"),
     (dict(polish_sweeps=-1), "polish_sweeps"),

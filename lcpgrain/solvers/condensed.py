@@ -9,9 +9,13 @@ cluster moves as ONE rigid body: the bond points of an intact fragment F carry
 a 12-tetrahedron grain). Gauss-Seidel over these points sees each contact with
 the compliance of two light tetrahedra, not of the whole grain, and must
 rebuild the rigid-body response of every grain from its bonds, sweep after
-sweep: on a 10k-contact sample W (diagonally scaled) has its smallest nonzero
-eigenvalues 10-100x below those of the same packing with rigid grains, and
-NSGS stalls near 1e-3 (benchmarks/bonded_solve.py prints the figures).
+sweep. Measured on an engine step of 14 grains (815 contacts,
+benchmarks/bonded_solve.py --spectrum): the diagonally scaled W has its smallest
+nonzero eigenvalue at 4.4e-4 (condition 2.1e4 on its range), its slowest modes
+carried half by the bond rows; one grain's W_FF alone is well conditioned
+(eigenvalues 0.22-7.5); with the grains rigid (the condensed problem below) the
+smallest is 0.017 (condition 950). NSGS stalls near 1e-3 on such steps at 1k
+and 10k contacts.
 
 What this method does
 ---------------------
@@ -32,8 +36,12 @@ the rigid fragments, then recovers the bond reactions:
 3. Condensed problem on E, u_E = S r_E + q_c with S = W_EE - sum_F C_F^T C_F
    and q_c = q_E - sum_F C_F^T g_F (g_F = L11^-1 (D^-1 q_F)[piv]): the same
    Coulomb law (and cohesion for bond points of released fragments, below).
-   It is the problem of the packing with every intact fragment rigid; it is
-   solved by ``coarse`` (NSGS by default), warm-started from r0.
+   It is the problem of the packing with every intact fragment rigid. Its
+   duplicate contacts (a hull vertex of a grain is a vertex of several of its
+   tetrahedra: as many contact points at one place, the same constraint once
+   the grain is rigid) are merged (:func:`_merge_duplicates`: 1,977 contacts
+   become 474 on a 10k-contact sample). It is solved by ``coarse`` (default:
+   NSGS, then Newton if NSGS stalls), warm-started from r0.
 4. Recovery: the minimum-norm (in D-scaled variables) reactions that keep every
    fragment rigid, r_F = -D^-1 L_f (L_f^T L_f)^-1 (g_F + C_F r_E). Then
    u_F = 0 up to the part of q_F outside range(W_FF) (round-off), and u_E and
@@ -42,9 +50,10 @@ the rigid fragments, then recovers the bond reactions:
    not, the null space of W_FF (the redundancy of the bonds) is used: NSGS on
    the fragment's own bond problem with r_E frozen (well conditioned: a rigid
    cluster alone), warm-started from the minimum-norm reactions. A fragment
-   whose bonds cannot hold it rigid (that NSGS does not reach its target in
-   ``fragment_sweeps`` sweeps) is released: its bond points join E, as
-   ordinary cohesive contacts, and the next round condenses the others again.
+   whose bonds cannot hold it rigid (that NSGS does not bring its residual and
+   its velocities below the target in ``fragment_sweeps`` sweeps) is released:
+   its bond points join E, as ordinary cohesive contacts, and the next round
+   condenses the others again.
 6. Rounds stop when the error of the whole problem (measured on it, every
    round) is <= tol. The condensed problem's tolerance is set from the ratio
    of the two problems' normalisations and tightened, from the current
@@ -53,6 +62,12 @@ the rigid fragments, then recovers the bond reactions:
 Everything is bounded by counts (rounds, sweeps), never by the clock (the
 caller's ``time_limit`` excepted). On a problem without cohesion the method is
 the coarse method on the whole problem.
+
+Limit: the part of q_F outside range(W_FF) (the bonds' drift correction and the
+tetrahedra's own gyroscopic terms are consistent with a rigid motion to first
+order only; 1e-12..1e-10 of ||q|| on the samples measured) cannot be cancelled
+by any reaction while the bonds stick, so below about 1e-9 the error of a
+bonded problem is out of this method's reach (``info["range_defect"]``).
 
 References
 ----------
@@ -116,6 +131,9 @@ class Options:
     polish_sweeps : int
         After the rounds, if the whole problem is still above tol: NSGS sweeps
         on the whole problem from the best iterate (0: none).
+    max_fragment : int
+        Fragments of more contacts are not condensed (their dense W_FF would cost
+        (3 |F|)^3); a star grain has 54 bond points.
     merge : bool
         Merge the duplicate contacts of the condensed problem (see
         :func:`_merge_duplicates`; their free velocities may differ by
@@ -129,12 +147,13 @@ class Options:
     fragment_sweeps: int = 300
     tighten: float = 0.1
     polish_sweeps: int = 0
+    max_fragment: int = 400
     merge: bool = True
 
     def __post_init__(self):
         if self.coarse not in _COARSE:
             raise SolverOptionError(f"condensed option 'coarse' must be one of {_COARSE}, got {self.coarse!r}")
-        for name in ("coarse_iter", "rounds", "fragment_sweeps"):
+        for name in ("coarse_iter", "rounds", "fragment_sweeps", "max_fragment"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise SolverOptionError(f"condensed option '{name}' must be an integer >= 1, got {v!r}")
@@ -389,10 +408,11 @@ def _merge_duplicates(coarse: ContactProblem, q_rel: float) -> _Merge | None:
 
     Condensation makes exact duplicates: a hull vertex of a grain is a vertex of
     several of its tetrahedra, and each gives its own contact point at the same
-    place with the same frame; once the grain is rigid, these rows of S are equal
-    (measured on a 10k-contact sample: 3,300 pairs among 1,977 contacts), and NSGS
-    cycles on them (its error stalled near 5e-6 with 99 % of the residual on 26
-    contacts, all duplicates). Contacts a, b are merged when
+    place with the same frame; once the grain is rigid, these rows of S are equal.
+    Measured on a 10k-contact sample: 3,300 such pairs among 1,977 contacts,
+    merged into 474 contacts with 1/17 of the blocks; NSGS then needs up to twice
+    the sweeps but each is 10x cheaper (time to 1e-4..1e-5 divided by 1.5-5).
+    Contacts a, b are merged when
 
         ||S_aa + S_bb - S_ab - S_ab^T|| <= 1e-10 max(||S_aa||, ||S_bb||)
 
@@ -541,6 +561,10 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
     frs = []
     condensed = np.ones(len(groups), dtype=bool)
     for i, F in enumerate(groups):
+        if F.size > opt.max_fragment:
+            frs.append(None)
+            condensed[i] = False
+            continue
         WFF, WFE, E = _gather(B.indptr, B.indices, B.data, F, mark, nmark)
         try:
             frs.append(_Fragment(F, WFF, WFE, E, problem.q[_dofs(F)], opt.rank_tol))
