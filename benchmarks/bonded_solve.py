@@ -81,6 +81,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--starts", nargs="+", default=["zero", "warm"], choices=["zero", "warm"])
     p.add_argument("--max-iter", type=int, default=10000, help="NSGS sweep cap and Siconos iteration cap")
     p.add_argument("--siconos-prox-iter", type=int, default=50, help="Siconos PROX outer-step cap (default 50)")
+    p.add_argument("--siconos-prox-max", type=int, default=2000,
+                   help="Siconos PROX only on problems of at most this many contacts (default 2000: on the "
+                        "10k-contact problems it ran out of this machine's 23 GB)")
     p.add_argument("--siconos-timeout", type=float, default=1200.0,
                    help="seconds for all Siconos runs of one problem and start (default 1200)")
     p.add_argument("--time-limit", type=float, default=120.0, help="seconds per solve (default 120)")
@@ -344,18 +347,24 @@ def main(argv=None) -> int:
                 for tol in args.tols:
                     log(f"{pth.name} {start} {method} tol {tol:g} ...")
                     rows.append((method, tol, run_method(lcpgrain, P, method, tol, r0, args)))
-            if sic:
+            sic_here = [sv for sv in sic if not (sv == "PROX" and P.m > args.siconos_prox_max)]
+            note = ""
+            if sic_here:
                 log(f"{pth.name} {start} Siconos ...")
                 try:
-                    sres = run_siconos(P, sic, args.tols, r0, args, sol)
-                    rows += [(f"siconos {sv}", tol, sres[(sv, tol)]) for sv in sic for tol in args.tols]
+                    sres = run_siconos(P, sic_here, args.tols, r0, args, sol)
+                    rows += [(f"siconos {sv}", tol, sres[(sv, tol)]) for sv in sic_here for tol in args.tols]
                 except Exception as exc:
-                    print(f"  Siconos failed: {type(exc).__name__}: {exc}")
+                    note = f"  Siconos failed: {type(exc).__name__}: {str(exc).splitlines()[0]}"
             for method, tol, row in rows:
                 print(f"{pth.name[:34]:<34} {start:<5} {method:<16} {tol:>7.0e} "
                       f"{'yes' if row['error'] <= tol else 'no':>7} {fmt(row['error']):>8} {row['wall']:>8.2f} "
                       f"{row['it']:>6} " + " ".join(f"{fmt(error_at(row['history'], t)):>7}" for t in CHECK_TIMES)
                       + f"  {row['status']}", flush=True)
+            if note:
+                print(note)
+            if len(sic_here) < len(sic):
+                print(f"  (Siconos PROX left out: {P.m} contacts > --siconos-prox-max {args.siconos_prox_max})")
     print(f"\ntotal wall time {time.perf_counter() - t_start:.0f} s; load average {os.getloadavg()[0]:.1f}")
     return 0
 

@@ -221,3 +221,9 @@ def test_bad_options_raise(kwargs, match):
     p = ContactProblem(sp.eye(3), np.array([-1.0, 0.0, 0.0]), [0.3], [0.1])
     with pytest.raises(SolverOptionError, match=match):
         lcpgrain.solve(p, method="condensed", **kwargs)
+
+
+def test_auto_bonded_option_is_checked():
+    p = ContactProblem(sp.eye(3), np.array([-1.0, 0.0, 0.0]), [0.3], [0.1])
+    with pytest.raises(SolverOptionError, match="bonded"):
+        lcpgrain.solve(p, method="auto", bonded="newton")

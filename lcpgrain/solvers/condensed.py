@@ -546,9 +546,9 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
         return None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
 
     groups = fragments(problem)
-    if not groups:  # nothing to condense: the coarse method on the whole problem
+    if not groups:  # nothing to condense: the coarse method (auto: as it is) on the whole problem
         res = coarse_fn(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
-                        **coarse_kw)
+                        **({"bonded": "nsgs"} if opt.coarse == "auto" else {}))
         res.info = {"fragments": 0, "coarse": res.method, "coarse_info": res.info}
         res.method = "condensed"
         return res
