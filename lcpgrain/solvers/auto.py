@@ -10,6 +10,15 @@ one curve on one clock.
 NSGS has its own stall remedy (relaxed, alternating sweeps from its best
 iterate, :class:`lcpgrain.solvers.nsgs.Options`), tried before giving up.
 
+Bonded problems (any cohesion c_a > 0) go to the rigid-fragment condensation
+(:mod:`lcpgrain.solvers.condensed`; option ``bonded``): the sticking bonds of every
+intact fragment are eliminated exactly and the problem of the rigid fragments is
+solved by this same strategy (NSGS, then Newton if NSGS stalls), then the bond
+reactions are recovered. The choice depends only on the problem (its cohesion) and
+on iteration counts, never on the clock. Measured on engine steps of bonded samples
+(benchmarks/bonded_solve.py): NSGS stalls near 1e-3 on 1k-10k contacts, Newton takes
+1-2 s (1k) to 90 s and more (10k); the condensation reaches 1e-6 in 0.1-0.2 s (1k).
+
 Where the fallback starts (option ``fallback_start``): from r = 0 by default.
 Measured with the current Newton: from NSGS's stalled iterate it took 2.5-20x more
 steps than from r = 0 at tol 1e-8 (Capsules-i125: 32-200 steps against 10;
@@ -47,6 +56,11 @@ class Options:
     fallback_start : str
         Start of the fallback method: "zero" (r = 0), "r0" (the caller's r0, zero if
         none) or "nsgs" (NSGS's best iterate); see the module docstring.
+    bonded : str
+        What a problem with cohesion gets: "condensed" (the rigid-fragment
+        condensation, :mod:`lcpgrain.solvers.condensed`, whose coarse problem is
+        solved by this same auto strategy) or "nsgs" (NSGS then the fallback, as
+        any other problem).
     """
 
     nsgs_sweeps: int = 2000
@@ -54,6 +68,7 @@ class Options:
     predict_sweeps: int = 1000
     fallback: str = "newton"
     fallback_start: str = "zero"
+    bonded: str = "condensed"
 
 
 _DEFAULTS = Options()
@@ -67,6 +82,17 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     if opts.fallback_start not in ("zero", "r0", "nsgs"):
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option fallback_start must be 'zero', 'r0' or 'nsgs', got {opts.fallback_start!r}")
+    if opts.bonded not in ("condensed", "nsgs"):
+        from lcpgrain.solvers import SolverOptionError
+        raise SolverOptionError(f"option bonded must be 'condensed' or 'nsgs', got {opts.bonded!r}")
+    if opts.bonded == "condensed" and problem.cohesion is not None:
+        from lcpgrain.solvers.condensed import solve_condensed
+
+        res = solve_condensed(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
+                              coarse="auto")
+        res.info["phases"] = [("condensed", res.status, res.iterations, res.error)]
+        res.method = "auto"
+        return res
     t0 = time.perf_counter()
     first = solve_nsgs(problem, tol=tol, max_iter=min(opts.nsgs_sweeps, max_iter or opts.nsgs_sweeps), r0=r0,
                        time_limit=time_limit, history=history, stall_sweeps=opts.stall_sweeps,
