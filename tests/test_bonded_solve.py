@@ -188,10 +188,10 @@ def test_deterministic(column):
     assert np.array_equal(a.r, b.r) and a.iterations == b.iterations
 
 
-def test_auto_condenses_bonded_problems_only(column):
-    res = lcpgrain.solve(column, method="auto", tol=1e-8)
+def test_auto_condenses_bonded_problems_only_when_asked(column):
+    res = lcpgrain.solve(column, method="auto", tol=1e-8, bonded="condensed")
     assert res.converged and res.method == "auto" and res.info["phases"][0][0] == "condensed"
-    old = lcpgrain.solve(column, method="auto", tol=1e-8, bonded="nsgs")
+    old = lcpgrain.solve(column, method="auto", tol=1e-8)  # default bonded="nsgs"
     assert old.info["phases"][0][0] == "nsgs"
     g = granular_problem(n_bodies=60, seed=3).to_local()
     plain = lcpgrain.solve(g, method="auto", tol=1e-8)

@@ -57,10 +57,14 @@ class Options:
         Start of the fallback method: "zero" (r = 0), "r0" (the caller's r0, zero if
         none) or "nsgs" (NSGS's best iterate); see the module docstring.
     bonded : str
-        What a problem with cohesion gets: "condensed" (the rigid-fragment
-        condensation, :mod:`lcpgrain.solvers.condensed`, whose coarse problem is
-        solved by this same auto strategy) or "nsgs" (NSGS then the fallback, as
-        any other problem).
+        What a problem with cohesion gets: "nsgs" (default: NSGS then the fallback,
+        as any other problem) or "condensed" (the rigid-fragment condensation,
+        :mod:`lcpgrain.solvers.condensed`, whose coarse problem is solved by this
+        same auto strategy). Not yet the default: on the small bonded problems of
+        the crushing test and of the engine tests it was measured slower (1.4 s
+        against 0.05 s per step of a 12-tetrahedron grain), and its minimum-norm
+        choice among the non-unique bond reactions changes F_R; its gain on
+        10k-contact bonded samples is measured by benchmarks/bonded_solve.py.
     """
 
     nsgs_sweeps: int = 2000
@@ -68,7 +72,7 @@ class Options:
     predict_sweeps: int = 1000
     fallback: str = "newton"
     fallback_start: str = "zero"
-    bonded: str = "condensed"
+    bonded: str = "nsgs"
 
 
 _DEFAULTS = Options()
