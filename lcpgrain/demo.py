@@ -11,7 +11,7 @@ solves it with every registered method, checks each answer by certificates
   short engine run (a spinning tetrahedron dropped on a plane);
 * ``crush.h5``, ``crush.png``: one 2 cm grain crushed between two plates;
 * ``oedometer.h5`` and ``oedometer_*.png``: a reduced oedometric test (40 grains,
-  breakable and unbreakable, to 3 % strain: e-log sigma, work, breakage, grain
+  breakable and unbreakable, to 0.5 % strain: e-log sigma, work, breakage, grain
   sizes) and the Gamma protocol on 2 grains.
 """
 from __future__ import annotations
@@ -49,7 +49,7 @@ def _plot(results: dict, path: Path, title: str) -> None:
     tmp.replace(path)
 
 
-def _study_demo(out_dir: Path, say, grains: int = 40, strain: float = 0.03) -> None:
+def _study_demo(out_dir: Path, say, grains: int = 40, strain: float = 0.005) -> None:
     """The study in small: one crushing test, a reduced oedometer (both forms) and Gamma on 2 grains."""
     from lcpgrain.scenes.crushing import crush, plot_force_displacement, save_results
     from lcpgrain.scenes.oedometer import gamma, make_sample, oedometer, plot_oedometer, save_result
