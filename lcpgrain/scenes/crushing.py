@@ -416,6 +416,7 @@ def plot_force_displacement(results, path, title: str | None = None) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(6, 4))
+    ax2 = ax.twinx() if len(results) == 1 else None
     for res in results:
         c = res.curve if isinstance(res, CrushResult) else res["curve"]
         F_R = res.F_R if isinstance(res, CrushResult) else res["F_R"]
@@ -425,6 +426,9 @@ def plot_force_displacement(results, path, title: str | None = None) -> Path:
         if np.isfinite(F_R):
             i = int(np.argmax(np.asarray(c["force"]) >= F_R))
             ax.plot(t[i], F_R, "o", color=ln.get_color(), ms=4)
+        if ax2 is not None:
+            ax2.plot(t, np.asarray(c["broken_faces"]), "r--", lw=1)
+            ax2.set_ylabel("broken bond faces (dashed)", color="r")
     ax.set_xlabel("time, s (drive travel = velocity x t)")
     ax.set_ylabel("force on the upper plate, N")
     ax.set_title(title or "crushing: force against time (dots: F_R)")
