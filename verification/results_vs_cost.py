@@ -1,7 +1,7 @@
 """Accuracy against cost at the level of results: the reduced oedometer at several tolerances and time steps.
 
     python verification/results_vs_cost.py [--grains 40] [--strain 0.05] [--tols 1e-2 1e-3 1e-4 1e-6 1e-8]
-                                           [--dts 4e-4 2e-4 1e-4] [--form breakable]
+                                           [--dts 3e-4 2e-4 1e-4] [--form breakable]
 
 Runs the same sample at every (tol, dt) and compares each run with the
 tightest (smallest tol and dt): relative error of W_ext, E_rupt (ledger), dS
@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     p.add_argument("--strain", type=float, default=0.05)
     p.add_argument("--velocity", type=float, default=0.01)
     p.add_argument("--tols", type=float, nargs="+", default=[1e-2, 1e-3, 1e-4, 1e-6, 1e-8])
-    p.add_argument("--dts", type=float, nargs="+", default=[4e-4, 2e-4, 1e-4])
+    p.add_argument("--dts", type=float, nargs="+", default=[3e-4, 2e-4, 1e-4])
     p.add_argument("--form", choices=["breakable", "unbreakable"], default="breakable")
     p.add_argument("--method", default="auto")
     a = p.parse_args(argv)

@@ -49,7 +49,8 @@ class Wall:
         A "force" wall with stiffness k > 0 is driven through a spring (a testing
         machine's compliance): its force is force + k (V_d t - s) + damping (V_d - V),
         with s its displacement along the normal, V its speed and V_d = velocity . normal
-        the speed of the spring's far end. Explicit in the step: keep h < 2 sqrt(mass / k).
+        the speed of the spring's far end. Explicit in the step: h must stay below
+        :func:`spring_step_limit` (sqrt(mass / k) at critical damping).
     damping : float, N s/m
         Dashpot in parallel with that spring.
     mu : float or None
@@ -207,6 +208,26 @@ class Model:
         return make_model_from(dataclasses.replace(self, **kw))
 
 
+def spring_step_limit(stiffness: float, mass: float, damping: float = 0.0) -> float:
+    """Largest stable time step (s) of a spring-driven wall in the Moreau-Jean step (theta = 1/2).
+
+    The spring and dashpot forces are explicit (evaluated at the start of the
+    step). With omega = sqrt(k / m) and zeta = c / (2 sqrt(k m)) the spectral
+    radius of the step's amplification matrix stays <= 1 for
+    h < min(4 zeta, 1 / zeta) / omega (found numerically, checked in
+    tests/test_spring_wall.py): sqrt(m / k) at critical damping, 2 sqrt(m / k) at
+    zeta = 1/2, and 0 without damping (an undamped explicit spring gains energy
+    at every step size). A dashpot alone: h < 2 m / c. inf when k = c = 0.
+    """
+    if stiffness <= 0 and damping <= 0:
+        return float("inf")
+    if stiffness <= 0:
+        return 2.0 * mass / damping
+    omega = np.sqrt(stiffness / mass)
+    zeta = damping / (2.0 * np.sqrt(stiffness * mass))
+    return float(min(4.0 * zeta, 1.0 / zeta) / omega) if zeta > 0 else 0.0
+
+
 def make_model_from(model: Model) -> Model:
     """Validate a Model built by hand or by ``dataclasses.replace``."""
     n = model.n
@@ -234,6 +255,14 @@ def make_model_from(model: Model) -> Model:
             raise ModelError(f"bonds were built for dt = {model.bonds.dt!r} s, the model has dt = {model.dt!r} s")
         if model.bonds.n_bodies != n:
             raise ModelError(f"bonds were built for {model.bonds.n_bodies} bodies, the model has {n}")
+    for k, w in enumerate(model.walls):
+        if w.mode == "force" and (w.stiffness > 0 or w.damping > 0):
+            lim = spring_step_limit(w.stiffness, w.mass, w.damping)
+            if model.dt >= lim:
+                raise ModelError(f"wall {k} ({w.name or 'unnamed'}): dt = {model.dt!r} s is too large for its spring "
+                                 f"(k = {w.stiffness:g} N/m, mass {w.mass:g} kg, damping {w.damping:g} N s/m): "
+                                 f"keep dt < {lim:.3g} s" + (" (an undamped spring is unstable at any dt: give "
+                                                              "it damping)" if lim == 0 else ""))
     g = np.asarray(model.gravity, dtype=float).reshape(-1)
     if g.size != 3 or not np.all(np.isfinite(g)):
         raise ModelError(f"model field 'gravity' must be 3 finite components, got {model.gravity!r}")

@@ -59,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lcpgrain.dynamics.model import Wall
+from lcpgrain.dynamics.model import Wall, spring_step_limit
 from lcpgrain.dynamics.simulation import Simulation
 from lcpgrain.geometry.grains import random_grain
 from lcpgrain.scenes.build import grain_model, rest_on_largest_face
@@ -180,7 +180,9 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
     velocity : float, m/s
         Speed of the drive (far end of the machine spring).
     dt : float, s
-        Time step (must be below 2 sqrt(plate_mass / machine_stiffness)).
+        Time step (must be below sqrt(plate_mass / machine_stiffness): the plate's
+        spring is explicit and critically damped, see
+        :func:`lcpgrain.dynamics.model.spring_step_limit`).
     tol : float
         Solver tolerance (Siconos error).
     n_vertices, split, subgrain_size
@@ -224,9 +226,10 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
     k_m = default_machine_stiffness(d) if machine_stiffness is None else float(machine_stiffness)
     if not (np.isfinite(k_m) and k_m > 0):
         raise ValueError(f"crush: machine_stiffness must be finite and > 0, got {machine_stiffness!r}")
-    if dt >= 2.0 * np.sqrt(plate_mass / k_m):
-        raise ValueError(f"crush: dt = {dt} s is too large for the machine spring: keep dt < 2 sqrt(m/k) = "
-                         f"{2.0 * np.sqrt(plate_mass / k_m):.3g} s")
+    lim = spring_step_limit(k_m, plate_mass, 2.0 * np.sqrt(k_m * plate_mass))
+    if dt >= lim:
+        raise ValueError(f"crush: dt = {dt} s is too large for the machine spring: keep dt < sqrt(m/k) = "
+                         f"{lim:.3g} s")
     top = float(g.hull.vertices[:, 2].max())
     gap0 = 0.0  # the plate starts at rest, touching the grain: no impact, the spring loads it gradually
     walls = [Wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), name="lower plate"),

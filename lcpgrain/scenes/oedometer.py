@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lcpgrain.dynamics.model import Wall
+from lcpgrain.dynamics.model import Wall, spring_step_limit
 from lcpgrain.dynamics.simulation import Simulation
 from lcpgrain.geometry.grains import random_grain
 from lcpgrain.geometry.packing import pack_grains
@@ -341,9 +341,10 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
                     ("machine_stiffness", machine_stiffness)):
         if not (np.isfinite(v) and v > 0):
             raise OedometerError(f"{name} must be finite and > 0, got {v!r}")
-    if stress is None and dt >= 2.0 * np.sqrt(plate_mass / machine_stiffness):
-        raise OedometerError(f"dt = {dt} s is too large for the machine spring: keep dt < 2 sqrt(m/k) = "
-                             f"{2.0 * np.sqrt(plate_mass / machine_stiffness):.3g} s")
+    lim = spring_step_limit(machine_stiffness, plate_mass, 2.0 * np.sqrt(machine_stiffness * plate_mass))
+    if stress is None and dt >= lim:
+        raise OedometerError(f"dt = {dt} s is too large for the machine spring (critically damped, explicit): "
+                             f"keep dt < sqrt(m/k) = {lim:.3g} s")
     t0 = time.perf_counter()
     lx, ly = sample.box
     A = lx * ly
