@@ -365,7 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
         o.add_argument("--strain", type=float, default=0.2, help="final vertical strain (default 0.2)")
         o.add_argument("--velocity", type=float, default=0.01, help="plate drive speed, m/s (default 0.01)")
         o.add_argument("--dt", type=float, default=2e-4, help="time step, s (default 2e-4)")
-        o.add_argument("--tol", type=float, default=1e-4, help="solver tolerance (default 1e-4)")
+        o.add_argument("--tol", type=float, default=1e-6, help="solver tolerance (default 1e-6, from "
+                                                               "verification/results_vs_cost.py)")
         o.add_argument("--method", default="auto", help="solver (default auto)")
         o.add_argument("--mu-wall", type=float, default=0.0, help="wall friction (default 0)")
         o.add_argument("--record-every", type=int, default=10, help="steps between records (default 10)")

@@ -299,7 +299,7 @@ def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
 
 
 def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, velocity: float = 0.01,
-              dt: float = 2e-4, tol: float = 1e-4, solver: str = "auto", C_n: float = 1e6, mu: float = 0.4,
+              dt: float = 2e-4, tol: float = 1e-6, solver: str = "auto", C_n: float = 1e6, mu: float = 0.4,
               mu_wall: float = 0.0, stress: float | None = None, machine_stiffness: float = 1e7,
               plate_mass: float = 1.0, record_every: int = 10, max_steps: int | None = None,
               progress: bool = False, checkpoint=None, checkpoint_every: int = 1000,
@@ -317,7 +317,12 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         Drive speed (strain control).
     dt : float, s
     tol : float
-        Solver tolerance (Siconos error).
+        Solver tolerance (Siconos error). Default 1e-6, from
+        verification/results_vs_cost.py (40 unbreakable grains to 2 % strain,
+        against tol 1e-8, dt 1e-4 s): at 1e-4 and looser the ledger closes only to
+        5-25 % and W_ext is off by 1.5-16x; at 1e-6 the closure is 0.2-0.8 %, W_ext
+        within 26-37 %, e within 2e-4 (a granular trajectory diverges: W_ext at a
+        given strain is not reproducible beyond that).
     solver : str
     C_n : float, Pa
         Normal cohesion of the bonds (tangential mu C_n).
