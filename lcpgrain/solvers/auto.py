@@ -57,14 +57,17 @@ class Options:
         Start of the fallback method: "zero" (r = 0), "r0" (the caller's r0, zero if
         none) or "nsgs" (NSGS's best iterate); see the module docstring.
     bonded : str
-        What a problem with cohesion gets: "nsgs" (default: NSGS then the fallback,
-        as any other problem) or "condensed" (the rigid-fragment condensation,
-        :mod:`lcpgrain.solvers.condensed`, whose coarse problem is solved by this
-        same auto strategy). Not yet the default: on the small bonded problems of
-        the crushing test and of the engine tests it was measured slower (1.4 s
-        against 0.05 s per step of a 12-tetrahedron grain), and its minimum-norm
-        choice among the non-unique bond reactions changes F_R; its gain on
-        10k-contact bonded samples is measured by benchmarks/bonded_solve.py.
+        What a problem with cohesion gets: "size" (default: the rigid-fragment
+        condensation, :mod:`lcpgrain.solvers.condensed`, from ``condense_above``
+        contacts on, NSGS then the fallback below), "condensed" (always) or
+        "nsgs" (never). Measured (benchmarks/bonded_solve.py, bonded engine steps,
+        from r = 0, tol 1e-4): at 9.8k contacts the condensation converges in 6.0 s
+        where Newton takes 37-45 s and NSGS (ours and Siconos') stalls at 3e-3 to
+        8e-3; at 0.8k it takes 0.11-0.18 s to 1e-6, Newton 0.11-0.23 s; on a
+        12-tetrahedron crushing step (60 contacts) it is slower than NSGS (1.4 s
+        against 0.05 s per step) and its minimum-norm bond reactions change F_R.
+    condense_above : int
+        Contacts from which "size" condenses (default 5000).
     """
 
     nsgs_sweeps: int = 2000
@@ -72,7 +75,8 @@ class Options:
     predict_sweeps: int = 1000
     fallback: str = "newton"
     fallback_start: str = "zero"
-    bonded: str = "nsgs"
+    bonded: str = "size"
+    condense_above: int = 5000
 
 
 _DEFAULTS = Options()
@@ -86,10 +90,11 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     if opts.fallback_start not in ("zero", "r0", "nsgs"):
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option fallback_start must be 'zero', 'r0' or 'nsgs', got {opts.fallback_start!r}")
-    if opts.bonded not in ("condensed", "nsgs"):
+    if opts.bonded not in ("size", "condensed", "nsgs"):
         from lcpgrain.solvers import SolverOptionError
-        raise SolverOptionError(f"option bonded must be 'condensed' or 'nsgs', got {opts.bonded!r}")
-    if opts.bonded == "condensed" and problem.cohesion is not None:
+        raise SolverOptionError(f"option bonded must be 'size', 'condensed' or 'nsgs', got {opts.bonded!r}")
+    condense = opts.bonded == "condensed" or (opts.bonded == "size" and problem.m >= opts.condense_above)
+    if condense and problem.cohesion is not None:
         from lcpgrain.solvers.condensed import solve_condensed
 
         res = solve_condensed(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
