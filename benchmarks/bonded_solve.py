@@ -3,10 +3,15 @@
 Usage::
 
     .venv/bin/python benchmarks/bonded_solve.py [--large] [--sizes 1000 10000] [--tols 1e-4 1e-6]
-        [--methods nsgs newton auto[old] auto condensed] [--siconos NSGS PROX] [--starts zero warm]
-        [--time-limit 120] [--rebuild] [--spectrum] [--out benchmarks/out/bonded]
+        [--methods nsgs newton auto[old] auto condensed[nsgs]] [--siconos NSGS PROX] [--starts zero warm]
+        [--time-limit 120] [--rebuild] [--spectrum] [--build-only] [--out benchmarks/out/bonded]
 
-Figures go to stdout, progress to stderr. Not a test.
+Figures go to stdout, progress to stderr. Not a test. Run times on this 2-core machine:
+building the 1k and 10k problems about 2 minutes (50k: 30 s more), the default runs
+on them about 35 minutes (Newton and ``auto[old]`` take 40-120 s per 10k solve), the
+50k runs (``--sizes 50000 --siconos NSGS``) about 45 minutes. Siconos PROX ran out
+of the machine's 23 GB on the 10k problems: it is left out above
+``--siconos-prox-max`` contacts.
 
 Problems (built once, deterministically from ``--seed``, cached as FCLIB files in
 ``--out``; ``--rebuild`` builds them again). For each target size (about 1k, 10k and,
@@ -31,18 +36,19 @@ lcpgrain's ``nsgs`` (sweep cap ``--max-iter``), ``newton``, ``auto[old]`` (``aut
 as it was before the bonded work: NSGS, then Newton; ``bonded="nsgs"``), ``auto``
 (now the rigid-fragment condensation with NSGS then Newton on the condensed problem)
 and ``condensed[nsgs]`` (the condensation with NSGS only); Siconos' NSGS (sweep cap
-``--max-iter``) and PROX (``--siconos-prox-iter`` outer steps at most; all Siconos runs of
-one problem and start within ``--siconos-timeout`` seconds) (via :mod:`lcpgrain.extern.siconos`, when
-available) on the shifted problem (W, q - W c e_n, mu) in r~ = r + c e_n (Siconos
-has no cohesion: same solution, same residual vector), re-measured with lcpgrain's
-error on the cohesive problem. Printed per run: the error reached, wall time,
+``--max-iter``) and PROX (``--siconos-prox-iter`` outer steps at most; all Siconos runs
+of one problem and start within ``--siconos-timeout`` seconds), through
+:mod:`lcpgrain.extern.siconos` when available, on the shifted problem (W, q - W c e_n, mu) in r~ = r + c e_n (Siconos
+has no cohesion: same solution, same residual vector) at the tolerance of its own
+measure that gives the same absolute residual, re-measured with lcpgrain's error on
+the cohesive problem. Printed per run: the error reached, wall time,
 iterations, and the error met at 0.1, 0.3, 1, 3, 10, 30 and 100 s (from the
 method's history; "-" before its first record).
 
 ``--spectrum``: the diagnosis. For the smallest problem, the spectrum of the
 diagonally scaled W (smallest nonzero eigenvalues, condition number on the range),
 of one grain's bond block W_FF and of the condensed problem (intact fragments
-rigid).
+rigid), and the weight of the slowest modes on the bond rows.
 """
 from __future__ import annotations
 
@@ -361,6 +367,15 @@ def main(argv=None) -> int:
                       f"{'yes' if row['error'] <= tol else 'no':>7} {fmt(row['error']):>8} {row['wall']:>8.2f} "
                       f"{row['it']:>6} " + " ".join(f"{fmt(error_at(row['history'], t)):>7}" for t in CHECK_TIMES)
                       + f"  {row['status']}", flush=True)
+            for method, tol, row in rows:
+                info = row.get("info") or {}
+                if "rounds" in info and info["rounds"]:
+                    t = info["times"]
+                    rd = info["rounds"]
+                    print(f"  {method} tol {tol:g}: {info['condensed']}/{info['fragments']} fragments condensed, "
+                          f"condensed problem {rd[0]['coarse_contacts']} contacts -> {rd[0]['merged_contacts']} merged; "
+                          f"{len(rd)} round(s); time condense {t['condense']:.2f} s, coarse {t['coarse']:.2f} s, "
+                          f"recover {t['recover']:.2f} s, fragment fixes {t['fix']:.2f} s")
             if note:
                 print(note)
             if len(sic_here) < len(sic):
