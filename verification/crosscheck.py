@@ -43,6 +43,10 @@ KNOWN_FAILURES: dict[tuple[str, str], str] = {
     ("LMGC_GlobalFrictionContactProblem*", "auto"): _COMPL,
     ("Spheres-i099*", "nsgs"): _COMPL,
     ("Spheres-i099*", "auto"): _COMPL,
+    # without cohesion "condensed" is auto itself: the same certificate failures
+    ("LMGC_100_PR_PerioBox*", "condensed"): _COMPL,
+    ("LMGC_GlobalFrictionContactProblem*", "condensed"): _COMPL,
+    ("Spheres-i099*", "condensed"): _COMPL,
     ("CubeH8*", "prox"): _COMPL + " (error_q 1e-6)",
     ("CubeH8*", "newton"): _COMPL + " (error_q 1e-5)",
 }
