@@ -45,7 +45,7 @@ def main(argv=None) -> int:
         print(f"sample {path.name}: {smp.n_grains} grains, e0 {smp.e0:.3f}, H {smp.height * 100:.1f} cm "
               f"(loaded in {time.perf_counter() - t0:.1f} s)")
     else:
-        side = 0.30 * (a.grains / 850.0) ** (1.0 / 3.0)
+        side = oed.default_box_side(a.grains)
         smp = oed.make_sample(a.grains, seed=0, box=(side, side), settle_time=a.settle, progress=True)
         smp.save(path)
         print(f"sample made: {smp.n_grains} grains, e0 {smp.e0:.3f}, H {smp.height * 100:.1f} cm, "
@@ -56,15 +56,10 @@ def main(argv=None) -> int:
           f"{'solve':>8s} {'update':>8s} {'ledger':>8s} {'total':>8s} {'projected':>10s}")
     for form in a.forms:
         flags = form == "breakable"
-        # the loading model of oedometer(), driven step by step here to time each stage
-        from lcpgrain.dynamics.model import Wall
-        from lcpgrain.scenes.build import grain_model
-
-        lx, ly = smp.box
-        plate = Wall((0.0, 0.0, smp.height), (0.0, 0.0, -1.0), mode="force", velocity=(0.0, 0.0, -a.velocity),
-                     mass=1.0, stiffness=1e7, damping=2.0 * np.sqrt(1e7), name="top plate")
-        model, info = grain_model(smp.grains, flags, walls=oed._box_walls(smp.box) + [plate], dt=a.dt,
-                                  solver=a.method, tol=a.tol)
+        # oedometer()'s loading model and defaults, driven step by step here to time each stage
+        model, _, _ = oed.loading_model(smp, flags, velocity=a.velocity, dt=a.dt, tol=a.tol, solver=a.method,
+                                        C_n=1e6, mu=0.4, mu_wall=0.0, stress=None, machine_stiffness=1e7,
+                                        plate_mass=1.0)
         sim = Simulation(model, keep_history=False)
         its, errs, contacts = [], [], []
         t1 = time.perf_counter()

@@ -203,11 +203,11 @@ def _crush_cmd(args) -> int:
 
 def _sample_for(args):
     """The sample of ``args`` (reused from its file when it exists, else made and saved)."""
-    from lcpgrain.scenes.oedometer import load_sample, make_sample
+    from lcpgrain.scenes.oedometer import default_box_side, load_sample, make_sample
 
     if args.grains < 1:
         raise CliError(f"--grains must be >= 1, got {args.grains}")
-    side = args.box if args.box is not None else 0.30 * (args.grains / 850.0) ** (1.0 / 3.0)
+    side = args.box if args.box is not None else default_box_side(args.grains)
     if not (np.isfinite(side) and side > 0):
         raise CliError(f"--box must be > 0, got {side!r}")
     path = Path(args.sample) if args.sample else Path("out/oedometer") / f"sample_n{args.grains}_s{args.seed}.h5"

@@ -56,7 +56,7 @@ from lcpgrain.geometry.grains import random_grain
 from lcpgrain.geometry.packing import pack_grains
 from lcpgrain.scenes.build import grain_model
 
-__all__ = ["gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
+__all__ = ["loading_model", "default_box_side", "gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
            "SAMPLE_SCHEMA", "RESULT_SCHEMA", "save_result"]
 
 SAMPLE_SCHEMA = "lcpgrain.oedometer-sample/1"
@@ -185,7 +185,7 @@ def load_sample(path) -> OedometerSample:
     return OedometerSample(grains, box, seeds, d, kw, vs, box[0] * box[1] * H / vs - 1.0, H, info)
 
 
-def _box_walls(box, mu_wall=None) -> list:
+def _box_walls(box) -> list:
     lx, ly = box
     return [Wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), name="floor"),
             Wall((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), name="wall x=0"),
@@ -298,6 +298,29 @@ def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
     return (6.0 * v / np.pi) ** (1.0 / 3.0)
 
 
+def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float, tol: float, solver: str,
+                  C_n: float, mu: float, mu_wall: float, stress: float | None, machine_stiffness: float,
+                  plate_mass: float):
+    """(model, grain bodies, index of the top plate) of the loading (see :func:`oedometer`).
+
+    The box's floor and sides, and the top plate at the sample's height: driven
+    at ``velocity`` through a critically damped spring of ``machine_stiffness``,
+    or pushed by the constant force ``stress`` x A when ``stress`` is given.
+    """
+    H0 = sample.height
+    if stress is None:
+        plate = Wall((0.0, 0.0, H0), (0.0, 0.0, -1.0), mode="force", velocity=(0.0, 0.0, -velocity),
+                     mass=plate_mass, stiffness=machine_stiffness,
+                     damping=2.0 * np.sqrt(machine_stiffness * plate_mass), name="top plate")
+    else:
+        plate = Wall((0.0, 0.0, H0), (0.0, 0.0, -1.0), mode="force", force=stress * sample.box[0] * sample.box[1],
+                     mass=plate_mass, name="top plate")
+    walls = _box_walls(sample.box) + [plate]
+    model, info = grain_model(sample.grains, flags, walls=walls, C_n=C_n, mu=mu, mu_wall=mu_wall, dt=dt,
+                              solver=solver, tol=tol)
+    return model, info, len(walls) - 1
+
+
 def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, velocity: float = 0.01,
               dt: float = 2e-4, tol: float = 1e-6, solver: str = "auto", C_n: float = 1e6, mu: float = 0.4,
               mu_wall: float = 0.0, stress: float | None = None, machine_stiffness: float = 1e7,
@@ -355,19 +378,11 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     A = lx * ly
     H0 = sample.height
     flags = np.broadcast_to(np.asarray(breakable, dtype=bool), (sample.n_grains,)).copy()
-    if stress is None:
-        plate = Wall((0.0, 0.0, H0), (0.0, 0.0, -1.0), mode="force", velocity=(0.0, 0.0, -velocity),
-                     mass=plate_mass, stiffness=machine_stiffness,
-                     damping=2.0 * np.sqrt(machine_stiffness * plate_mass), name="top plate")
-    else:
-        if not (np.isfinite(stress) and stress > 0):
-            raise OedometerError(f"stress must be finite and > 0, got {stress!r}")
-        plate = Wall((0.0, 0.0, H0), (0.0, 0.0, -1.0), mode="force", force=stress * A, mass=plate_mass,
-                     name="top plate")
-    walls = _box_walls(sample.box) + [plate]
-    kp = len(walls) - 1
-    model, info = grain_model(sample.grains, flags, walls=walls, C_n=C_n, mu=mu, mu_wall=mu_wall, dt=dt,
-                              solver=solver, tol=tol)
+    if stress is not None and not (np.isfinite(stress) and stress > 0):
+        raise OedometerError(f"stress must be finite and > 0, got {stress!r}")
+    model, info, kp = loading_model(sample, flags, velocity=velocity, dt=dt, tol=tol, solver=solver, C_n=C_n, mu=mu,
+                                    mu_wall=mu_wall, stress=stress, machine_stiffness=machine_stiffness,
+                                    plate_mass=plate_mass)
     keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "dK", "dS",
             "bonds_broken", "inertial_number", "contacts")
     rec = {k: [] for k in keys}
@@ -469,6 +484,31 @@ def save_result(results: dict, path, params: dict | None = None) -> Path:
     return path
 
 
+def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, **kw) -> tuple[dict, OedometerResult]:
+    """One Gamma run: only ``grain`` breakable; E_rupt by the differential method against ``ref_curves``.
+
+    The reference's W_ext (the all-unbreakable run) is interpolated at the run's
+    final strain. Returns the run's values (grain, E_rupt, E_rupt_ledger, dS,
+    gamma, gamma_ledger, bonds_broken, strain) and its OedometerResult.
+    """
+    flags = np.zeros(sample.n_grains, dtype=bool)
+    flags[grain] = True
+    res = oedometer(sample, flags, **kw)
+    c = res.curves
+    eps_end = float(c["strain"][-1])
+    E = float(np.interp(eps_end, ref_curves["strain"], ref_curves["W_ext"])) - float(c["W_ext"][-1])
+    dS = float(c["dS"][-1])
+    El = float(c["E_rupt"][-1])
+    return ({"grain": int(grain), "E_rupt": E, "E_rupt_ledger": El, "dS": dS, "gamma": E / dS if dS > 0 else None,
+             "gamma_ledger": El / dS if dS > 0 else None, "bonds_broken": int(c["bonds_broken"][-1]),
+             "strain": eps_end}, res)
+
+
+def default_box_side(n_grains: int) -> float:
+    """Box side (m) for ``n_grains``: the study's 30 cm for 850 grains, scaled by (n / 850)^(1/3)."""
+    return 0.30 * (n_grains / 850.0) ** (1.0 / 3.0)
+
+
 def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: OedometerResult | None = None,
           progress: bool = False, **kw) -> dict:
     """The Gamma protocol (module docstring): ``runs`` runs with one breakable grain each.
@@ -485,19 +525,8 @@ def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: 
     ref = reference if reference is not None else oedometer(sample, False, progress=progress, **kw)
     rows = []
     for g in chosen:
-        flags = np.zeros(sample.n_grains, dtype=bool)
-        flags[g] = True
-        res = oedometer(sample, flags, progress=progress, **kw)
-        # differential method at the same strain: interpolate the reference's W_ext
-        eps_end = float(res.curves["strain"][-1])
-        W_ref = float(np.interp(eps_end, ref.curves["strain"], ref.curves["W_ext"]))
-        E = W_ref - float(res.curves["W_ext"][-1])
-        dS = float(res.curves["dS"][-1])
-        El = float(res.curves["E_rupt"][-1])
-        rows.append({"grain": int(g), "E_rupt": E, "E_rupt_ledger": El, "dS": dS,
-                     "gamma": E / dS if dS > 0 else None, "gamma_ledger": El / dS if dS > 0 else None,
-                     "bonds_broken": int(res.curves["bonds_broken"][-1]), "strain": eps_end,
-                     "wall_s": res.summary["wall_s"]})
+        row, res = _one_grain_run(sample, int(g), ref.curves, progress=progress, **kw)
+        rows.append({**row, "wall_s": res.summary["wall_s"]})
     gs = np.array([r["gamma"] for r in rows if r["gamma"] is not None])
     gl = np.array([r["gamma_ledger"] for r in rows if r["gamma_ledger"] is not None])
     nan = float("nan")
@@ -594,7 +623,7 @@ def _cached_sample(grains: int, sample_seed: int, box, folder: Path, settle_time
     path = folder / f"sample_n{grains}_s{sample_seed}_settle{settle_time:g}.h5"
     if path.exists():
         return load_sample(path)
-    side = box if box is not None else 0.30 * (grains / 850.0) ** (1.0 / 3.0)
+    side = box if box is not None else default_box_side(grains)
     smp = make_sample(grains, seed=sample_seed, box=(side, side), settle_time=settle_time)
     smp.save(path)
     return smp
@@ -629,14 +658,6 @@ def gamma_run(seed: int = 0, *, grains: int = 60, sample_seed: int = 0, box: flo
         ref = oedometer(smp, False, strain=strain, **kw)
         save_result({"unbreakable": ref}, ref_path, params={"strain": strain, **kw})
         ref_curves = ref.curves
-    flags = np.zeros(smp.n_grains, dtype=bool)
-    flags[g] = True
-    res = oedometer(smp, flags, strain=strain, **kw)
-    eps_end = float(res.curves["strain"][-1])
-    E = float(np.interp(eps_end, ref_curves["strain"], ref_curves["W_ext"])) - float(res.curves["W_ext"][-1])
-    dS = float(res.curves["dS"][-1])
-    El = float(res.curves["E_rupt"][-1])
-    vals = {"grain": g, "E_rupt": E, "E_rupt_ledger": El, "dS": dS, "gamma": E / dS if dS > 0 else None,
-            "gamma_ledger": El / dS if dS > 0 else None, "bonds_broken": int(res.curves["bonds_broken"][-1]),
-            "strain": eps_end, "steps": int(res.summary["steps"])}
+    vals, res = _one_grain_run(smp, g, ref_curves, strain=strain, **kw)
+    vals["steps"] = int(res.summary["steps"])
     return GammaRun(vals, {k: res.curves[k] for k in ("strain", "W_ext", "E_rupt", "dS")})
