@@ -167,10 +167,11 @@ def _crush_cmd(args) -> int:
         raise CliError(f"--grains must be >= 1, got {args.grains}")
     if args.tetra_size is not None and not (np.isfinite(args.tetra_size) and args.tetra_size > 0):
         raise CliError(f"--tetra-size must be > 0, got {args.tetra_size!r}")
-    split = "star" if args.tetra_size is None else "delaunay"
+    if not args.bond_modulus > 0:
+        raise CliError(f"--bond-modulus must be > 0 (inf for rigid bonds), got {args.bond_modulus!r}")
     params = {"size": args.size, "cohesion": args.cohesion, "friction": args.friction, "velocity": args.velocity,
-              "dt": args.dt, "tol": args.tol, "max_travel": args.max_travel, "split": split,
-              "subgrain_size": args.tetra_size, "solver": args.method}
+              "dt": args.dt, "tol": args.tol, "max_travel": args.max_travel, "split": args.split,
+              "subgrain_size": args.tetra_size, "solver": args.method, "bond_modulus": args.bond_modulus}
     results = []
     for k in range(args.grains):
         try:
@@ -338,12 +339,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--friction", type=float, default=0.4, help="friction mu (default 0.4)")
     c.add_argument("--grains", type=int, default=1, help="number of grains (seeds seed, seed+1, ...)")
     c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--tetra-size", type=float, default=None,
-                   help="target sub-grain (tetrahedron) size, m: Delaunay split with interior points "
-                        "(default: star split, 12 tetrahedra)")
+    c.add_argument("--tetra-size", type=float, default=0.02,
+                   help="target sub-grain (tetrahedron) size, m (default 0.02: about 30-50 tetrahedra at 4 cm)")
+    c.add_argument("--split", default="surface", choices=("surface", "delaunay", "star"),
+                   help="split of the grain into tetrahedra (default surface: points on the hull's edges and "
+                        "faces too; star: the study's 12 tetrahedra)")
+    c.add_argument("--bond-modulus", type=float, default=1e10,
+                   help="bond modulus E_b, Pa (default 1e10: elastic bonds; inf: the study's rigid bonds)")
     c.add_argument("--velocity", type=float, default=0.05, help="drive speed of the upper plate, m/s")
     c.add_argument("--dt", type=float, default=1e-4, help="time step, s (default 1e-4)")
-    c.add_argument("--tol", type=float, default=1e-6, help="solver tolerance (default 1e-6)")
+    c.add_argument("--tol", type=float, default=1e-4, help="solver tolerance (default 1e-4)")
     c.add_argument("--method", default="auto", help="solver method (default auto)")
     c.add_argument("--max-travel", type=float, default=0.1, help="stop after this drive travel / d")
     c.add_argument("--out", default=None, help="HDF5 results file (schema lcpgrain.crush/2; figure beside it)")

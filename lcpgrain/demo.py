@@ -55,7 +55,7 @@ def _study_demo(out_dir: Path, say, grains: int = 40, strain: float = 0.005) -> 
     from lcpgrain.scenes.oedometer import gamma, make_sample, oedometer, plot_oedometer, save_result
 
     t0 = time.perf_counter()
-    c = crush(size=0.02, seed=0)
+    c = crush(size=0.04, seed=0)
     save_results([c], out_dir / "crush.h5")
     plot_force_displacement([c], out_dir / "crush.png")
     say("")

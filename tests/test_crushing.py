@@ -13,7 +13,7 @@ CONTRACT = {"F_R", "sigma_R", "d", "n_tetra", "n_bonds", "bonds_broken", "dS", "
 
 @pytest.fixture(scope="module")
 def small():
-    return crush(size=0.01, seed=0, frame_every=25)
+    return crush(size=0.01, seed=0, subgrain_size=0.005, frame_every=25)
 
 
 def test_failure_is_where_the_criterion_first_holds(small):
@@ -90,10 +90,12 @@ def test_bad_parameters_raise(kw, match):
 
 def test_cli_contract(tmp_path, capsys):
     out = tmp_path / "r.h5"
-    assert main(["crush", "--size", "0.01", "--seed", "1", "--json", "--out", str(out)]) == 0
+    assert main(["crush", "--size", "0.01", "--tetra-size", "0.005", "--seed", "1", "--json", "--out", str(out)]) == 0
     row = json.loads(capsys.readouterr().out)
     assert CONTRACT <= set(row)
-    assert row["d"] == pytest.approx(0.01) and row["n_tetra"] == 12
+    from lcpgrain.geometry.grains import random_grain
+    assert row["d"] == pytest.approx(0.01)
+    assert row["n_tetra"] == random_grain(1, d=0.01, split="surface", subgrain_size=0.005).n_tets > 12
     assert out.exists() and out.with_suffix(".png").exists()
 
 
@@ -101,3 +103,4 @@ def test_cli_bad_value_one_line_exit_1(tmp_path, capsys):
     assert main(["crush", "--size", "-1", "--json"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--size" in err[0]
+

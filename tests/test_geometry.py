@@ -190,6 +190,42 @@ def test_delaunay_split(seed):
     assert g.bonds.area.min() > 0
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_surface_split_has_no_plate_to_plate_tetrahedron(seed):
+    """The star and Delaunay splits keep the hull's big triangles as faces, so some
+    tetrahedron reaches from the plate under the grain to its top vertex (a rigid
+    column that carries any load); the surface split cuts the hull's edges and faces
+    at the sub-grain size, so no tetrahedron spans the grain's height."""
+    from lcpgrain.scenes.build import rest_on_largest_face
+    from lcpgrain.scenes.crushing import plate_columns
+
+    def columns(g):
+        return plate_columns(rest_on_largest_face(g))
+
+    star = random_grain(seed, d=0.04)
+    surf = random_grain(seed, d=0.04, split="surface", subgrain_size=0.02)
+    assert columns(star) >= 1
+    assert columns(surf) == 0
+    assert surf.n_tets > star.n_tets
+    assert surf.tet_volume.sum() == pytest.approx(surf.hull.volume, rel=1e-12)
+    assert np.all(np.linalg.det(surf.tet_points[:, 1:] - surf.tet_points[:, :1]) > 0)
+    # the extra points lie on the hull, and the hull is unchanged
+    off = surf.points @ surf.hull.normals.T - surf.hull.offsets
+    assert off.max() <= 1e-12 * surf.d
+    assert len(surf.points) > len(surf.hull.vertices) + 1
+    # the boundary triangles tile the hull's surface: their area is the hull's
+    faces = np.concatenate([surf.tets[:, [1, 2, 3]], surf.tets[:, [0, 2, 3]], surf.tets[:, [0, 1, 3]],
+                            surf.tets[:, [0, 1, 2]]])
+    key, cnt = np.unique(np.sort(faces, axis=1), axis=0, return_counts=True)
+    b = surf.points[key[cnt == 1]]
+    area = 0.5 * np.linalg.norm(np.cross(b[:, 1] - b[:, 0], b[:, 2] - b[:, 0]), axis=1).sum()
+    hb = surf.hull.vertices[surf.hull.triangles()]
+    h_area = 0.5 * np.linalg.norm(np.cross(hb[:, 1] - hb[:, 0], hb[:, 2] - hb[:, 0]), axis=1).sum()
+    assert area == pytest.approx(h_area, rel=1e-10)
+    again = random_grain(seed, d=0.04, split="surface", subgrain_size=0.02)
+    np.testing.assert_array_equal(again.points, surf.points)
+
+
 def test_delaunay_repair_reports_quality():
     ok = [random_grain(s, d=0.08, split="delaunay", subgrain_size=0.02).quality.n_slivers == 0
           for s in range(12)]

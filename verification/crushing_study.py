@@ -1,15 +1,16 @@
 """Single-grain crushing study: sensitivity of F_R, the size effect and Weibull moduli.
 
     python verification/crushing_study.py sensitivity [--seeds 5] [--size 0.04]
-    python verification/crushing_study.py series [--sizes 0.01 0.02 0.04 0.08] [--grains 20]
+    python verification/crushing_study.py series [--sizes 0.03 0.04 0.06] [--grains 20] [--tetra-size 0.02]
     python verification/crushing_study.py analyse      # tables and figures from what was run
 
-``sensitivity``: for each seed, F_R of the default test and of the same test
-with the time step halved, the plate velocity halved, a tighter solver
-tolerance (1e-8) and another solver (newton); the relative change of each
-against the default.
-``series``: grains of several sizes with the same sub-grain size (Delaunay
-split, ``--tetra-size``, default 1.5 cm, so larger grains have more
+``sensitivity``: for each seed, F_R of the default test (surface split, 2 cm
+sub-grains, elastic bonds of 1e10 Pa, tol 1e-4) and of the same test with the
+time step halved, the plate velocity halved, a tighter solver tolerance
+(1e-6), a ten times softer bond (1e9 Pa), and the study's rigid bonds; the
+relative change of each against the default.
+``series``: grains of several sizes with the same sub-grain size (surface
+split, ``--tetra-size``, default 2 cm, so larger grains have more
 tetrahedra, as in the study); sigma_R = F_R / d^2 per grain.
 ``analyse``: sigma_R per size, Weibull modulus and scale per size (probability
 plot, :func:`lcpgrain.analysis.weibull.weibull_fit`) and m from the slope of
@@ -75,8 +76,8 @@ def _run(kind: str, params: dict, done: dict) -> dict:
     return row
 
 
-VARIANTS = {"default": {}, "dt/2": {"dt": 5e-5}, "v/2": {"velocity": 0.025}, "tol 1e-8": {"tol": 1e-8},
-            "newton": {"solver": "newton"}}
+VARIANTS = {"default": {}, "dt/2": {"dt": 5e-5}, "v/2": {"velocity": 0.025}, "tol 1e-6": {"tol": 1e-6},
+            "E_b/10": {"bond_modulus": 1e9}, "rigid bonds": {"bond_modulus": float("inf")}}
 
 
 def sensitivity(seeds: int, size: float) -> None:
@@ -90,7 +91,18 @@ def series(sizes, grains: int, tetra_size: float) -> None:
     done = _done()
     for k in range(grains):  # round-robin over sizes, so a stopped study has every size
         for d in sizes:
-            _run("series", {"size": float(d), "seed": k, "split": "delaunay", "subgrain_size": tetra_size}, done)
+            _run("series", {"size": float(d), "seed": k, "split": "surface", "subgrain_size": tetra_size}, done)
+
+
+def _columns(params: dict) -> int:
+    """Plate-to-plate tetrahedra of the grain a run used (re-drawn from its seed)."""
+    from lcpgrain.geometry.grains import random_grain
+    from lcpgrain.scenes.build import rest_on_largest_face
+    from lcpgrain.scenes.crushing import plate_columns
+
+    g = random_grain(params["seed"], d=params.get("size", 0.04), split=params.get("split", "surface"),
+                     subgrain_size=params.get("subgrain_size", 0.02))
+    return plate_columns(rest_on_largest_face(g))
 
 
 def _table(rows, header) -> str:
@@ -134,8 +146,20 @@ def analyse() -> str:
         out.append(_table(rows, ["seed", "default", *rel]))
         out.append("\nmedian |change|: " + ", ".join(f"{n} {100 * np.median(np.abs(v)):.1f} %" for n, v in rel.items()
                                                    if v))
-    # series
-    ser = [r for r in done if r["kind"] == "series" and r["F_R"]]
+    # series: grains with a plate-to-plate column are not crushed through their bonds
+    ser_all = [r for r in done if r["kind"] == "series"]
+    for r in ser_all:
+        if r.get("columns") is None:
+            r["columns"] = _columns(r["params"])
+    excluded = {}
+    for r in ser_all:
+        if r["columns"] or not r["F_R"]:
+            why = "column" if r["columns"] else "no failure"
+            excluded.setdefault(r["d"], []).append(f"seed {r['seed']} ({why})")
+    ser = [r for r in ser_all if r["F_R"] and not r["columns"]]
+    if excluded:
+        out.append("\n## left out of the series\n")
+        out.extend(f"- d = {d * 100:g} cm: {len(v)} grains: " + ", ".join(v) for d, v in sorted(excluded.items()))
     if ser:
         sizes = sorted({r["d"] for r in ser})
         rows = []
@@ -213,9 +237,9 @@ def main(argv=None) -> int:
     s.add_argument("--seeds", type=int, default=5)
     s.add_argument("--size", type=float, default=0.04)
     r = sub.add_parser("series")
-    r.add_argument("--sizes", type=float, nargs="+", default=[0.01, 0.02, 0.04, 0.08])
+    r.add_argument("--sizes", type=float, nargs="+", default=[0.03, 0.04, 0.06])
     r.add_argument("--grains", type=int, default=20)
-    r.add_argument("--tetra-size", type=float, default=0.015)
+    r.add_argument("--tetra-size", type=float, default=0.02)
     sub.add_parser("analyse")
     a = p.parse_args(argv)
     if a.cmd == "sensitivity":

@@ -18,6 +18,15 @@ Two splits:
   a point inside their circumsphere (which removes them from the Delaunay
   triangulation) or removing the interior point that makes them; the best split seen
   is kept and its quality reported.
+- ``"surface"``: the Delaunay split with points on the hull's edges (each cut into
+  parts of about ``subgrain_size``) and faces (random, at about that spacing) as well
+  as inside. The star and Delaunay splits keep the hull's large triangles as faces,
+  so for a grain between two plates some tetrahedron reaches from the lower plate to
+  the grain's top vertex: a rigid column that carries any load through no bond (all
+  4 cm grains checked had 2 to 7 of them, at 12 to 312 tetrahedra). Under such a
+  column the crushing force is decided by which of the many bond reactions of a
+  hyperstatic grain the solver picks, not by the bonds' strength. The surface split
+  has none (``tests/test_geometry.py``); it is the split of the crushing test.
 
 Everything is deterministic for a given seed (``numpy.random.default_rng(seed)``).
 Units: metres, kilograms, m^2 for areas, degrees for the reported angles.
@@ -47,7 +56,7 @@ __all__ = [
     "tet_bonds",
 ]
 
-SPLITS = ("star", "delaunay")
+SPLITS = ("star", "delaunay", "surface")
 
 
 # ---------------------------------------------------------------------- records
@@ -352,9 +361,52 @@ def _quality(points, tets, vols, hull_volume, threshold_deg, n_repairs=0) -> Spl
                         int(np.sum(ang < threshold_deg)), float(threshold_deg), int(n_repairs))
 
 
-def _tetrahedralize(hull: ConvexPolyhedron, interior: np.ndarray):
-    """Delaunay split of hull vertices + interior points; (score, pts, tets, vols, ang)."""
-    pts = np.vstack([hull.vertices, interior])
+def _surface_points(hull: ConvexPolyhedron, s: float, rng: np.random.Generator) -> np.ndarray:
+    """Points on the hull's edges and faces at a spacing of about s (m), hull vertices excluded.
+
+    Each edge is cut into ceil(length / s) equal parts; inside each hull triangle,
+    random points about area / (0.6 s^2) of them, at >= 0.3 s from its edges and
+    >= 0.6 s from each other and from the edge points. (k, 3) m.
+    """
+    v = hull.vertices
+    tris = hull.triangles()
+    edges = np.unique(np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1), axis=0)
+    out = []
+    for a, b in edges:
+        n_seg = int(np.ceil(np.linalg.norm(v[b] - v[a]) / s))
+        for k in range(1, n_seg):
+            out.append(v[a] + (k / n_seg) * (v[b] - v[a]))
+    for tri in tris:
+        a, b, c = v[tri]
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a))
+        n_target = int(round(area / (0.6 * s * s)))
+        placed = 0
+        for _ in range(200 * max(n_target, 1)):
+            if placed >= n_target:
+                break
+            u, w = rng.uniform(size=2)
+            if u + w > 1.0:
+                u, w = 1.0 - u, 1.0 - w
+            x = a + u * (b - a) + w * (c - a)
+            dist_edge = min(_seg_dist(x, a, b), _seg_dist(x, b, c), _seg_dist(x, c, a))
+            if dist_edge < 0.3 * s:
+                continue
+            if out and np.min(np.linalg.norm(np.asarray(out) - x, axis=1)) < 0.6 * s:
+                continue
+            out.append(x)
+            placed += 1
+    return np.asarray(out, dtype=np.float64).reshape(-1, 3)
+
+
+def _seg_dist(x, a, b) -> float:
+    ab = b - a
+    t = min(max(float((x - a) @ ab) / float(ab @ ab), 0.0), 1.0)
+    return float(np.linalg.norm(x - (a + t * ab)))
+
+
+def _tetrahedralize(hull: ConvexPolyhedron, interior: np.ndarray, fixed: np.ndarray | None = None):
+    """Delaunay split of hull vertices (+ fixed boundary points) + interior points; (score, pts, tets, vols, ang)."""
+    pts = np.vstack([hull.vertices] + ([] if fixed is None else [fixed]) + [interior])
     try:
         tri = Delaunay(pts)
     except QhullError as exc:  # pragma: no cover - random interior points are generic
@@ -367,7 +419,7 @@ def _tetrahedralize(hull: ConvexPolyhedron, interior: np.ndarray):
 
 
 def _delaunay(hull: ConvexPolyhedron, subgrain_size: float, rng: np.random.Generator,
-              min_dihedral_deg: float, max_repairs: int):
+              min_dihedral_deg: float, max_repairs: int, surface: bool = False):
     """Delaunay split with greedy sliver repair.
 
     Interior points: the centroid, then about V / s^3 - 1 points drawn uniformly in
@@ -379,8 +431,9 @@ def _delaunay(hull: ConvexPolyhedron, subgrain_size: float, rng: np.random.Gener
     angle if it improves it, else stop.
     """
     v = hull.vertices
-    nh = v.shape[0]
     s = float(subgrain_size)
+    fixed = _surface_points(hull, s, rng) if surface else None
+    nh = v.shape[0] + (0 if fixed is None else fixed.shape[0])
     n_int = max(1, int(round(hull.volume / s**3)))
     margin = 0.25 * s
     spacing = 0.6 * s
@@ -396,7 +449,7 @@ def _delaunay(hull: ConvexPolyhedron, subgrain_size: float, rng: np.random.Gener
             continue
         interior.append(x)
     interior = np.asarray(interior)
-    cur = _tetrahedralize(hull, interior)
+    cur = _tetrahedralize(hull, interior, fixed)
 
     def score(res):  # lexicographic: fewer slivers first, then the larger minimum angle
         return (-int(np.sum(res[4] < min_dihedral_deg)), res[0])
@@ -438,7 +491,7 @@ def _delaunay(hull: ConvexPolyhedron, subgrain_size: float, rng: np.random.Gener
         rounds += 1
         best, best_int = cur, None
         for c in cands:
-            trial = _tetrahedralize(hull, c)
+            trial = _tetrahedralize(hull, c, fixed)
             if score(trial) > score(best):
                 best, best_int = trial, c
         if best_int is None:
@@ -492,8 +545,9 @@ def _build(hull: ConvexPolyhedron, split: str, subgrain_size, rng, min_dihedral_
         quality = _quality(pts, tets, vols, hull.volume, min_dihedral_deg)
     else:
         if subgrain_size is None or not (np.isfinite(subgrain_size) and subgrain_size > 0):
-            raise GeometryError(f"the Delaunay split needs a positive subgrain_size (m), got {subgrain_size!r}")
-        pts, tets, vols, nrep = _delaunay(hull, subgrain_size, rng, min_dihedral_deg, max_repairs)
+            raise GeometryError(f"the {split} split needs a positive subgrain_size (m), got {subgrain_size!r}")
+        pts, tets, vols, nrep = _delaunay(hull, subgrain_size, rng, min_dihedral_deg, max_repairs,
+                                          surface=split == "surface")
         quality = _quality(pts, tets, vols, hull.volume, min_dihedral_deg, nrep)
     # sort tetrahedra deterministically (Qhull's order is already deterministic; this
     # makes the order independent of it)
@@ -520,9 +574,10 @@ def random_grain(seed, d: float = 0.04, n_vertices: int = 8, elongation: float =
         Hull vertices (default 8: the star split gives 12 tetrahedra, 18 bonds).
     elongation : float, >= 1
         x-stretch before scaling (see :func:`random_hull_points`).
-    split : {"star", "delaunay"}
+    split : {"star", "delaunay", "surface"}
     subgrain_size : float, m, optional
-        Delaunay split only: about volume / subgrain_size^3 interior points (at least
+        Delaunay and surface splits only (the surface split also puts points on the
+        hull's edges and faces at about this spacing): about volume / subgrain_size^3 interior points (at least
         the centroid), at spacing >= 0.6 subgrain_size and >= 0.25 subgrain_size from
         the boundary.
     center : (3,) array_like, m

@@ -48,6 +48,24 @@ recorded. :func:`write_vtk` turns the frames into ``.vtu`` files and a
 ``.pvd`` time series that opens in ParaView.
 
 Defaults from the study: C_n = 1e3 kPa, mu = 0.4.
+
+The model: a well-posed F_R
+---------------------------
+The study's model (12 tetrahedra of a star split, rigid bonds) does not define
+F_R. A grain of rigid tetrahedra held by rigid bonds is hyperstatic: its bond
+reactions are not unique, and a bond breaks when the reaction the solver
+happened to choose reaches its cone, so F_R moved by 34 % when the time step
+was halved, 105 % when the speed was, 40 % with a tighter tolerance (4 seeds,
+``verification/crushing_study.py``). Elastic bonds (a spring per bond point)
+make the reactions unique, and then the star grain never breaks: every star or
+plain Delaunay split of a random hull keeps the hull's large triangles as
+faces, so some tetrahedron reaches from the lower plate to the top vertex, a
+rigid column that carries any load through no bond. The defaults therefore
+use the ``"surface"`` split (points on the hull's edges and faces at the
+sub-grain size, no such column) with elastic bonds of modulus 1e10 Pa; F_R is
+then a property of the grain (4 cm, seed 0: 255.6 N at the default, 255.6 N
+with dt / 2, 257.4 N with v / 2, 255.6 N at tol 1e-6). ``split="star",
+bond_modulus=inf`` is the study's model.
 """
 from __future__ import annotations
 
@@ -65,12 +83,12 @@ from lcpgrain.geometry.grains import random_grain
 from lcpgrain.scenes.build import grain_model, rest_on_largest_face
 
 __all__ = ["CrushResult", "crush", "save_results", "load_results", "write_vtk", "plot_force_displacement",
-           "default_machine_stiffness", "SCHEMA"]
+           "default_machine_stiffness", "plate_columns", "SCHEMA"]
 
 SCHEMA = "lcpgrain.crush/2"
 _SCALARS = ("F_R", "sigma_R", "d", "n_tetra", "n_bonds", "bonds_broken", "dS", "E_rupt_ledger", "E_fric",
             "E_shock", "W_ext", "dK", "failed", "failure_mode", "F_first_break", "travel_at_failure", "steps",
-            "wall_s", "fragments", "ledger_closure", "steps_not_converged", "seed")
+            "wall_s", "fragments", "ledger_closure", "steps_not_converged", "seed", "columns")
 
 
 @dataclass
@@ -111,6 +129,9 @@ class CrushResult:
     steps_not_converged : int
         Steps whose solver call did not reach the tolerance.
     seed : int or None
+    columns : int
+        Tetrahedra reaching from the lower plate to the upper one at the start
+        (:func:`plate_columns`); a grain with one is not crushed through its bonds.
     curve : dict
         Per step: t (s), displacement (m), force (N), broken_faces, largest_fragment.
     grain : Grain
@@ -142,6 +163,7 @@ class CrushResult:
     ledger_closure: float
     steps_not_converged: int = 0
     seed: int | None = None
+    columns: int = 0
     curve: dict = field(default_factory=dict, repr=False)
     grain: object = field(default=None, repr=False)
     frames: dict = field(default_factory=dict, repr=False)
@@ -154,17 +176,33 @@ class CrushResult:
         return out
 
 
+def plate_columns(grain) -> int:
+    """Tetrahedra of ``grain`` (in its pose between the plates) touching both plates.
+
+    A tetrahedron with a vertex on the lower plate (the grain's lowest height) and one
+    on the upper plate (its highest) is a rigid column: it carries any load from plate
+    to plate through no bond, so such a grain does not fail by its bonds. The star and
+    plain Delaunay splits always have some; the surface split has none once the grain
+    is about twice the sub-grain size (4 cm at 2 cm sub-grains: 1 grain in 20; 3 cm:
+    12 in 20).
+    """
+    z = np.asarray(grain.points)[:, 2][np.asarray(grain.tets)]
+    lo, hi = float(z.min()), float(z.max())
+    tol = 1e-9 * max(hi - lo, 1e-300)
+    return int(np.sum((z.min(axis=1) <= lo + tol) & (z.max(axis=1) >= hi - tol)))
+
+
 def default_machine_stiffness(d: float) -> float:
     """Machine spring stiffness, N/m: 1e6 x (d / 0.04 m)."""
     return 1e6 * d / 0.04
 
 
 def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: float = 0.4,
-          velocity: float = 0.05, dt: float = 1e-4, tol: float = 1e-6, n_vertices: int = 8, split: str = "star",
-          subgrain_size: float | None = None, drop: float = 0.5, split_fraction: float = 0.2,
+          velocity: float = 0.05, dt: float = 1e-4, tol: float = 1e-4, n_vertices: int = 8, split: str = "surface",
+          subgrain_size: float | None = 0.02, drop: float = 0.5, split_fraction: float = 0.2,
           post_failure: float = 0.01, jam: float = 2.0, max_travel: float = 0.1, solver: str = "auto",
           progress: bool = False, grain=None, machine_stiffness: float | None = None, plate_mass: float = 0.1,
-          frame_every: int = 0, max_iter: int | None = None, bond_modulus: float = float("inf")) -> CrushResult:
+          frame_every: int = 0, max_iter: int | None = None, bond_modulus: float = 1e10) -> CrushResult:
     """Crush one grain (see the module docstring).
 
     Parameters
@@ -184,9 +222,12 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
         spring is explicit and critically damped, see
         :func:`lcpgrain.dynamics.model.spring_step_limit`).
     tol : float
-        Solver tolerance (Siconos error).
+        Solver tolerance (Siconos error). Default 1e-4: F_R at 1e-6 is the same to
+        0.01 % (``verification/crushing_study.py sensitivity``).
     n_vertices, split, subgrain_size
         Grain shape and split (:func:`lcpgrain.geometry.grains.random_grain`).
+        Default: the surface split at 2 cm sub-grains (about 30 to 50 tetrahedra
+        for a 4 cm grain; ``subgrain_size`` is ignored by the star split).
     drop : float
         Failure by force drop: the force falls below drop x its running peak.
     split_fraction : float
@@ -207,8 +248,9 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
     max_iter : int, optional
         Solver iteration cap.
     bond_modulus : float, Pa
-        inf: rigid bonds (the study); finite: elastic bonds of stiffness E_b S / L per
-        point (:meth:`lcpgrain.dynamics.bonds.BondTable.compliance`).
+        Default 1e10: elastic bonds of stiffness E_b S / L per point
+        (:meth:`lcpgrain.dynamics.bonds.BondTable.compliance`); inf: rigid bonds
+        (the study's model, whose F_R is not unique: see the module docstring).
     """
     for name, v in (("size", size), ("cohesion", cohesion), ("velocity", velocity), ("dt", dt), ("tol", tol),
                     ("plate_mass", plate_mass)):
@@ -306,7 +348,7 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
                        steps=sim.state.step, wall_s=time.perf_counter() - t0, fragments=int(nfrag),
                        ledger_closure=abs(led.E_drift + led.W_gyro + led.W_stab) / max(led.scale, 1e-300),
                        steps_not_converged=sim.steps_not_converged,
-                       seed=None if grain is not None else int(seed),
+                       seed=None if grain is not None else int(seed), columns=plate_columns(g),
                        curve={"t": np.array(ts), "displacement": np.array(disp), "force": np.array(force),
                               "broken_faces": np.array(broken), "largest_fragment": np.array(largest)},
                        grain=g, frames=frames, shapes=model.shapes)
