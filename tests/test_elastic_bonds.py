@@ -32,7 +32,12 @@ def test_bonded_point_is_an_implicit_spring_and_the_ledger_closes():
     assert np.all(r[:, 0] < 0)  # tension
     assert new.bond_state.intact.all()
     e = rep.energy
-    assert abs(e.E_drift + e.W_gyro + e.W_stab) <= 1e-9 * max(abs(e.W_stab), abs(e.dK))
+    assert abs(e.E_drift + e.W_gyro + e.W_stab) <= 1e-9 * abs(e.dK)
+    # the springs' work is booked as E_bond, not as a shock: the kinetic energy the pull
+    # loses goes into the bond (from d = 0, the work on the springs is positive)
+    assert e.W_stab == 0.0 and e.E_shock == 0.0
+    assert e.E_bond > 0
+    assert e.W_ext - e.dK - e.E_fric - e.E_rupt - e.E_bond == pytest.approx(0.0, abs=1e-9 * abs(e.dK))
 
 
 def test_rigid_bonds_are_not_unique_elastic_bonds_are():

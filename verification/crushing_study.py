@@ -219,10 +219,12 @@ def analyse() -> str:
             e = r.get("energy_at_failure") or {}
             W = e.get("W_ext", 0.0)
             rows.append([f"{r['d'] * 100:g}", r["seed"], f"{W:.3g}", f"{e.get('E_rupt', 0):.3g}",
-                         f"{e.get('E_fric', 0):.3g}", f"{e.get('E_shock', 0):.3g}", f"{e.get('dK', 0):.3g}",
+                         f"{e.get('E_fric', 0):.3g}", f"{e.get('E_shock', 0):.3g}", f"{e.get('E_bond', 0):.3g}",
+                         f"{e.get('dK', 0):.3g}",
                          f"{r['W_ext']:.3g}", f"{r['E_rupt_ledger']:.3g}", f"{r['ledger_closure']:.2g}"])
         out.append("\n## energy split (J): at failure, then at the end of the test\n")
-        out.append(_table(rows[:40], ["d (cm)", "seed", "W_ext@F", "E_rupt@F", "E_fric@F", "E_shock@F", "dK@F",
+        out.append(_table(rows[:40], ["d (cm)", "seed", "W_ext@F", "E_rupt@F", "E_fric@F", "E_shock@F", "E_bond@F",
+                                      "dK@F",
                                       "W_ext end", "E_rupt end", "closure"]))
     text = "\n".join(out) + "\n"
     OUT.mkdir(parents=True, exist_ok=True)

@@ -48,6 +48,33 @@ zero without bonds; as small as the drift it corrects). -r . w is the
 work of the velocity-driven walls on the sample (the impulse on the sample,
 -F^T r, times the wall velocity). Cohesion c (N s) times a velocity gives J.
 
+Elastic bonds (finite bond modulus, :meth:`lcpgrain.dynamics.bonds.BondTable.compliance`)
+-------------------------------------------------------------------------------------------
+An elastic bond point is a spring of stiffness k treated implicitly: the law
+holds for u_law = u + d / h + eps r (d the anchors' separation, eps = 1 / (h^2 k)),
+so u- and u+ above are law velocities and w_stab = d / h + eps r on those rows.
+Its impulse is no percussion: r = -h k (d + h u+) while the point is inside its
+cone, and 1/2 r . (u+ - u-) on it is no shock (it changes sign as the spring
+loads and unloads). On the elastic rows (2) reads
+
+    r . J v_bar = r . u+ - r . (u+ - u-)/2 - r . w_stab - r . w,
+
+and the ledger books
+
+    E_bond = sum_elastic [ r . (u+ - u-)/2 + r . w_stab ]
+
+as the energy the elastic bonds take: for a point inside its cone (where
+E_fric and E_rupt vanish) it is -r . u_bar in physical velocities, the work the
+bodies do on its spring: the change of the stored energy 1/2 k |d|^2 plus what
+the scheme dissipates in it (the spring force is implicit in u+ while the bodies
+move with u_bar), negative while springs unload. E_shock
+and W_stab then run over the other rows only, and
+
+    W_ext = dK + E_fric + E_shock + E_rupt + E_bond + E_drift
+
+with the same residual as before (E_drift + W_gyro + W_stab is unchanged by the
+split). With rigid bonds E_bond = 0.
+
 In E_fric the normal impulse is the shifted one, mu r~_n ||u_t|| = mu (r_n + c) ||u_t||,
 split as mu r_n ||u_t|| (friction) plus mu c ||u_t|| (inside E_rupt). Both are
 reported as in DESIGN.md. dU_gravity = -sum m g . (x+ - x-) is reported beside
@@ -76,14 +103,16 @@ class StepEnergy:
     W_gyro: float = 0.0
     W_stab: float = 0.0
     W_walls: float = 0.0
+    E_bond: float = 0.0
 
     def as_dict(self) -> dict:
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
 
     @property
     def scale(self) -> float:
-        """|W_ext| + |dK| + E_fric + E_shock + |E_rupt|: the size the drift is compared to."""
-        return abs(self.W_ext) + abs(self.dK) + abs(self.E_fric) + abs(self.E_shock) + abs(self.E_rupt)
+        """|W_ext| + |dK| + E_fric + E_shock + |E_rupt| + |E_bond|: the size the drift is compared to."""
+        return (abs(self.W_ext) + abs(self.dK) + abs(self.E_fric) + abs(self.E_shock) + abs(self.E_rupt)
+                + abs(self.E_bond))
 
 
 @dataclass
@@ -111,7 +140,7 @@ class Ledger:
     def closure(self) -> float:
         """|sum E_drift| / sum of the step scales (relative closure of the ledger)."""
         scale = sum(abs(h["W_ext"]) + abs(h["dK"]) + abs(h["E_fric"]) + abs(h["E_shock"]) + abs(h["E_rupt"])
-                    for h in self.history) if self.history else self.total.scale
+                    + abs(h.get("E_bond", 0.0)) for h in self.history) if self.history else self.total.scale
         return abs(self.total.E_drift) / scale if scale > 0 else 0.0
 
 
@@ -134,7 +163,7 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def step_energy(*, h, f, f_gyro, v_minus, v_plus, r, u_minus, u_plus, mu, c, w_walls, K_minus, K_plus,
-                dU_gravity, w_stab=None) -> StepEnergy:
+                dU_gravity, w_stab=None, elastic=None) -> StepEnergy:
     """The terms of the module docstring for one step.
 
     Parameters
@@ -148,7 +177,8 @@ def step_energy(*, h, f, f_gyro, v_minus, v_plus, r, u_minus, u_plus, mu, c, w_w
     mu : (m,)
     c : (m,) N s or None
     w_walls : (3m,) m/s, velocity-driven walls' part of w
-    w_stab : (3m,) m/s or None, the bonds' drift-correction part of w
+    w_stab : (3m,) m/s or None, the bonds' drift-correction part of w (plus eps r on elastic rows)
+    elastic : (3m,) bool or None, the rows of elastic bond points (their E_bond, see module docstring)
     K_minus, K_plus : float, J
     dU_gravity : float, J
     """
@@ -157,13 +187,21 @@ def step_energy(*, h, f, f_gyro, v_minus, v_plus, r, u_minus, u_plus, mu, c, w_w
     utp = np.hypot(Up[:, 1], Up[:, 2])
     E_fric = float(np.sum(mu * R[:, 0] * utp))
     E_rupt = float(np.sum(c * (Up[:, 0] + mu * utp))) if c is not None else 0.0
-    E_shock = 0.5 * _dot(r, u_plus - u_minus)
+    du = u_plus - u_minus
+    E_bond = 0.0
+    if elastic is not None and elastic.any():
+        rest = ~elastic
+        E_shock = 0.5 * _dot(r[rest], du[rest])
+        E_bond = 0.5 * _dot(r[elastic], du[elastic]) + _dot(r[elastic], w_stab[elastic])
+        W_stab = -_dot(r[rest], w_stab[rest])
+    else:
+        E_shock = 0.5 * _dot(r, du)
+        W_stab = 0.0 if w_stab is None else -_dot(r, w_stab)
     v_bar = 0.5 * (v_plus + v_minus)
     W_walls = -_dot(r, w_walls)
     W_ext = h * _dot(f, v_bar) + W_walls
     dK = K_plus - K_minus
-    E_drift = W_ext - dK - E_fric - E_shock - E_rupt
+    E_drift = W_ext - dK - E_fric - E_shock - E_rupt - E_bond
     W_gyro = h * _dot(f_gyro, v_bar)
-    W_stab = 0.0 if w_stab is None else -_dot(r, w_stab)
     return StepEnergy(W_ext=W_ext, dK=dK, dU_gravity=dU_gravity, E_fric=E_fric, E_shock=E_shock, E_rupt=E_rupt,
-                      E_drift=E_drift, W_gyro=W_gyro, W_stab=W_stab, W_walls=W_walls)
+                      E_drift=E_drift, W_gyro=W_gyro, W_stab=W_stab, W_walls=W_walls, E_bond=E_bond)

@@ -270,15 +270,17 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     K_plus = kinetic_energy(model, v_plus)
     dU = float(-np.sum(model.mass[:, None] * model.gravity[None, :] * (new.x - state.x)))
     u_plus_law = u_plus
+    elastic = None
     if eps is not None and m:
         # elastic bonds: the law holds for u + eps r, a constant over the step like the
-        # drift term d / h; the ledger books both under W_stab (the bonds' spring work)
+        # drift term d / h; on those rows the ledger books the springs' work as E_bond
         u_minus = u_minus + eps * r
         u_plus_law = u_plus + eps * r
         w_stab = w_stab + eps * r
+        elastic = eps > 0
     energy = step_energy(h=h, f=asm.f_ext, f_gyro=asm.f_gyro, v_minus=v_minus, v_plus=v_plus, r=r,
                          u_minus=u_minus, u_plus=u_plus_law, mu=asm.mu, c=cohesion, w_walls=asm.w_walls,
-                         K_minus=K_minus, K_plus=K_plus, dU_gravity=dU, w_stab=w_stab)
+                         K_minus=K_minus, K_plus=K_plus, dU_gravity=dU, w_stab=w_stab, elastic=elastic)
     # impulse on each wall: + F^T r for the contacts whose body_b is the wall
     wall_imp = np.zeros((len(model.walls), 3))
     if m and model.walls:

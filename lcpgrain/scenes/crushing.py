@@ -87,7 +87,7 @@ __all__ = ["CrushResult", "crush", "save_results", "load_results", "write_vtk", 
 
 SCHEMA = "lcpgrain.crush/2"
 _SCALARS = ("F_R", "sigma_R", "d", "n_tetra", "n_bonds", "bonds_broken", "dS", "E_rupt_ledger", "E_fric",
-            "E_shock", "W_ext", "dK", "failed", "failure_mode", "F_first_break", "travel_at_failure", "steps",
+            "E_shock", "E_bond", "W_ext", "dK", "failed", "failure_mode", "F_first_break", "travel_at_failure", "steps",
             "wall_s", "fragments", "ledger_closure", "steps_not_converged", "seed", "columns")
 
 
@@ -110,6 +110,9 @@ class CrushResult:
         Crack area at the end (sum of the broken faces' areas; free surface 2 dS).
     E_rupt_ledger, E_fric, E_shock, W_ext, dK : float, J
         Cumulated ledger terms at the end.
+    E_bond : float, J
+        Work done on the elastic bonds' springs (0 with rigid bonds; see
+        :mod:`lcpgrain.dynamics.energy`).
     energy_at_failure : dict
         The same terms up to the failure step.
     failed : bool
@@ -152,6 +155,7 @@ class CrushResult:
     E_shock: float
     W_ext: float
     dK: float
+    E_bond: float
     energy_at_failure: dict
     failed: bool
     failure_mode: str
@@ -341,7 +345,8 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
                   "fragment": np.array(fr_lab)}
     return CrushResult(F_R=F_R, sigma_R=F_R / d ** 2 if failed else float("nan"), d=d, n_tetra=info.n_tetra,
                        n_bonds=info.n_bonds, bonds_broken=int(B.broken_faces(bs).sum()), dS=B.dS(bs),
-                       E_rupt_ledger=led.E_rupt, E_fric=led.E_fric, E_shock=led.E_shock, W_ext=led.W_ext,
+                       E_rupt_ledger=led.E_rupt, E_fric=led.E_fric, E_shock=led.E_shock, E_bond=led.E_bond,
+                       W_ext=led.W_ext,
                        dK=led.dK, energy_at_failure=st["energy"] or {}, failed=failed, failure_mode=st["mode"],
                        F_first_break=st["F_first"],
                        travel_at_failure=float(st["failed_at"]) if failed else float("nan"),
