@@ -48,7 +48,9 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from lcpgrain import ensemble as ens
 
-    params = dict(dt=args.dt, velocity=args.velocity, max_travel=args.max_travel)
+    # the study's model (star split, rigid bonds: 12 tetrahedra), as when the figures were measured
+    params = dict(dt=args.dt, velocity=args.velocity, max_travel=args.max_travel, split="star",
+                  bond_modulus=None)
     sweep = ens.Sweep.crushing(args.sizes, args.grains_per_size, seed=0, **params)
     with tempfile.TemporaryDirectory(prefix="lcpgrain-bench-ens-") as tmp:
         folder = Path(args.out or tmp)

@@ -22,7 +22,8 @@ from lcpgrain.ensemble import (NONDETERMINISTIC_SCALARS, EnsembleError, ResultsF
                                read_results, run_key, run_sweep)
 
 #: tiny crushing runs: 4 steps of a 1 cm grain, some bonds break (about 0.1-0.5 s each once compiled)
-TINY = dict(dt=5e-4, max_travel=0.05, velocity=0.5, drop=0.9)
+# fast runs that break: the study's model (star split, rigid bonds), not crush's default
+TINY = dict(dt=5e-4, max_travel=0.05, velocity=0.5, drop=0.9, split="star", bond_modulus=None)
 
 
 # --------------------------------------------------------------------------- test scenes

@@ -2,6 +2,7 @@
 
     python verification/crushing_study.py sensitivity [--seeds 5] [--size 0.04]
     python verification/crushing_study.py series [--sizes 0.03 0.04 0.06] [--grains 20] [--tetra-size 0.02]
+    python verification/crushing_study.py mesh [--seeds 4] [--tetra-sizes 0.025 0.02 0.015]
     python verification/crushing_study.py analyse      # tables and figures from what was run
 
 ``sensitivity``: for each seed, F_R of the default test (surface split, 2 cm
@@ -12,6 +13,9 @@ relative change of each against the default.
 ``series``: grains of several sizes with the same sub-grain size (surface
 split, ``--tetra-size``, default 2 cm, so larger grains have more
 tetrahedra, as in the study); sigma_R = F_R / d^2 per grain.
+``mesh``: the same 4 cm grains split at several sub-grain sizes: F_R against the
+grain's total bond area (the study: F_R proportional to the sub-grains'
+cohesive surface).
 ``analyse``: sigma_R per size, Weibull modulus and scale per size (probability
 plot, :func:`lcpgrain.analysis.weibull.weibull_fit`) and m from the slope of
 log sigma_R against log d (sigma ~ d^(-3/m),
@@ -92,6 +96,13 @@ def series(sizes, grains: int, tetra_size: float) -> None:
     for k in range(grains):  # round-robin over sizes, so a stopped study has every size
         for d in sizes:
             _run("series", {"size": float(d), "seed": k, "split": "surface", "subgrain_size": tetra_size}, done)
+
+
+def mesh(seeds: int, tetra_sizes, size: float = 0.04) -> None:
+    done = _done()
+    for k in range(seeds):
+        for s in tetra_sizes:
+            _run("mesh", {"size": size, "seed": k, "split": "surface", "subgrain_size": float(s)}, done)
 
 
 def _columns(params: dict) -> int:
@@ -226,6 +237,32 @@ def analyse() -> str:
         out.append(_table(rows[:40], ["d (cm)", "seed", "W_ext@F", "E_rupt@F", "E_fric@F", "E_shock@F", "E_bond@F",
                                       "dK@F",
                                       "W_ext end", "E_rupt end", "closure"]))
+    # mesh sensitivity: one grain at several sub-grain sizes
+    msh = [r for r in done if r["kind"] == "mesh"]
+    if msh:
+        for r in msh:
+            if r.get("columns") is None:
+                r["columns"] = _columns(r["params"])
+        rows = []
+        seeds = sorted({r["seed"] for r in msh})
+        ratios = []
+        for sd in seeds:
+            rs = sorted((r for r in msh if r["seed"] == sd), key=lambda r: -r["params"]["subgrain_size"])
+            for r in rs:
+                rows.append([sd, f"{r['params']['subgrain_size'] * 100:g}", r["n_tetra"], f"{r['bond_area'] * 1e4:.1f}",
+                             f"{r['F_R']:.0f}" if r["F_R"] else "none", r["failure_mode"],
+                             f"{r['F_R'] / r['bond_area'] / 1e6:.3f}" if r["F_R"] else "-", r["columns"]])
+                if r["F_R"] and not r["columns"]:
+                    ratios.append((sd, r["bond_area"], r["F_R"]))
+        out.append("\n## mesh sensitivity: one 4 cm grain at several sub-grain sizes\n")
+        out.append(_table(rows, ["seed", "sub-grain (cm)", "tetra", "bond area (cm^2)", "F_R (N)", "mode",
+                                 "F_R / area (MPa)", "columns"]))
+        if len(ratios) >= 3:
+            A = np.log([a for _, a, _ in ratios])
+            F = np.log([f for _, _, f in ratios])
+            sl = np.polyfit(A, F, 1)[0]
+            out.append(f"\nlog F_R against log bond area over all runs: slope {sl:.2f} (1 = F_R proportional to the "
+                       f"cohesive surface)")
     text = "\n".join(out) + "\n"
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "study.md").write_text(text)
@@ -242,12 +279,17 @@ def main(argv=None) -> int:
     r.add_argument("--sizes", type=float, nargs="+", default=[0.03, 0.04, 0.06])
     r.add_argument("--grains", type=int, default=20)
     r.add_argument("--tetra-size", type=float, default=0.02)
+    m = sub.add_parser("mesh")
+    m.add_argument("--seeds", type=int, default=4)
+    m.add_argument("--tetra-sizes", type=float, nargs="+", default=[0.025, 0.02, 0.015])
     sub.add_parser("analyse")
     a = p.parse_args(argv)
     if a.cmd == "sensitivity":
         sensitivity(a.seeds, a.size)
     elif a.cmd == "series":
         series(a.sizes, a.grains, a.tetra_size)
+    elif a.cmd == "mesh":
+        mesh(a.seeds, a.tetra_sizes)
     print(analyse() if a.cmd == "analyse" else f"runs in {RUNS}")
     return 0
 

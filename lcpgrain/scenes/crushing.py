@@ -206,7 +206,7 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
           subgrain_size: float | None = 0.02, drop: float = 0.5, split_fraction: float = 0.2,
           post_failure: float = 0.01, jam: float = 2.0, max_travel: float = 0.1, solver: str = "auto",
           progress: bool = False, grain=None, machine_stiffness: float | None = None, plate_mass: float = 0.1,
-          frame_every: int = 0, max_iter: int | None = None, bond_modulus: float = 1e10) -> CrushResult:
+          frame_every: int = 0, max_iter: int | None = None, bond_modulus: float | None = 1e10) -> CrushResult:
     """Crush one grain (see the module docstring).
 
     Parameters
@@ -254,7 +254,8 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
     bond_modulus : float, Pa
         Default 1e10: elastic bonds of stiffness E_b S / L per point
         (:meth:`lcpgrain.dynamics.bonds.BondTable.compliance`); inf: rigid bonds
-        (the study's model, whose F_R is not unique: see the module docstring).
+        (the study's model, whose F_R is not unique: see the module docstring); None
+        is the same as inf (for sweeps, whose parameters are strict JSON).
     """
     for name, v in (("size", size), ("cohesion", cohesion), ("velocity", velocity), ("dt", dt), ("tol", tol),
                     ("plate_mass", plate_mass)):
@@ -264,6 +265,8 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
         raise ValueError(f"crush: friction must be finite and >= 0, got {friction!r}")
     if not 0 < drop < 1 or not 0 < split_fraction < 1:
         raise ValueError(f"crush: drop and split_fraction must lie in (0, 1), got {drop!r}, {split_fraction!r}")
+    if bond_modulus is None:
+        bond_modulus = float("inf")
     t0 = time.perf_counter()
     g = grain if grain is not None else random_grain(seed, d=size, n_vertices=n_vertices, split=split,
                                                      subgrain_size=subgrain_size)
