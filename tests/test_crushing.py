@@ -28,7 +28,7 @@ def test_failure_is_where_the_criterion_first_holds(small):
         k = int(np.flatnonzero(frac < 0.8)[0])
     else:
         peak = np.maximum.accumulate(F)
-        k = int(np.flatnonzero((F < 0.5 * peak) & (r.curve["broken_faces"] > 0))[0])
+        k = int(np.flatnonzero((F < 0.9 * peak) & (r.curve["broken_faces"] > 0))[0])
     assert k >= i
     # ... and F_R is the running peak there
     assert r.F_R == pytest.approx(F[:k + 1].max(), rel=1e-12)

@@ -20,8 +20,8 @@ Failure and F_R
 F(t) is the force of the grain on the upper plate. The grain has failed at the
 first step where either
 
-* the force falls below ``drop`` x its running peak while bonds break (the
-  force drop of a laboratory test), or
+* the force falls below ``drop`` (default 0.9) x its running peak while bond
+  faces are broken (the force drop of a laboratory test), or
 * the grain splits: its largest intact fragment (connected component of
   tetrahedra over faces with an intact bond point) holds less than
   ``1 - split`` of the grain's volume.
@@ -203,7 +203,7 @@ def default_machine_stiffness(d: float) -> float:
 
 def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: float = 0.4,
           velocity: float = 0.05, dt: float = 1e-4, tol: float = 1e-4, n_vertices: int = 8, split: str = "surface",
-          subgrain_size: float | None = 0.02, drop: float = 0.5, split_fraction: float = 0.2,
+          subgrain_size: float | None = 0.02, drop: float = 0.9, split_fraction: float = 0.2,
           post_failure: float = 0.01, jam: float = 2.0, max_travel: float = 0.1, solver: str = "auto",
           progress: bool = False, grain=None, machine_stiffness: float | None = None, plate_mass: float = 0.1,
           frame_every: int = 0, max_iter: int | None = None, bond_modulus: float | None = 1e10) -> CrushResult:
@@ -233,7 +233,11 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
         Default: the surface split at 2 cm sub-grains (about 30 to 50 tetrahedra
         for a 4 cm grain; ``subgrain_size`` is ignored by the star split).
     drop : float
-        Failure by force drop: the force falls below drop x its running peak.
+        Failure by force drop: the force falls below drop x its running peak while
+        bond faces are broken. Default 0.9 (a 10 % drop): after a first failure the
+        fragments often jam between the plates and carry more, so a 50 % drop
+        criterion took 215.6 or 818.9 N for the same grain depending on the time step,
+        where the 10 % drop gives 215.6 and 220.7 N.
     split_fraction : float
         Failure by splitting: the largest fragment holds < 1 - split_fraction of the volume.
     post_failure : float
