@@ -831,6 +831,11 @@ def _face_rows(a, b, ref, inc, m, vw, nw, dw, vertex_start, face_start, face_loo
     the same arithmetic as in :func:`_narrow_chunk` (gap to the reference plane, the
     midpoint, the clipped area shared by the points kept, key type 0). Returns the row
     after the last.
+
+    One exit, no early return: numba increfs the 14 array arguments on entry and
+    decrefs them on exit (atomic operations), and its reference-count pruning removes
+    those pairs only when the function has a single return. With an early return they
+    stayed, about 30 atomic operations per call: two thirds of this function's time.
     """
     if face_start[a] <= ref < face_start[a + 1]:
         rb, ib, side, sgn = a, b, 0, 1.0
@@ -859,9 +864,7 @@ def _face_rows(a, b, ref, inc, m, vw, nw, dw, vertex_start, face_start, face_loo
         v = face_vertices[t]
         if nfx * vw[v, 0] + nfy * vw[v, 1] + nfz * vw[v, 2] - dref <= alert:
             nkeep += 1
-    if nkeep == 0:
-        return m
-    per = area / nkeep if face else 0.0
+    per = area / nkeep if face and nkeep > 0 else 0.0
     iv0 = vertex_start[ib]
     rloc = ref - face_start[rb]
     m0 = m
