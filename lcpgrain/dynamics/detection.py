@@ -909,7 +909,10 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
     """
     cap = 2 * max_fv + 8
     sep = np.empty(2 * max_faces, dtype=np.float64)
-    eg = np.empty((max_edges, 15))
+    eg = np.empty((max_edges, 6))  # b's edges: direction, start
+    gb = np.empty((max_edges, 2), dtype=np.int64)  # b's edges: their two faces (local)
+    nv_ = np.empty((max_faces, max_edges))  # n.v: a's face normals . b's edge arcs
+    mu_ = np.empty(max_faces)  # m.u: b's face normals . one edge arc of a
     PX = np.empty((2, cap))  # clipping buffers: coordinates ...
     PY = np.empty((2, cap))
     PZ = np.empty((2, cap))
@@ -1033,27 +1036,28 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
             if above:
                 run_edges = False
         if run_edges:
-            for eb in range(eb0, eb1):  # b's edges: c, d = minus its face normals, d x c, direction
+            # Gauss-map test of edge pair (ea, eb) (arcs n1 n2 of a, -m1 -m2 of b cross): with
+            # u = n2 x n1 and v = m2 x m1, cba = -m1.u, dba = -m2.u, adc = n1.v, bdc = n2.v;
+            # the face-edge products m.u and n.v are computed once per pair of bodies
+            neb = eb1 - eb0
+            for eb in range(eb0, eb1):  # b's edges: faces (local), n.v per face n of a, direction, start
                 g1, g2 = edge_faces[eb, 0], edge_faces[eb, 1]
                 t = eb - eb0
-                eg[t, 0] = -nw[g1, 0]
-                eg[t, 1] = -nw[g1, 1]
-                eg[t, 2] = -nw[g1, 2]
-                eg[t, 3] = -nw[g2, 0]
-                eg[t, 4] = -nw[g2, 1]
-                eg[t, 5] = -nw[g2, 2]
-                eg[t, 6] = nw[g2, 1] * nw[g1, 2] - nw[g2, 2] * nw[g1, 1]
-                eg[t, 7] = nw[g2, 2] * nw[g1, 0] - nw[g2, 0] * nw[g1, 2]
-                eg[t, 8] = nw[g2, 0] * nw[g1, 1] - nw[g2, 1] * nw[g1, 0]
+                gb[t, 0] = g1 - fb0
+                gb[t, 1] = g2 - fb0
+                vx = nw[g2, 1] * nw[g1, 2] - nw[g2, 2] * nw[g1, 1]
+                vy = nw[g2, 2] * nw[g1, 0] - nw[g2, 0] * nw[g1, 2]
+                vz = nw[g2, 0] * nw[g1, 1] - nw[g2, 1] * nw[g1, 0]
+                for f in range(fa0, fa1):
+                    nv_[f - fa0, t] = nw[f, 0] * vx + nw[f, 1] * vy + nw[f, 2] * vz
                 j0, j1 = edges[eb, 0], edges[eb, 1]
-                eg[t, 9] = vw[j1, 0] - vw[j0, 0]
-                eg[t, 10] = vw[j1, 1] - vw[j0, 1]
-                eg[t, 11] = vw[j1, 2] - vw[j0, 2]
-                eg[t, 12] = vw[j0, 0]
-                eg[t, 13] = vw[j0, 1]
-                eg[t, 14] = vw[j0, 2]
+                eg[t, 0] = vw[j1, 0] - vw[j0, 0]
+                eg[t, 1] = vw[j1, 1] - vw[j0, 1]
+                eg[t, 2] = vw[j1, 2] - vw[j0, 2]
+                eg[t, 3] = vw[j0, 0]
+                eg[t, 4] = vw[j0, 1]
+                eg[t, 5] = vw[j0, 2]
             cax, cay, caz = pos[a, 0], pos[a, 1], pos[a, 2]
-            neb = eb1 - eb0
             for ea in range(ea0, ea1):
                 fa_1, fa_2 = edge_faces[ea, 0], edge_faces[ea, 1]
                 n1x, n1y, n1z = nw[fa_1, 0], nw[fa_1, 1], nw[fa_1, 2]
@@ -1061,24 +1065,29 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
                 bax = n2y * n1z - n2z * n1y  # b x a with a = n1, b = n2
                 bay = n2z * n1x - n2x * n1z
                 baz = n2x * n1y - n2y * n1x
+                for f in range(fb0, fb1):
+                    mu_[f - fb0] = nw[f, 0] * bax + nw[f, 1] * bay + nw[f, 2] * baz
                 i0, i1 = edges[ea, 0], edges[ea, 1]
                 p0x, p0y, p0z = vw[i0, 0], vw[i0, 1], vw[i0, 2]
                 ux = vw[i1, 0] - p0x
                 uy = vw[i1, 1] - p0y
                 uz = vw[i1, 2] - p0z
                 uu = ux * ux + uy * uy + uz * uz
-                # the Gauss-map tests of all of b's edges first, branch-free, then the passing ones
+                # the Gauss-map tests of all of b's edges first, branch-free, then the passing ones:
+                # cba dba < 0, adc bdc < 0, cba bdc > 0 (signs exact: cba = -m1.u, dba = -m2.u)
+                k1 = fa_1 - fa0
+                k2 = fa_2 - fa0
                 npass = 0
                 for t in range(neb):
-                    cba = eg[t, 0] * bax + eg[t, 1] * bay + eg[t, 2] * baz
-                    dba = eg[t, 3] * bax + eg[t, 4] * bay + eg[t, 5] * baz
-                    adc = n1x * eg[t, 6] + n1y * eg[t, 7] + n1z * eg[t, 8]
-                    bdc = n2x * eg[t, 6] + n2y * eg[t, 7] + n2z * eg[t, 8]
+                    s1 = mu_[gb[t, 0]]
+                    s2 = mu_[gb[t, 1]]
+                    r1 = nv_[k1, t]
+                    r2 = nv_[k2, t]
                     passing[npass] = t
-                    npass += (cba * dba < 0.0) & (adc * bdc < 0.0) & (cba * bdc > 0.0)
+                    npass += (s1 * s2 < 0.0) & (r1 * r2 < 0.0) & (s1 * r2 < 0.0)
                 for tt in range(npass):
                     t = passing[tt]
-                    wx, wy, wz = eg[t, 9], eg[t, 10], eg[t, 11]
+                    wx, wy, wz = eg[t, 0], eg[t, 1], eg[t, 2]
                     cx = uy * wz - uz * wy
                     cy = uz * wx - ux * wz
                     cz = ux * wy - uy * wx
@@ -1091,7 +1100,7 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
                     cz *= inv
                     if cx * (p0x - cax) + cy * (p0y - cay) + cz * (p0z - caz) < 0.0:
                         cx, cy, cz = -cx, -cy, -cz
-                    s = cx * (eg[t, 12] - p0x) + cy * (eg[t, 13] - p0y) + cz * (eg[t, 14] - p0z)
+                    s = cx * (eg[t, 3] - p0x) + cy * (eg[t, 4] - p0y) + cz * (eg[t, 5] - p0z)
                     if s > alert:
                         out = True
                         break
