@@ -597,11 +597,13 @@ def _grid_pairs(lo, hi):
 def _group_setup(lo, hi, groups, n_groups, use_grid):
     """Level 1 of the two-level broad phase (:func:`_group_chunk`).
 
-    Returns the members of each group (CSR: ``members[cnt[g]:cnt[g + 1]]``, bodies
-    ascending), the group boxes (union of the members' boxes), the overlapping group
-    pairs (uniform grid, :func:`_grid_pairs`, or all pairs when ``use_grid`` is False),
-    and per group pair the number of members of each side whose box overlaps the other
-    group's box and the first output row of the pair (prefix sum of their products).
+    Returns the group boxes (union of the members' boxes), the overlapping group pairs
+    (uniform grid, :func:`_grid_pairs`, or all pairs when ``use_grid`` is False), and
+    per group pair q = (F, G) the members of F whose box overlaps G's box, then those
+    of G whose box overlaps F's (``lst[loff[q]:loff[q + 1]]``, bodies ascending; none of
+    G's when none of F's), their counts ``nf_[q]``, ``ng_[q]`` and the first output row
+    of the pair (``off``, prefix sum of nf_ ng_). The lists are made once here, for
+    the offsets, and read by level 2.
     """
     n = lo.shape[0]
     cnt = np.zeros(n_groups + 1, dtype=np.int64)
@@ -631,48 +633,48 @@ def _group_setup(lo, hi, groups, n_groups, use_grid):
     else:
         gp = _all_pairs(glo, ghi)
     nq = gp.shape[0]
+    cap = 0
+    for q in range(nq):
+        cap += cnt[gp[q, 0] + 1] - cnt[gp[q, 0]] + cnt[gp[q, 1] + 1] - cnt[gp[q, 1]]
+    lst = np.empty(cap, dtype=np.int64)
+    loff = np.zeros(nq + 1, dtype=np.int64)
     nf_ = np.zeros(nq, dtype=np.int64)
     ng_ = np.zeros(nq, dtype=np.int64)
     off = np.zeros(nq + 1, dtype=np.int64)
     for q in range(nq):
         f = gp[q, 0]
         g = gp[q, 1]
-        nf_[q] = _count_in(lo, hi, members, cnt[f], cnt[f + 1], glo, ghi, g)
+        t = loff[q]
+        nf_[q] = _list_in(lo, hi, members, cnt[f], cnt[f + 1], glo, ghi, g, lst, t)
         if nf_[q]:
-            ng_[q] = _count_in(lo, hi, members, cnt[g], cnt[g + 1], glo, ghi, f)
+            ng_[q] = _list_in(lo, hi, members, cnt[g], cnt[g + 1], glo, ghi, f, lst, t + nf_[q])
+        loff[q + 1] = t + nf_[q] + ng_[q]
         off[q + 1] = off[q] + nf_[q] * ng_[q]
-    return members, cnt, glo, ghi, gp, nf_, ng_, off
+    return glo, ghi, gp, lst, loff, nf_, ng_, off
 
 
 @njit(**NJIT)
-def _group_chunk(q0, q1, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0, fac,
-                 buf):
+def _group_chunk(q0, q1, lst, loff, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0, fac, buf):
     """Level 2 of the two-level broad phase for group pairs q0:q1, rows from off[q0]; returns the row after the last.
 
     Per group pair (F, G): the members of F whose box overlaps G's box against the
-    members of G whose box overlaps F's; a pair (i, j) is kept when their boxes overlap
-    and they are not separated along the line of their centroids d (unit) by more than
-    ``thr0 + fac * max(radius_i, radius_j)``: min_j d.x - max_i d.x is a lower bound of
-    their distance, and that threshold is above the largest distance at which the
-    narrow phase can report a point (module notes), so no point is lost.
+    members of G whose box overlaps F's (listed by :func:`_group_setup`); a pair (i, j)
+    is kept when their boxes overlap and they are not separated along the line of
+    their centroids d (unit) by more than ``thr0 + fac * max(radius_i, radius_j)``:
+    min_j d.x - max_i d.x is a lower bound of their distance, and that threshold is
+    above the largest distance at which the narrow phase can report a point (module
+    notes), so no point is lost.
     """
-    gmax = 0
-    for q in range(q0, q1):
-        gmax = max(gmax, nf_[q], ng_[q])
-    lf = np.empty(gmax, dtype=np.int64)
-    lg = np.empty(gmax, dtype=np.int64)
     m = off[q0]
     for q in range(q0, q1):
-        if nf_[q] == 0 or ng_[q] == 0:
-            continue
-        f = gp[q, 0]
-        g = gp[q, 1]
-        nf = _list_in(lo, hi, members, cnt[f], cnt[f + 1], glo, ghi, g, lf)
-        ng = _list_in(lo, hi, members, cnt[g], cnt[g + 1], glo, ghi, f, lg)
+        nf = nf_[q]
+        ng = ng_[q]
+        lf = loff[q]
+        lg = lf + nf
         for u in range(nf):
-            i = lf[u]
+            i = lst[lf + u]
             for v in range(ng):
-                j = lg[v]
+                j = lst[lg + v]
                 if not ((lo[i, 0] <= hi[j, 0]) & (lo[j, 0] <= hi[i, 0]) & (lo[i, 1] <= hi[j, 1])
                         & (lo[j, 1] <= hi[i, 1]) & (lo[i, 2] <= hi[j, 2]) & (lo[j, 2] <= hi[i, 2])):
                     continue
@@ -680,6 +682,7 @@ def _group_chunk(q0, q1, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos,
                 dy = pos[j, 1] - pos[i, 1]
                 dz = pos[j, 2] - pos[i, 2]
                 dd = dx * dx + dy * dy + dz * dz
+                cut = False
                 if dd > 0.0:  # along d unnormalised: cut when (bot - top) / |d| > threshold
                     top = -np.inf
                     for t in range(vertex_start[i], vertex_start[i + 1]):
@@ -689,25 +692,21 @@ def _group_chunk(q0, q1, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos,
                         bot = min(bot, dx * vw[t, 0] + dy * vw[t, 1] + dz * vw[t, 2])
                     thr = thr0 + fac * max(radius[i], radius[j])
                     sep = bot - top
-                    if sep > 0.0 and sep * sep > thr * thr * dd:
-                        continue
-                if i < j:
-                    buf[m, 0] = i
-                    buf[m, 1] = j
-                else:
-                    buf[m, 0] = j
-                    buf[m, 1] = i
-                m += 1
+                    cut = (sep > 0.0) & (sep * sep > thr * thr * dd)
+                # branch-free (about half the pairs are cut): the row is written, and kept
+                # (m advanced) unless cut; m stays below off[q1], the rows of these group pairs
+                buf[m, 0] = min(i, j)
+                buf[m, 1] = max(i, j)
+                m += 1 - cut
     return m
 
 
 @njit(**NJIT_PARALLEL)
-def _group_parallel(bounds, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0,
-                    fac, buf, ends):
+def _group_parallel(bounds, lst, loff, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0, fac, buf, ends):
     """Chunk c handles group pairs bounds[c]:bounds[c + 1]; ends[c] = its last row."""
     for c in prange(bounds.shape[0] - 1):
-        ends[c] = _group_chunk(bounds[c], bounds[c + 1], gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos, vw,
-                               vertex_start, radius, thr0, fac, buf)
+        ends[c] = _group_chunk(bounds[c], bounds[c + 1], lst, loff, nf_, ng_, off, lo, hi, pos, vw, vertex_start,
+                               radius, thr0, fac, buf)
 
 
 @njit(**NJIT)
@@ -723,27 +722,19 @@ def _group_finish(buf, starts, ends, n):
 
 
 @njit(**NJIT)
-def _count_in(lo, hi, members, t0, t1, glo, ghi, g):
-    """How many of members[t0:t1] have a box overlapping group g's box."""
+def _list_in(lo, hi, members, t0, t1, glo, ghi, g, out, o0):
+    """Members of members[t0:t1] whose box overlaps group g's box, into out[o0:]; returns their count.
+
+    Branch-free (about half the members pass, a branch would be mispredicted): every
+    member is written at the next free slot, which advances only when it passes, so
+    out[o0:o0 + t1 - t0] may be overwritten.
+    """
     c = 0
     for t in range(t0, t1):
         i = members[t]
-        if ((lo[i, 0] <= ghi[g, 0]) & (glo[g, 0] <= hi[i, 0]) & (lo[i, 1] <= ghi[g, 1]) & (glo[g, 1] <= hi[i, 1])
-                & (lo[i, 2] <= ghi[g, 2]) & (glo[g, 2] <= hi[i, 2])):  # branchless: & not and
-            c += 1
-    return c
-
-
-@njit(**NJIT)
-def _list_in(lo, hi, members, t0, t1, glo, ghi, g, out):
-    """Members of members[t0:t1] whose box overlaps group g's box, into out; returns their count."""
-    c = 0
-    for t in range(t0, t1):
-        i = members[t]
-        if ((lo[i, 0] <= ghi[g, 0]) & (glo[g, 0] <= hi[i, 0]) & (lo[i, 1] <= ghi[g, 1]) & (glo[g, 1] <= hi[i, 1])
-                & (lo[i, 2] <= ghi[g, 2]) & (glo[g, 2] <= hi[i, 2])):  # branchless: & not and
-            out[c] = i
-            c += 1
+        out[o0 + c] = i
+        c += ((lo[i, 0] <= ghi[g, 0]) & (glo[g, 0] <= hi[i, 0]) & (lo[i, 1] <= ghi[g, 1]) & (glo[g, 1] <= hi[i, 1])
+              & (lo[i, 2] <= ghi[g, 2]) & (glo[g, 2] <= hi[i, 2]))
     return c
 
 
@@ -1717,12 +1708,11 @@ def _broad(w: _World, n: int, opts: DetectionOptions, groups=None, shapes: Shape
         g, n_groups = groups
         if mode == "auto":
             mode = "all" if n_groups < opts.all_pairs_below else "grid"
-        setup = _group_setup(w.lo, w.hi, g, n_groups, mode == "grid")
-        gp, off = setup[4], setup[7]
+        _, _, gp, lst, loff, nf_, ng_, off = _group_setup(w.lo, w.hi, g, n_groups, mode == "grid")
         nq = gp.shape[0]
         buf = np.empty((int(off[-1]), 2), dtype=np.int64)
         fac = _reach_factor(shapes) * opts.rel_slop
-        args = (gp, *setup[:4], *setup[5:], w.lo, w.hi, w.positions, w.vertices, shapes.vertex_start, shapes.radius,
+        args = (lst, loff, nf_, ng_, off, w.lo, w.hi, w.positions, w.vertices, shapes.vertex_start, shapes.radius,
                 alert, fac, buf)
         nthreads = numba.get_num_threads() if opts.parallel else 1
         if nthreads > 1 and nq >= PARALLEL_MIN_GROUP_PAIRS:
