@@ -858,31 +858,15 @@ def _face_rows(a, b, ref, inc, m, vw, nw, dw, vertex_start, face_start, face_loo
     per = area / nkeep if face and nkeep > 0 else 0.0
     iv0 = vertex_start[ib]
     rloc = ref - face_start[rb]
-    m0 = m
     for t in range(il0, il1):
         v = face_vertices[t]
         x, y, z = vw[v, 0], vw[v, 1], vw[v, 2]
         g = nfx * x + nfy * y + nfz * z - dref
         if g > alert:
             continue
-        o_a[m] = a
-        o_b[m] = b
-        o_p[m, 0] = x - 0.5 * g * nfx
-        o_p[m, 1] = y - 0.5 * g * nfy
-        o_p[m, 2] = z - 0.5 * g * nfz
-        o_n[m, 0] = sgn * nfx
-        o_n[m, 1] = sgn * nfy
-        o_n[m, 2] = sgn * nfz
-        if m == m0:
-            _basis(o_n, o_t1, o_t2, m)
-        else:  # the same normal: the same tangents
-            for d in range(3):
-                o_t1[m, d] = o_t1[m0, d]
-                o_t2[m, d] = o_t2[m0, d]
-        o_g[m] = g
-        o_area[m] = per
-        o_key[m] = _pack(a, b, side, 0, v - iv0, rloc)
-        o_kind[m] = 0 if face else 1
+        _row(m, a, b, x - 0.5 * g * nfx, y - 0.5 * g * nfy, z - 0.5 * g * nfz, sgn * nfx, sgn * nfy, sgn * nfz, g, per,
+             _pack(a, b, side, 0, v - iv0, rloc), 0 if face else 1, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area,
+             o_key, o_kind)
         m += 1
     return m
 
@@ -1122,19 +1106,9 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
                 g = best_edge
             if g > alert:
                 continue
-            o_a[m] = a
-            o_b[m] = b
-            o_p[m, 0] = 0.5 * (ax + bx)
-            o_p[m, 1] = 0.5 * (ay + by)
-            o_p[m, 2] = 0.5 * (az + bz)
-            o_n[m, 0] = ben_x
-            o_n[m, 1] = ben_y
-            o_n[m, 2] = ben_z
-            _basis(o_n, o_t1, o_t2, m)
-            o_g[m] = g
-            o_area[m] = 0.0
-            o_key[m] = _pack(a, b, 0, 3, be_a - ea0, be_b - eb0)
-            o_kind[m] = 2
+            _row(m, a, b, 0.5 * (ax + bx), 0.5 * (ay + by), 0.5 * (az + bz), ben_x, ben_y, ben_z, g, 0.0,
+                 _pack(a, b, 0, 3, be_a - ea0, be_b - eb0), 2, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key,
+                 o_kind)
             m += 1
             continue
         # ---- face contact: reference face by alignment among the tied best faces
@@ -1361,23 +1335,14 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
             gv = np.sqrt((x - cxp) ** 2 + (y - cyp) ** 2 + (z - czp) ** 2)
         else:
             gv = hmin
+        # that vertex's point: midpoint with its closest point, area 0, kind vertex, key type 0
+        vkey = _pack(a, b, ref_on_b, 0, vbest - iv0, ref - face_start[rb])
         if nkeep == 0:
             # ---- fall-back (empty clip, or no clipped point within alert): that vertex point
             if gv > alert:
                 continue
-            o_a[m] = a
-            o_b[m] = b
-            o_p[m, 0] = 0.5 * (x + cxp)
-            o_p[m, 1] = 0.5 * (y + cyp)
-            o_p[m, 2] = 0.5 * (z + czp)
-            o_n[m, 0] = sgn * nfx
-            o_n[m, 1] = sgn * nfy
-            o_n[m, 2] = sgn * nfz
-            _basis(o_n, o_t1, o_t2, m)
-            o_g[m] = gv
-            o_area[m] = 0.0
-            o_key[m] = _pack(a, b, ref_on_b, 0, vbest - iv0, ref - face_start[rb])
-            o_kind[m] = 1
+            _row(m, a, b, 0.5 * (x + cxp), 0.5 * (y + cyp), 0.5 * (z + czp), sgn * nfx, sgn * nfy, sgn * nfz, gv, 0.0,
+                 vkey, 1, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind)
             m += 1
             continue
         # extra point: the support vertex when it is deeper than every clipped point by more
@@ -1456,36 +1421,17 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
             if keep[t_] != iextra:
                 nclip += 1
         per = area / nclip if face else 0.0
+        kind = 0 if face else 1
         for t_ in range(nkeep):
             i = keep[t_]
             g = GP[i]
-            o_a[m] = a
-            o_b[m] = b
-            if i == iextra:  # the support vertex: midpoint with its closest point, area 0
-                o_p[m, 0] = 0.5 * (x + cxp)
-                o_p[m, 1] = 0.5 * (y + cyp)
-                o_p[m, 2] = 0.5 * (z + czp)
-                o_n[m, 0] = sgn * nfx
-                o_n[m, 1] = sgn * nfy
-                o_n[m, 2] = sgn * nfz
-                _basis(o_n, o_t1, o_t2, m)
-                o_g[m] = g
-                o_area[m] = 0.0
-                o_key[m] = _pack(a, b, ref_on_b, 0, L1[cur, i], L2[cur, i])
-                o_kind[m] = 1
-                m += 1
-                continue
-            o_p[m, 0] = PX[cur, i] - 0.5 * g * nfx
-            o_p[m, 1] = PY[cur, i] - 0.5 * g * nfy
-            o_p[m, 2] = PZ[cur, i] - 0.5 * g * nfz
-            o_n[m, 0] = sgn * nfx
-            o_n[m, 1] = sgn * nfy
-            o_n[m, 2] = sgn * nfz
-            _basis(o_n, o_t1, o_t2, m)
-            o_g[m] = g
-            o_area[m] = per
-            o_key[m] = _pack(a, b, ref_on_b, LT[cur, i], L1[cur, i], L2[cur, i])
-            o_kind[m] = 0 if face else 1
+            if i == iextra:  # the support vertex: as the fall-back point
+                _row(m, a, b, 0.5 * (x + cxp), 0.5 * (y + cyp), 0.5 * (z + czp), sgn * nfx, sgn * nfy, sgn * nfz, g,
+                     0.0, vkey, 1, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind)
+            else:
+                _row(m, a, b, PX[cur, i] - 0.5 * g * nfx, PY[cur, i] - 0.5 * g * nfy, PZ[cur, i] - 0.5 * g * nfz,
+                     sgn * nfx, sgn * nfy, sgn * nfz, g, per, _pack(a, b, ref_on_b, LT[cur, i], L1[cur, i], L2[cur, i]),
+                     kind, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind)
             m += 1
     return m
 
@@ -1537,6 +1483,29 @@ def _basis(n, t1, t2, m):
     t2[m, 0] = bb
     t2[m, 1] = sg + y * y * aa
     t2[m, 2] = -y
+
+
+@njit(**NJIT)
+def _row(m, a, b, px, py, pz, nx, ny, nz, g, area, key, kind, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key,
+         o_kind):
+    """Writes the contact point m: bodies, point, normal and its frame (:func:`_basis`), gap, area, key, kind.
+
+    Straight-line (no branch, one return), so numba prunes the reference counting of its
+    array arguments and the call costs nothing once inlined.
+    """
+    o_a[m] = a
+    o_b[m] = b
+    o_p[m, 0] = px
+    o_p[m, 1] = py
+    o_p[m, 2] = pz
+    o_n[m, 0] = nx
+    o_n[m, 1] = ny
+    o_n[m, 2] = nz
+    _basis(o_n, o_t1, o_t2, m)
+    o_g[m] = g
+    o_area[m] = area
+    o_key[m] = key
+    o_kind[m] = kind
 
 
 @njit(**NJIT)
