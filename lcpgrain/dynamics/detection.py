@@ -597,11 +597,13 @@ def _grid_pairs(lo, hi):
 def _group_setup(lo, hi, groups, n_groups, use_grid):
     """Level 1 of the two-level broad phase (:func:`_group_chunk`).
 
-    Returns the members of each group (CSR: ``members[cnt[g]:cnt[g + 1]]``, bodies
-    ascending), the group boxes (union of the members' boxes), the overlapping group
-    pairs (uniform grid, :func:`_grid_pairs`, or all pairs when ``use_grid`` is False),
-    and per group pair the number of members of each side whose box overlaps the other
-    group's box and the first output row of the pair (prefix sum of their products).
+    Returns the group boxes (union of the members' boxes), the overlapping group pairs
+    (uniform grid, :func:`_grid_pairs`, or all pairs when ``use_grid`` is False), and
+    per group pair q = (F, G) the members of F whose box overlaps G's box, then those
+    of G whose box overlaps F's (``lst[loff[q]:loff[q + 1]]``, bodies ascending; none of
+    G's when none of F's), their counts ``nf_[q]``, ``ng_[q]`` and the first output row
+    of the pair (``off``, prefix sum of nf_ ng_). The lists are made once here, for
+    the offsets, and read by level 2.
     """
     n = lo.shape[0]
     cnt = np.zeros(n_groups + 1, dtype=np.int64)
@@ -631,48 +633,48 @@ def _group_setup(lo, hi, groups, n_groups, use_grid):
     else:
         gp = _all_pairs(glo, ghi)
     nq = gp.shape[0]
+    cap = 0
+    for q in range(nq):
+        cap += cnt[gp[q, 0] + 1] - cnt[gp[q, 0]] + cnt[gp[q, 1] + 1] - cnt[gp[q, 1]]
+    lst = np.empty(cap, dtype=np.int64)
+    loff = np.zeros(nq + 1, dtype=np.int64)
     nf_ = np.zeros(nq, dtype=np.int64)
     ng_ = np.zeros(nq, dtype=np.int64)
     off = np.zeros(nq + 1, dtype=np.int64)
     for q in range(nq):
         f = gp[q, 0]
         g = gp[q, 1]
-        nf_[q] = _count_in(lo, hi, members, cnt[f], cnt[f + 1], glo, ghi, g)
+        t = loff[q]
+        nf_[q] = _list_in(lo, hi, members, cnt[f], cnt[f + 1], glo, ghi, g, lst, t)
         if nf_[q]:
-            ng_[q] = _count_in(lo, hi, members, cnt[g], cnt[g + 1], glo, ghi, f)
+            ng_[q] = _list_in(lo, hi, members, cnt[g], cnt[g + 1], glo, ghi, f, lst, t + nf_[q])
+        loff[q + 1] = t + nf_[q] + ng_[q]
         off[q + 1] = off[q] + nf_[q] * ng_[q]
-    return members, cnt, glo, ghi, gp, nf_, ng_, off
+    return glo, ghi, gp, lst, loff, nf_, ng_, off
 
 
 @njit(**NJIT)
-def _group_chunk(q0, q1, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0, fac,
-                 buf):
+def _group_chunk(q0, q1, lst, loff, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0, fac, buf):
     """Level 2 of the two-level broad phase for group pairs q0:q1, rows from off[q0]; returns the row after the last.
 
     Per group pair (F, G): the members of F whose box overlaps G's box against the
-    members of G whose box overlaps F's; a pair (i, j) is kept when their boxes overlap
-    and they are not separated along the line of their centroids d (unit) by more than
-    ``thr0 + fac * max(radius_i, radius_j)``: min_j d.x - max_i d.x is a lower bound of
-    their distance, and that threshold is above the largest distance at which the
-    narrow phase can report a point (module notes), so no point is lost.
+    members of G whose box overlaps F's (listed by :func:`_group_setup`); a pair (i, j)
+    is kept when their boxes overlap and they are not separated along the line of
+    their centroids d (unit) by more than ``thr0 + fac * max(radius_i, radius_j)``:
+    min_j d.x - max_i d.x is a lower bound of their distance, and that threshold is
+    above the largest distance at which the narrow phase can report a point (module
+    notes), so no point is lost.
     """
-    gmax = 0
-    for q in range(q0, q1):
-        gmax = max(gmax, nf_[q], ng_[q])
-    lf = np.empty(gmax, dtype=np.int64)
-    lg = np.empty(gmax, dtype=np.int64)
     m = off[q0]
     for q in range(q0, q1):
-        if nf_[q] == 0 or ng_[q] == 0:
-            continue
-        f = gp[q, 0]
-        g = gp[q, 1]
-        nf = _list_in(lo, hi, members, cnt[f], cnt[f + 1], glo, ghi, g, lf)
-        ng = _list_in(lo, hi, members, cnt[g], cnt[g + 1], glo, ghi, f, lg)
+        nf = nf_[q]
+        ng = ng_[q]
+        lf = loff[q]
+        lg = lf + nf
         for u in range(nf):
-            i = lf[u]
+            i = lst[lf + u]
             for v in range(ng):
-                j = lg[v]
+                j = lst[lg + v]
                 if not ((lo[i, 0] <= hi[j, 0]) & (lo[j, 0] <= hi[i, 0]) & (lo[i, 1] <= hi[j, 1])
                         & (lo[j, 1] <= hi[i, 1]) & (lo[i, 2] <= hi[j, 2]) & (lo[j, 2] <= hi[i, 2])):
                     continue
@@ -680,6 +682,7 @@ def _group_chunk(q0, q1, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos,
                 dy = pos[j, 1] - pos[i, 1]
                 dz = pos[j, 2] - pos[i, 2]
                 dd = dx * dx + dy * dy + dz * dz
+                cut = False
                 if dd > 0.0:  # along d unnormalised: cut when (bot - top) / |d| > threshold
                     top = -np.inf
                     for t in range(vertex_start[i], vertex_start[i + 1]):
@@ -689,25 +692,21 @@ def _group_chunk(q0, q1, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos,
                         bot = min(bot, dx * vw[t, 0] + dy * vw[t, 1] + dz * vw[t, 2])
                     thr = thr0 + fac * max(radius[i], radius[j])
                     sep = bot - top
-                    if sep > 0.0 and sep * sep > thr * thr * dd:
-                        continue
-                if i < j:
-                    buf[m, 0] = i
-                    buf[m, 1] = j
-                else:
-                    buf[m, 0] = j
-                    buf[m, 1] = i
-                m += 1
+                    cut = (sep > 0.0) & (sep * sep > thr * thr * dd)
+                # branch-free (about half the pairs are cut): the row is written, and kept
+                # (m advanced) unless cut; m stays below off[q1], the rows of these group pairs
+                buf[m, 0] = min(i, j)
+                buf[m, 1] = max(i, j)
+                m += 1 - cut
     return m
 
 
 @njit(**NJIT_PARALLEL)
-def _group_parallel(bounds, gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0,
-                    fac, buf, ends):
+def _group_parallel(bounds, lst, loff, nf_, ng_, off, lo, hi, pos, vw, vertex_start, radius, thr0, fac, buf, ends):
     """Chunk c handles group pairs bounds[c]:bounds[c + 1]; ends[c] = its last row."""
     for c in prange(bounds.shape[0] - 1):
-        ends[c] = _group_chunk(bounds[c], bounds[c + 1], gp, members, cnt, glo, ghi, nf_, ng_, off, lo, hi, pos, vw,
-                               vertex_start, radius, thr0, fac, buf)
+        ends[c] = _group_chunk(bounds[c], bounds[c + 1], lst, loff, nf_, ng_, off, lo, hi, pos, vw, vertex_start,
+                               radius, thr0, fac, buf)
 
 
 @njit(**NJIT)
@@ -723,27 +722,19 @@ def _group_finish(buf, starts, ends, n):
 
 
 @njit(**NJIT)
-def _count_in(lo, hi, members, t0, t1, glo, ghi, g):
-    """How many of members[t0:t1] have a box overlapping group g's box."""
+def _list_in(lo, hi, members, t0, t1, glo, ghi, g, out, o0):
+    """Members of members[t0:t1] whose box overlaps group g's box, into out[o0:]; returns their count.
+
+    Branch-free (about half the members pass, a branch would be mispredicted): every
+    member is written at the next free slot, which advances only when it passes, so
+    out[o0:o0 + t1 - t0] may be overwritten.
+    """
     c = 0
     for t in range(t0, t1):
         i = members[t]
-        if ((lo[i, 0] <= ghi[g, 0]) & (glo[g, 0] <= hi[i, 0]) & (lo[i, 1] <= ghi[g, 1]) & (glo[g, 1] <= hi[i, 1])
-                & (lo[i, 2] <= ghi[g, 2]) & (glo[g, 2] <= hi[i, 2])):  # branchless: & not and
-            c += 1
-    return c
-
-
-@njit(**NJIT)
-def _list_in(lo, hi, members, t0, t1, glo, ghi, g, out):
-    """Members of members[t0:t1] whose box overlaps group g's box, into out; returns their count."""
-    c = 0
-    for t in range(t0, t1):
-        i = members[t]
-        if ((lo[i, 0] <= ghi[g, 0]) & (glo[g, 0] <= hi[i, 0]) & (lo[i, 1] <= ghi[g, 1]) & (glo[g, 1] <= hi[i, 1])
-                & (lo[i, 2] <= ghi[g, 2]) & (glo[g, 2] <= hi[i, 2])):  # branchless: & not and
-            out[c] = i
-            c += 1
+        out[o0 + c] = i
+        c += ((lo[i, 0] <= ghi[g, 0]) & (glo[g, 0] <= hi[i, 0]) & (lo[i, 1] <= ghi[g, 1]) & (glo[g, 1] <= hi[i, 1])
+              & (lo[i, 2] <= ghi[g, 2]) & (glo[g, 2] <= hi[i, 2]))
     return c
 
 
@@ -831,6 +822,11 @@ def _face_rows(a, b, ref, inc, m, vw, nw, dw, vertex_start, face_start, face_loo
     the same arithmetic as in :func:`_narrow_chunk` (gap to the reference plane, the
     midpoint, the clipped area shared by the points kept, key type 0). Returns the row
     after the last.
+
+    One exit, no early return: numba increfs the 14 array arguments on entry and
+    decrefs them on exit (atomic operations), and its reference-count pruning removes
+    those pairs only when the function has a single return. With an early return they
+    stayed, about 30 atomic operations per call: two thirds of this function's time.
     """
     if face_start[a] <= ref < face_start[a + 1]:
         rb, ib, side, sgn = a, b, 0, 1.0
@@ -859,36 +855,18 @@ def _face_rows(a, b, ref, inc, m, vw, nw, dw, vertex_start, face_start, face_loo
         v = face_vertices[t]
         if nfx * vw[v, 0] + nfy * vw[v, 1] + nfz * vw[v, 2] - dref <= alert:
             nkeep += 1
-    if nkeep == 0:
-        return m
-    per = area / nkeep if face else 0.0
+    per = area / nkeep if face and nkeep > 0 else 0.0
     iv0 = vertex_start[ib]
     rloc = ref - face_start[rb]
-    m0 = m
     for t in range(il0, il1):
         v = face_vertices[t]
         x, y, z = vw[v, 0], vw[v, 1], vw[v, 2]
         g = nfx * x + nfy * y + nfz * z - dref
         if g > alert:
             continue
-        o_a[m] = a
-        o_b[m] = b
-        o_p[m, 0] = x - 0.5 * g * nfx
-        o_p[m, 1] = y - 0.5 * g * nfy
-        o_p[m, 2] = z - 0.5 * g * nfz
-        o_n[m, 0] = sgn * nfx
-        o_n[m, 1] = sgn * nfy
-        o_n[m, 2] = sgn * nfz
-        if m == m0:
-            _basis(o_n, o_t1, o_t2, m)
-        else:  # the same normal: the same tangents
-            for d in range(3):
-                o_t1[m, d] = o_t1[m0, d]
-                o_t2[m, d] = o_t2[m0, d]
-        o_g[m] = g
-        o_area[m] = per
-        o_key[m] = _pack(a, b, side, 0, v - iv0, rloc)
-        o_kind[m] = 0 if face else 1
+        _row(m, a, b, x - 0.5 * g * nfx, y - 0.5 * g * nfy, z - 0.5 * g * nfz, sgn * nfx, sgn * nfy, sgn * nfz, g, per,
+             _pack(a, b, side, 0, v - iv0, rloc), 0 if face else 1, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area,
+             o_key, o_kind)
         m += 1
     return m
 
@@ -906,7 +884,10 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
     """
     cap = 2 * max_fv + 8
     sep = np.empty(2 * max_faces, dtype=np.float64)
-    eg = np.empty((max_edges, 15))
+    eg = np.empty((max_edges, 6))  # b's edges: direction, start
+    gb = np.empty((max_edges, 2), dtype=np.int64)  # b's edges: their two faces (local)
+    nv_ = np.empty((max_faces, max_edges))  # n.v: a's face normals . b's edge arcs
+    mu_ = np.empty(max_faces)  # m.u: b's face normals . one edge arc of a
     PX = np.empty((2, cap))  # clipping buffers: coordinates ...
     PY = np.empty((2, cap))
     PZ = np.empty((2, cap))
@@ -1030,27 +1011,28 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
             if above:
                 run_edges = False
         if run_edges:
-            for eb in range(eb0, eb1):  # b's edges: c, d = minus its face normals, d x c, direction
+            # Gauss-map test of edge pair (ea, eb) (arcs n1 n2 of a, -m1 -m2 of b cross): with
+            # u = n2 x n1 and v = m2 x m1, cba = -m1.u, dba = -m2.u, adc = n1.v, bdc = n2.v;
+            # the face-edge products m.u and n.v are computed once per pair of bodies
+            neb = eb1 - eb0
+            for eb in range(eb0, eb1):  # b's edges: faces (local), n.v per face n of a, direction, start
                 g1, g2 = edge_faces[eb, 0], edge_faces[eb, 1]
                 t = eb - eb0
-                eg[t, 0] = -nw[g1, 0]
-                eg[t, 1] = -nw[g1, 1]
-                eg[t, 2] = -nw[g1, 2]
-                eg[t, 3] = -nw[g2, 0]
-                eg[t, 4] = -nw[g2, 1]
-                eg[t, 5] = -nw[g2, 2]
-                eg[t, 6] = nw[g2, 1] * nw[g1, 2] - nw[g2, 2] * nw[g1, 1]
-                eg[t, 7] = nw[g2, 2] * nw[g1, 0] - nw[g2, 0] * nw[g1, 2]
-                eg[t, 8] = nw[g2, 0] * nw[g1, 1] - nw[g2, 1] * nw[g1, 0]
+                gb[t, 0] = g1 - fb0
+                gb[t, 1] = g2 - fb0
+                vx = nw[g2, 1] * nw[g1, 2] - nw[g2, 2] * nw[g1, 1]
+                vy = nw[g2, 2] * nw[g1, 0] - nw[g2, 0] * nw[g1, 2]
+                vz = nw[g2, 0] * nw[g1, 1] - nw[g2, 1] * nw[g1, 0]
+                for f in range(fa0, fa1):
+                    nv_[f - fa0, t] = nw[f, 0] * vx + nw[f, 1] * vy + nw[f, 2] * vz
                 j0, j1 = edges[eb, 0], edges[eb, 1]
-                eg[t, 9] = vw[j1, 0] - vw[j0, 0]
-                eg[t, 10] = vw[j1, 1] - vw[j0, 1]
-                eg[t, 11] = vw[j1, 2] - vw[j0, 2]
-                eg[t, 12] = vw[j0, 0]
-                eg[t, 13] = vw[j0, 1]
-                eg[t, 14] = vw[j0, 2]
+                eg[t, 0] = vw[j1, 0] - vw[j0, 0]
+                eg[t, 1] = vw[j1, 1] - vw[j0, 1]
+                eg[t, 2] = vw[j1, 2] - vw[j0, 2]
+                eg[t, 3] = vw[j0, 0]
+                eg[t, 4] = vw[j0, 1]
+                eg[t, 5] = vw[j0, 2]
             cax, cay, caz = pos[a, 0], pos[a, 1], pos[a, 2]
-            neb = eb1 - eb0
             for ea in range(ea0, ea1):
                 fa_1, fa_2 = edge_faces[ea, 0], edge_faces[ea, 1]
                 n1x, n1y, n1z = nw[fa_1, 0], nw[fa_1, 1], nw[fa_1, 2]
@@ -1058,24 +1040,29 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
                 bax = n2y * n1z - n2z * n1y  # b x a with a = n1, b = n2
                 bay = n2z * n1x - n2x * n1z
                 baz = n2x * n1y - n2y * n1x
+                for f in range(fb0, fb1):
+                    mu_[f - fb0] = nw[f, 0] * bax + nw[f, 1] * bay + nw[f, 2] * baz
                 i0, i1 = edges[ea, 0], edges[ea, 1]
                 p0x, p0y, p0z = vw[i0, 0], vw[i0, 1], vw[i0, 2]
                 ux = vw[i1, 0] - p0x
                 uy = vw[i1, 1] - p0y
                 uz = vw[i1, 2] - p0z
                 uu = ux * ux + uy * uy + uz * uz
-                # the Gauss-map tests of all of b's edges first, branch-free, then the passing ones
+                # the Gauss-map tests of all of b's edges first, branch-free, then the passing ones:
+                # cba dba < 0, adc bdc < 0, cba bdc > 0 (signs exact: cba = -m1.u, dba = -m2.u)
+                k1 = fa_1 - fa0
+                k2 = fa_2 - fa0
                 npass = 0
                 for t in range(neb):
-                    cba = eg[t, 0] * bax + eg[t, 1] * bay + eg[t, 2] * baz
-                    dba = eg[t, 3] * bax + eg[t, 4] * bay + eg[t, 5] * baz
-                    adc = n1x * eg[t, 6] + n1y * eg[t, 7] + n1z * eg[t, 8]
-                    bdc = n2x * eg[t, 6] + n2y * eg[t, 7] + n2z * eg[t, 8]
+                    s1 = mu_[gb[t, 0]]
+                    s2 = mu_[gb[t, 1]]
+                    r1 = nv_[k1, t]
+                    r2 = nv_[k2, t]
                     passing[npass] = t
-                    npass += (cba * dba < 0.0) & (adc * bdc < 0.0) & (cba * bdc > 0.0)
+                    npass += (s1 * s2 < 0.0) & (r1 * r2 < 0.0) & (s1 * r2 < 0.0)
                 for tt in range(npass):
                     t = passing[tt]
-                    wx, wy, wz = eg[t, 9], eg[t, 10], eg[t, 11]
+                    wx, wy, wz = eg[t, 0], eg[t, 1], eg[t, 2]
                     cx = uy * wz - uz * wy
                     cy = uz * wx - ux * wz
                     cz = ux * wy - uy * wx
@@ -1088,7 +1075,7 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
                     cz *= inv
                     if cx * (p0x - cax) + cy * (p0y - cay) + cz * (p0z - caz) < 0.0:
                         cx, cy, cz = -cx, -cy, -cz
-                    s = cx * (eg[t, 12] - p0x) + cy * (eg[t, 13] - p0y) + cz * (eg[t, 14] - p0z)
+                    s = cx * (eg[t, 3] - p0x) + cy * (eg[t, 4] - p0y) + cz * (eg[t, 5] - p0z)
                     if s > alert:
                         out = True
                         break
@@ -1119,19 +1106,9 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
                 g = best_edge
             if g > alert:
                 continue
-            o_a[m] = a
-            o_b[m] = b
-            o_p[m, 0] = 0.5 * (ax + bx)
-            o_p[m, 1] = 0.5 * (ay + by)
-            o_p[m, 2] = 0.5 * (az + bz)
-            o_n[m, 0] = ben_x
-            o_n[m, 1] = ben_y
-            o_n[m, 2] = ben_z
-            _basis(o_n, o_t1, o_t2, m)
-            o_g[m] = g
-            o_area[m] = 0.0
-            o_key[m] = _pack(a, b, 0, 3, be_a - ea0, be_b - eb0)
-            o_kind[m] = 2
+            _row(m, a, b, 0.5 * (ax + bx), 0.5 * (ay + by), 0.5 * (az + bz), ben_x, ben_y, ben_z, g, 0.0,
+                 _pack(a, b, 0, 3, be_a - ea0, be_b - eb0), 2, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key,
+                 o_kind)
             m += 1
             continue
         # ---- face contact: reference face by alignment among the tied best faces
@@ -1358,23 +1335,14 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
             gv = np.sqrt((x - cxp) ** 2 + (y - cyp) ** 2 + (z - czp) ** 2)
         else:
             gv = hmin
+        # that vertex's point: midpoint with its closest point, area 0, kind vertex, key type 0
+        vkey = _pack(a, b, ref_on_b, 0, vbest - iv0, ref - face_start[rb])
         if nkeep == 0:
             # ---- fall-back (empty clip, or no clipped point within alert): that vertex point
             if gv > alert:
                 continue
-            o_a[m] = a
-            o_b[m] = b
-            o_p[m, 0] = 0.5 * (x + cxp)
-            o_p[m, 1] = 0.5 * (y + cyp)
-            o_p[m, 2] = 0.5 * (z + czp)
-            o_n[m, 0] = sgn * nfx
-            o_n[m, 1] = sgn * nfy
-            o_n[m, 2] = sgn * nfz
-            _basis(o_n, o_t1, o_t2, m)
-            o_g[m] = gv
-            o_area[m] = 0.0
-            o_key[m] = _pack(a, b, ref_on_b, 0, vbest - iv0, ref - face_start[rb])
-            o_kind[m] = 1
+            _row(m, a, b, 0.5 * (x + cxp), 0.5 * (y + cyp), 0.5 * (z + czp), sgn * nfx, sgn * nfy, sgn * nfz, gv, 0.0,
+                 vkey, 1, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind)
             m += 1
             continue
         # extra point: the support vertex when it is deeper than every clipped point by more
@@ -1453,36 +1421,17 @@ def _narrow_chunk(pairs, pface, p0, p1, row0, pos, vw, nw, dw, vertex_start, fac
             if keep[t_] != iextra:
                 nclip += 1
         per = area / nclip if face else 0.0
+        kind = 0 if face else 1
         for t_ in range(nkeep):
             i = keep[t_]
             g = GP[i]
-            o_a[m] = a
-            o_b[m] = b
-            if i == iextra:  # the support vertex: midpoint with its closest point, area 0
-                o_p[m, 0] = 0.5 * (x + cxp)
-                o_p[m, 1] = 0.5 * (y + cyp)
-                o_p[m, 2] = 0.5 * (z + czp)
-                o_n[m, 0] = sgn * nfx
-                o_n[m, 1] = sgn * nfy
-                o_n[m, 2] = sgn * nfz
-                _basis(o_n, o_t1, o_t2, m)
-                o_g[m] = g
-                o_area[m] = 0.0
-                o_key[m] = _pack(a, b, ref_on_b, 0, L1[cur, i], L2[cur, i])
-                o_kind[m] = 1
-                m += 1
-                continue
-            o_p[m, 0] = PX[cur, i] - 0.5 * g * nfx
-            o_p[m, 1] = PY[cur, i] - 0.5 * g * nfy
-            o_p[m, 2] = PZ[cur, i] - 0.5 * g * nfz
-            o_n[m, 0] = sgn * nfx
-            o_n[m, 1] = sgn * nfy
-            o_n[m, 2] = sgn * nfz
-            _basis(o_n, o_t1, o_t2, m)
-            o_g[m] = g
-            o_area[m] = per
-            o_key[m] = _pack(a, b, ref_on_b, LT[cur, i], L1[cur, i], L2[cur, i])
-            o_kind[m] = 0 if face else 1
+            if i == iextra:  # the support vertex: as the fall-back point
+                _row(m, a, b, 0.5 * (x + cxp), 0.5 * (y + cyp), 0.5 * (z + czp), sgn * nfx, sgn * nfy, sgn * nfz, g,
+                     0.0, vkey, 1, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind)
+            else:
+                _row(m, a, b, PX[cur, i] - 0.5 * g * nfx, PY[cur, i] - 0.5 * g * nfy, PZ[cur, i] - 0.5 * g * nfz,
+                     sgn * nfx, sgn * nfy, sgn * nfz, g, per, _pack(a, b, ref_on_b, LT[cur, i], L1[cur, i], L2[cur, i]),
+                     kind, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key, o_kind)
             m += 1
     return m
 
@@ -1534,6 +1483,29 @@ def _basis(n, t1, t2, m):
     t2[m, 0] = bb
     t2[m, 1] = sg + y * y * aa
     t2[m, 2] = -y
+
+
+@njit(**NJIT)
+def _row(m, a, b, px, py, pz, nx, ny, nz, g, area, key, kind, o_a, o_b, o_p, o_n, o_t1, o_t2, o_g, o_area, o_key,
+         o_kind):
+    """Writes the contact point m: bodies, point, normal and its frame (:func:`_basis`), gap, area, key, kind.
+
+    Straight-line (no branch, one return), so numba prunes the reference counting of its
+    array arguments and the call costs nothing once inlined.
+    """
+    o_a[m] = a
+    o_b[m] = b
+    o_p[m, 0] = px
+    o_p[m, 1] = py
+    o_p[m, 2] = pz
+    o_n[m, 0] = nx
+    o_n[m, 1] = ny
+    o_n[m, 2] = nz
+    _basis(o_n, o_t1, o_t2, m)
+    o_g[m] = g
+    o_area[m] = area
+    o_key[m] = key
+    o_kind[m] = kind
 
 
 @njit(**NJIT)
@@ -1705,12 +1677,11 @@ def _broad(w: _World, n: int, opts: DetectionOptions, groups=None, shapes: Shape
         g, n_groups = groups
         if mode == "auto":
             mode = "all" if n_groups < opts.all_pairs_below else "grid"
-        setup = _group_setup(w.lo, w.hi, g, n_groups, mode == "grid")
-        gp, off = setup[4], setup[7]
+        _, _, gp, lst, loff, nf_, ng_, off = _group_setup(w.lo, w.hi, g, n_groups, mode == "grid")
         nq = gp.shape[0]
         buf = np.empty((int(off[-1]), 2), dtype=np.int64)
         fac = _reach_factor(shapes) * opts.rel_slop
-        args = (gp, *setup[:4], *setup[5:], w.lo, w.hi, w.positions, w.vertices, shapes.vertex_start, shapes.radius,
+        args = (lst, loff, nf_, ng_, off, w.lo, w.hi, w.positions, w.vertices, shapes.vertex_start, shapes.radius,
                 alert, fac, buf)
         nthreads = numba.get_num_threads() if opts.parallel else 1
         if nthreads > 1 and nq >= PARALLEL_MIN_GROUP_PAIRS:
@@ -1858,7 +1829,7 @@ def _check_extra(shapes: ShapeTable, include_pairs, face_contacts):
     if status == 1:
         key = p[:, 0] * n + p[:, 1]
         o = np.argsort(key, kind="stable")
-        p, f, key = p[o], f[o], key[o]
+        p, f, key = np.take(p, o, axis=0), np.take(f, o, axis=0), key[o]  # take: rows ~8x faster than p[o]
         if np.any(key[1:] == key[:-1]):
             r = int(np.flatnonzero(key[1:] == key[:-1])[0])
             raise GeometryError(f"include_pairs and face_contacts name the pair {p[r].tolist()} twice")
