@@ -91,9 +91,9 @@ def sensitivity(seeds: int, size: float) -> None:
             _run("sensitivity", {"size": size, "seed": s, **extra}, done)
 
 
-def series(sizes, grains: int, tetra_size: float) -> None:
+def series(sizes, grains: int, tetra_size: float, first_seed: int = 0) -> None:
     done = _done()
-    for k in range(grains):  # round-robin over sizes, so a stopped study has every size
+    for k in range(first_seed, grains):  # round-robin over sizes, so a stopped study has every size
         for d in sizes:
             _run("series", {"size": float(d), "seed": k, "split": "surface", "subgrain_size": tetra_size}, done)
 
@@ -279,6 +279,7 @@ def main(argv=None) -> int:
     r.add_argument("--sizes", type=float, nargs="+", default=[0.03, 0.04, 0.06])
     r.add_argument("--grains", type=int, default=20)
     r.add_argument("--tetra-size", type=float, default=0.02)
+    r.add_argument("--first-seed", type=int, default=0, help="start at this seed (split a series over processes)")
     m = sub.add_parser("mesh")
     m.add_argument("--seeds", type=int, default=4)
     m.add_argument("--tetra-sizes", type=float, nargs="+", default=[0.025, 0.02, 0.015])
@@ -287,7 +288,7 @@ def main(argv=None) -> int:
     if a.cmd == "sensitivity":
         sensitivity(a.seeds, a.size)
     elif a.cmd == "series":
-        series(a.sizes, a.grains, a.tetra_size)
+        series(a.sizes, a.grains, a.tetra_size, a.first_seed)
     elif a.cmd == "mesh":
         mesh(a.seeds, a.tetra_sizes)
     print(analyse() if a.cmd == "analyse" else f"runs in {RUNS}")
