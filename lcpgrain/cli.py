@@ -229,8 +229,13 @@ def _oed_kwargs(args) -> dict:
             raise CliError(f"--{name} must be > 0, got {v!r}")
     if not args.strain < 1:
         raise CliError(f"--strain must be < 1, got {args.strain!r}")
-    return {"strain": args.strain, "velocity": args.velocity, "dt": args.dt, "tol": args.tol, "solver": args.method,
-            "mu_wall": args.mu_wall, "record_every": args.record_every}
+    if not args.bond_modulus > 0:
+        raise CliError(f"--bond-modulus must be > 0 (inf for rigid bonds), got {args.bond_modulus!r}")
+    kw = {"strain": args.strain, "velocity": args.velocity, "dt": args.dt, "tol": args.tol, "solver": args.method,
+          "mu_wall": args.mu_wall, "record_every": args.record_every}
+    if np.isfinite(args.bond_modulus):
+        kw["bond_modulus"] = args.bond_modulus
+    return kw
 
 
 def _oedometer_cmd(args) -> int:
@@ -374,6 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                                "verification/results_vs_cost.py)")
         o.add_argument("--method", default="auto", help="solver (default auto)")
         o.add_argument("--mu-wall", type=float, default=0.0, help="wall friction (default 0)")
+        o.add_argument("--bond-modulus", type=float, default=float("inf"),
+                       help="bond modulus E_b, Pa (default inf: the study's rigid bonds; finite: elastic bonds)")
         o.add_argument("--record-every", type=int, default=10, help="steps between records (default 10)")
         o.add_argument("--out", default=None, help="results file (HDF5 for oedometer, JSON for gamma)")
         o.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")

@@ -72,6 +72,17 @@ def test_breakable_form_has_the_tetrahedra_and_bonds(sample):
     np.testing.assert_allclose(np.sort(r.fragments_before), np.sort((6 * vol / np.pi) ** (1 / 3)), rtol=1e-9)
 
 
+def test_elastic_bonds_option_books_the_springs_work(sample):
+    s, _ = sample
+    rigid = oedometer(s, True, strain=0.2, max_steps=5, record_every=1)
+    elastic = oedometer(s, True, strain=0.2, max_steps=5, record_every=1, bond_modulus=1e10)
+    assert np.all(rigid.curves["E_bond"] == 0.0)
+    # the grains settle a little under their weight: their bonds' springs take work
+    assert elastic.curves["E_bond"][-1] > 0.0
+    with pytest.raises(ValueError, match="modulus"):
+        oedometer(s, True, strain=0.2, max_steps=1, bond_modulus=-1.0)
+
+
 def test_resume_is_bit_identical(sample, tmp_path):
     s, _ = sample
     full = oedometer(s, False, strain=0.2, max_steps=40, record_every=4)

@@ -251,7 +251,7 @@ class OedometerResult:
     """An oedometric test (SI units); ``curves`` holds one row per record.
 
     curves keys: t (s), travel (m), strain, sigma_v (Pa), e, W_ext (J, plate work
-    sum R_sup du), E_rupt, E_fric, E_shock, dK (J, cumulated ledger), dS (m^2),
+    sum R_sup du), E_rupt, E_fric, E_shock, E_bond, dK (J, cumulated ledger), dS (m^2),
     bonds_broken, inertial_number, contacts.
     """
 
@@ -300,7 +300,7 @@ def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
 
 def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float, tol: float, solver: str,
                   C_n: float, mu: float, mu_wall: float, stress: float | None, machine_stiffness: float,
-                  plate_mass: float):
+                  plate_mass: float, bond_modulus: float | None = None):
     """(model, grain bodies, index of the top plate) of the loading (see :func:`oedometer`).
 
     The box's floor and sides, and the top plate at the sample's height: driven
@@ -317,7 +317,8 @@ def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float,
                      mass=plate_mass, name="top plate")
     walls = _box_walls(sample.box) + [plate]
     model, info = grain_model(sample.grains, flags, walls=walls, C_n=C_n, mu=mu, mu_wall=mu_wall, dt=dt,
-                              solver=solver, tol=tol)
+                              solver=solver, tol=tol,
+                              bond_modulus=float("inf") if bond_modulus is None else float(bond_modulus))
     return model, info, len(walls) - 1
 
 
@@ -326,7 +327,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
               mu_wall: float = 0.0, stress: float | None = None, machine_stiffness: float = 1e7,
               plate_mass: float = 1.0, record_every: int = 10, max_steps: int | None = None,
               progress: bool = False, checkpoint=None, checkpoint_every: int = 1000,
-              resume: bool = False) -> OedometerResult:
+              resume: bool = False, bond_modulus: float | None = None) -> OedometerResult:
     """Compress the sample to ``strain`` (see the module docstring).
 
     Parameters
@@ -362,6 +363,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     checkpoint : path, optional
         Checkpoint file written every ``checkpoint_every`` steps; with ``resume``
         the run continues from it.
+    bond_modulus : float, Pa, optional
+        None or inf (default): the study's rigid bonds; finite: elastic bonds
+        (:meth:`lcpgrain.dynamics.bonds.BondTable.compliance`), as in the crushing test.
     """
     if not (0 < strain < 1):
         raise OedometerError(f"strain must be in (0, 1), got {strain!r}")
@@ -382,8 +386,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         raise OedometerError(f"stress must be finite and > 0, got {stress!r}")
     model, info, kp = loading_model(sample, flags, velocity=velocity, dt=dt, tol=tol, solver=solver, C_n=C_n, mu=mu,
                                     mu_wall=mu_wall, stress=stress, machine_stiffness=machine_stiffness,
-                                    plate_mass=plate_mass)
-    keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "dK", "dS",
+                                    plate_mass=plate_mass, bond_modulus=bond_modulus)
+    keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "E_bond", "dK", "dS",
             "bonds_broken", "inertial_number", "contacts")
     rec = {k: [] for k in keys}
     acc = {"W": 0.0, "s_prev": 0.0}
@@ -427,6 +431,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             rec["E_rupt"].append(led.E_rupt)
             rec["E_fric"].append(led.E_fric)
             rec["E_shock"].append(led.E_shock)
+            rec["E_bond"].append(led.E_bond)
             rec["dK"].append(led.dK)
             rec["dS"].append(B.dS(s.state.bond_state) if B is not None else 0.0)
             rec["bonds_broken"].append(int(B.broken_faces(s.state.bond_state).sum()) if B is not None else 0)
