@@ -166,19 +166,19 @@ def analyse() -> str:
     for r in ser_all:
         if r["columns"] or not r["F_R"]:
             why = "column" if r["columns"] else "no failure"
-            excluded.setdefault(r["d"], []).append(f"seed {r['seed']} ({why})")
+            excluded.setdefault(r["params"]["size"], []).append(f"seed {r['seed']} ({why})")
     ser = [r for r in ser_all if r["F_R"] and not r["columns"]]
     if excluded:
         out.append("\n## left out of the series\n")
         out.extend(f"- d = {d * 100:g} cm: {len(v)} grains: " + ", ".join(v) for d, v in sorted(excluded.items()))
     if ser:
-        sizes = sorted({r["d"] for r in ser})
+        sizes = sorted({r["params"]["size"] for r in ser})  # nominal d (the measured one varies in its last bits)
         rows = []
         dd, ss = [], []
         fig, ax = plt.subplots(1, 2, figsize=(10, 4))
         for d in sizes:
-            sig = np.array([r["sigma_R"] for r in ser if r["d"] == d])
-            nt = int(np.median([r["n_tetra"] for r in ser if r["d"] == d]))
+            sig = np.array([r["sigma_R"] for r in ser if r["params"]["size"] == d])
+            nt = int(np.median([r["n_tetra"] for r in ser if r["params"]["size"] == d]))
             dd += [d] * sig.size
             ss += list(sig)
             m_txt, s0_txt = "-", "-"
@@ -212,7 +212,7 @@ def analyse() -> str:
         # mesh sensitivity: F_R against total bond area
         A = np.array([r["bond_area"] for r in ser])
         F = np.array([r["F_R"] for r in ser])
-        D = np.array([r["d"] for r in ser])
+        D = np.array([r["params"]["size"] for r in ser])
         rows = []
         for d in sizes:
             k = D == d
