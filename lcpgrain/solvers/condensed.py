@@ -510,6 +510,13 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
                     time_limit: float | None, history: bool, **options):
     """Rigid-fragment condensation, coarse solve, recovery (see the module docstring).
 
+    Runs with BLAS on one thread (``threadpoolctl``): the condensation factors
+    thousands of small dense blocks (W_FF of about 160 x 160), on which a
+    multithreaded BLAS only oversubscribes the cores. Measured on an engine step
+    of 9,712 contacts on the loaded 2-core machine: 27-35 ms per block with
+    OpenBLAS's 2 threads against 0.5 ms with one, 4.3 s against 0.16 s per solve
+    (``benchmarks/engine.py --parts b --solver auto``).
+
     Parameters
     ----------
     problem : ContactProblem
@@ -529,6 +536,15 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
         ``fragment_fixes`` (NSGS runs on single fragments), ``range_defect`` (largest
         ||u_F|| the recovery leaves, m/s), ``times`` (s: condense, coarse, recover, fix).
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _solve_condensed(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
+                                **options)
+
+
+def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None, r0: np.ndarray | None,
+                     time_limit: float | None, history: bool, **options):
     from lcpgrain.solvers import _load
 
     opt = make_options(Options, "condensed", options)
