@@ -60,12 +60,18 @@ was halved, 105 % when the speed was, 40 % with a tighter tolerance (4 seeds,
 make the reactions unique, and then the star grain never breaks: every star or
 plain Delaunay split of a random hull keeps the hull's large triangles as
 faces, so some tetrahedron reaches from the lower plate to the top vertex, a
-rigid column that carries any load through no bond. The defaults therefore
-use the ``"surface"`` split (points on the hull's edges and faces at the
-sub-grain size, no such column) with elastic bonds of modulus 1e10 Pa; F_R is
-then a property of the grain (4 cm, seed 0: 255.6 N at the default, 255.6 N
-with dt / 2, 257.4 N with v / 2, 255.6 N at tol 1e-6). ``split="star",
-bond_modulus=inf`` is the study's model.
+rigid column that carries any load through no bond (:func:`plate_columns`).
+The defaults therefore use the ``"surface"`` split (points on the hull's edges
+and faces at the sub-grain size; with 2 cm sub-grains 12 grains in 20 still
+have a column at 3 cm, 1 in 20 at 4 and 5 cm, none at 6 cm) with
+elastic bonds of modulus 1e10 Pa, and a failure by a 10 % force drop (after a
+first failure, fragments often jam between the plates and carry more, so a
+50 % drop picked a later peak: 215.6 or 818.9 N for one grain depending on dt).
+F_R is then a property of the grain: over 4 grains of 4 cm (31-51 tetrahedra,
+``verification/crushing_study.py sensitivity --seeds 4``) F_R changed by at most
+2.3 % with dt / 2 (median 1.8 %), 1.6 % with v / 2, 0.04 % at tol 1e-6 and 1.5 %
+with E_b / 10; the study's rigid bonds on the same grains moved it by 3-26 %.
+``split="star", bond_modulus=inf, drop=0.5`` is the study's model.
 """
 from __future__ import annotations
 
