@@ -192,7 +192,8 @@ def test_auto_condenses_bonded_problems_only_when_asked(column):
     res = lcpgrain.solve(column, method="auto", tol=1e-8, bonded="condensed")
     assert res.converged and res.method == "auto" and res.info["phases"][0][0] == "condensed"
     old = lcpgrain.solve(column, method="auto", tol=1e-8)  # default bonded="size": small, not condensed
-    assert column.m < 5000 and old.info["phases"][0][0] == "nsgs"
+    from lcpgrain.solvers.auto import Options
+    assert column.m < Options().condense_above and old.info["phases"][0][0] == "nsgs"
     big = lcpgrain.solve(column, method="auto", tol=1e-8, condense_above=column.m)  # at the threshold: condensed
     assert big.info["phases"][0][0] == "condensed"
     g = granular_problem(n_bodies=60, seed=3).to_local()

@@ -93,7 +93,9 @@ def _with_compliance(problem, eps: np.ndarray):
     from lcpgrain.problem import ContactProblem
 
     W = (problem.W + sp.diags(eps)).tocsr()
-    P = ContactProblem(W, problem.q, problem.mu, problem.cohesion, ids=problem.ids, info=dict(problem.info))
+    # marked: the rigid-fragment condensation assumes rigid bonds, so auto does not use it here
+    P = ContactProblem(W, problem.q, problem.mu, problem.cohesion, ids=problem.ids,
+                       info={**dict(problem.info), "elastic_bonds": True})
     sb = problem.__dict__.get("split_blocks")
     if sb is not None:
         oi, ox, od, db, flag = sb

@@ -69,7 +69,7 @@ first failure, fragments often jam between the plates and carry more, so a
 50 % drop picked a later peak: 215.6 or 818.9 N for one grain depending on dt).
 F_R is then a property of the grain: over 4 grains of 4 cm (31-51 tetrahedra,
 ``verification/crushing_study.py sensitivity --seeds 4``) F_R changed by at most
-2.3 % with dt / 2 (median 1.8 %), 1.6 % with v / 2, 0.04 % at tol 1e-6 and 1.5 %
+2.3 % with dt / 2 (median 1.8 %), 1.6 % with v / 2, 0.13 % at tol 1e-6 and 1.9 %
 with E_b / 10; the study's rigid bonds on the same grains moved it by 3-26 %.
 ``split="star", bond_modulus=inf, drop=0.5`` is the study's model.
 """

@@ -65,9 +65,12 @@ class Options:
         where Newton takes 37-45 s and NSGS (ours and Siconos') stalls at 3e-3 to
         8e-3; at 0.8k it takes 0.11-0.18 s to 1e-6, Newton 0.11-0.23 s; on a
         12-tetrahedron crushing step (60 contacts) it is slower than NSGS (1.4 s
-        against 0.05 s per step) and its minimum-norm bond reactions change F_R.
+        against 0.05 s per step) and its minimum-norm bond reactions change F_R. On
+        the 60-grain breakable oedometer (3.8k contacts, benchmarks/oedometer.py,
+        BLAS on one thread): 0.10 s per step at tol 1e-4 against 0.41 s for NSGS
+        then Newton, 0.72 s against 6.4 s at 1e-6.
     condense_above : int
-        Contacts from which "size" condenses (default 5000).
+        Contacts from which "size" condenses (default 1000).
     """
 
     nsgs_sweeps: int = 2000
@@ -76,7 +79,7 @@ class Options:
     fallback: str = "newton"
     fallback_start: str = "zero"
     bonded: str = "size"
-    condense_above: int = 5000
+    condense_above: int = 1000
 
 
 _DEFAULTS = Options()
@@ -93,7 +96,10 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     if opts.bonded not in ("size", "condensed", "nsgs"):
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option bonded must be 'size', 'condensed' or 'nsgs', got {opts.bonded!r}")
-    condense = opts.bonded == "condensed" or (opts.bonded == "size" and problem.m >= opts.condense_above)
+    # "size" leaves elastic bonds (W + eps on the bond rows, marked by the engine) to NSGS:
+    # the condensation eliminates fragments as rigid bodies
+    condense = opts.bonded == "condensed" or (opts.bonded == "size" and problem.m >= opts.condense_above
+                                              and not (problem.info or {}).get("elastic_bonds", False))
     if condense and problem.cohesion is not None:
         from lcpgrain.solvers.condensed import solve_condensed
 
