@@ -233,7 +233,8 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
         :func:`lcpgrain.dynamics.model.spring_step_limit`).
     tol : float
         Solver tolerance (Siconos error). Default 1e-4: F_R at 1e-6 is the same to
-        0.01 % (``verification/crushing_study.py sensitivity``).
+        0.13 % on 4 grains (``verification/crushing_study.py sensitivity``), at about
+        2.5 times the cost (seed 0: 51 s against 21 s).
     n_vertices, split, subgrain_size
         Grain shape and split (:func:`lcpgrain.geometry.grains.random_grain`).
         Default: the surface split at 2 cm sub-grains (about 30 to 50 tetrahedra
