@@ -262,7 +262,7 @@ def fmt(x) -> str:
 def spectrum(path) -> None:
     """The diagnosis figures (see --spectrum)."""
     from lcpgrain.io.fclib import read_problem
-    from lcpgrain.solvers.condensed import _coarse_problem, _dofs, _Fragment, _gather, fragments
+    from lcpgrain.solvers.condensed import _coarse_problem, _condense, _gather, fragments
 
     P = read_problem(path)
 
@@ -285,18 +285,14 @@ def spectrum(path) -> None:
     print(f"  the 5 slowest modes: weight on bond rows {', '.join(f'{x:.2f}' for x in share)} (bond rows are "
           f"{bond.mean():.2f} of all): modes of the grains as rigid bodies, carried through their bonds")
     groups = fragments(P)
+    frs, condensed = _condense(P, groups, 1e-10)
     B = P.blocks
     mark = np.full(P.m, -1, dtype=np.int64)
-    nmark = mark.copy()
-    frs = []
-    for F in groups:
-        WFF, WFE, E = _gather(B.indptr, B.indices, B.data, F, mark, nmark)
-        frs.append(_Fragment(F, WFF, WFE, E, P.q[_dofs(F)], 1e-10))
-    WFF, _, _ = _gather(B.indptr, B.indices, B.data, groups[0], mark, nmark)
+    WFF, _, _ = _gather(B.indptr, B.indices, B.data, groups[0], mark, mark.copy())
     n, k, lo, hi, _ = scaled(WFF)
     print(f"one grain's bonds W_FF ({len(groups[0])} points): size {n}, rank {k} (6 x 12 tetrahedra - 6 = 66); "
           f"nonzero eigenvalues in [{lo:.3g}, {hi:.3g}], condition {hi / lo:.3g}")
-    E, coarse, _ = _coarse_problem(P, frs, np.ones(len(frs), dtype=bool))
+    E, coarse, _ = _coarse_problem(P, frs, condensed)
     n, k, lo, hi, first = scaled(coarse.W.toarray())
     print(f"condensed problem (fragments rigid): {E.size} contacts, size {n}, rank {k}; nonzero eigenvalues in "
           f"[{lo:.3g}, {hi:.3g}], condition on the range {hi / lo:.3g}; smallest {np.array2string(first, precision=4)}")

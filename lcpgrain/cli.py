@@ -154,6 +154,11 @@ def _nan_to_none(d):
     return d
 
 
+def _check_bond_modulus(args) -> None:
+    if not args.bond_modulus > 0:
+        raise CliError(f"--bond-modulus must be > 0 (inf for rigid bonds), got {args.bond_modulus!r}")
+
+
 def _crush_cmd(args) -> int:
     from lcpgrain.scenes.crushing import crush, plot_force_displacement, save_results, write_vtk
 
@@ -167,8 +172,7 @@ def _crush_cmd(args) -> int:
         raise CliError(f"--grains must be >= 1, got {args.grains}")
     if args.tetra_size is not None and not (np.isfinite(args.tetra_size) and args.tetra_size > 0):
         raise CliError(f"--tetra-size must be > 0, got {args.tetra_size!r}")
-    if not args.bond_modulus > 0:
-        raise CliError(f"--bond-modulus must be > 0 (inf for rigid bonds), got {args.bond_modulus!r}")
+    _check_bond_modulus(args)
     params = {"size": args.size, "cohesion": args.cohesion, "friction": args.friction, "velocity": args.velocity,
               "dt": args.dt, "tol": args.tol, "max_travel": args.max_travel, "split": args.split,
               "subgrain_size": args.tetra_size, "solver": args.method, "bond_modulus": args.bond_modulus}
@@ -229,8 +233,7 @@ def _oed_kwargs(args) -> dict:
             raise CliError(f"--{name} must be > 0, got {v!r}")
     if not args.strain < 1:
         raise CliError(f"--strain must be < 1, got {args.strain!r}")
-    if not args.bond_modulus > 0:
-        raise CliError(f"--bond-modulus must be > 0 (inf for rigid bonds), got {args.bond_modulus!r}")
+    _check_bond_modulus(args)
     kw = {"strain": args.strain, "velocity": args.velocity, "dt": args.dt, "tol": args.tol, "solver": args.method,
           "mu_wall": args.mu_wall, "record_every": args.record_every}
     if np.isfinite(args.bond_modulus):

@@ -12,7 +12,7 @@ from lcpgrain.generate import granular_problem, random_local_problem
 from lcpgrain.geometry.grains import random_grain
 from lcpgrain.scenes.build import grain_model, rest_on_largest_face
 from lcpgrain.solvers import SolverOptionError
-from lcpgrain.solvers.condensed import _coarse_problem, _dofs, _Fragment, _gather, _merge_duplicates, fragments
+from lcpgrain.solvers.condensed import _coarse_problem, _condense, _dofs, _merge_duplicates, fragments
 from lcpgrain.verify import certificates
 
 
@@ -36,13 +36,8 @@ def column():
 
 def _condensation(p):
     groups = fragments(p)
-    B = p.blocks
-    mark = np.full(p.m, -1, dtype=np.int64)
-    nmark = mark.copy()
-    frs = []
-    for F in groups:
-        WFF, WFE, E = _gather(B.indptr, B.indices, B.data, F, mark, nmark)
-        frs.append(_Fragment(F, WFF, WFE, E, p.q[_dofs(F)], 1e-10))
+    frs, condensed = _condense(p, groups, 1e-10)
+    assert condensed.all()
     return groups, frs
 
 

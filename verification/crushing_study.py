@@ -116,6 +116,13 @@ def _columns(params: dict) -> int:
     return plate_columns(rest_on_largest_face(g))
 
 
+def _with_columns(rows) -> None:
+    """Fill ``columns`` in the rows of runs made before crush reported it."""
+    for r in rows:
+        if r.get("columns") is None:
+            r["columns"] = _columns(r["params"])
+
+
 def _table(rows, header) -> str:
     w = [max(len(str(h)), *(len(str(r[i])) for r in rows)) if rows else len(str(h)) for i, h in enumerate(header)]
     line = lambda r: "| " + " | ".join(str(c).ljust(w[i]) for i, c in enumerate(r)) + " |"  # noqa: E731
@@ -159,9 +166,7 @@ def analyse() -> str:
                                                    if v))
     # series: grains with a plate-to-plate column are not crushed through their bonds
     ser_all = [r for r in done if r["kind"] == "series"]
-    for r in ser_all:
-        if r.get("columns") is None:
-            r["columns"] = _columns(r["params"])
+    _with_columns(ser_all)
     excluded = {}
     for r in ser_all:
         if r["columns"] or not r["F_R"]:
@@ -240,9 +245,7 @@ def analyse() -> str:
     # mesh sensitivity: one grain at several sub-grain sizes
     msh = [r for r in done if r["kind"] == "mesh"]
     if msh:
-        for r in msh:
-            if r.get("columns") is None:
-                r["columns"] = _columns(r["params"])
+        _with_columns(msh)
         rows = []
         seeds = sorted({r["seed"] for r in msh})
         ratios = []

@@ -101,6 +101,8 @@ __all__ = ["Options", "solve_condensed", "fragments"]
 _COARSE = ("nsgs", "newton", "auto", "prox")
 
 
+_RANK_TOL = 1e-10  # pivot threshold of the pivoted Cholesky of a scaled W_FF (Options.rank_tol)
+
 @dataclass(frozen=True)
 class Options:
     """Options of ``method="condensed"``.
@@ -143,7 +145,7 @@ class Options:
     coarse: str = "auto"
     coarse_iter: int = 20000
     rounds: int = 8
-    rank_tol: float = 1e-10
+    rank_tol: float = _RANK_TOL
     fragment_sweeps: int = 300
     tighten: float = 0.1
     polish_sweeps: int = 0
@@ -543,6 +545,32 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
                                 **options)
 
 
+def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
+              max_fragment: int | None = None) -> tuple[list, np.ndarray]:
+    """(fragments, condensed (k,) bool): a :class:`_Fragment` per group of bond points.
+
+    A group larger than ``max_fragment`` points (None: no limit), or whose W_FF
+    cannot be factorised, is left uncondensed (None in the list, False in the mask).
+    """
+    B = problem.blocks
+    mark = np.full(problem.m, -1, dtype=np.int64)
+    nmark = np.full(problem.m, -1, dtype=np.int64)
+    frs = []
+    condensed = np.ones(len(groups), dtype=bool)
+    for i, F in enumerate(groups):
+        if max_fragment is not None and F.size > max_fragment:
+            frs.append(None)
+            condensed[i] = False
+            continue
+        WFF, WFE, E = _gather(B.indptr, B.indices, B.data, F, mark, nmark)
+        try:
+            frs.append(_Fragment(F, WFF, WFE, E, problem.q[_dofs(F)], rank_tol))
+        except _Singular:
+            frs.append(None)
+            condensed[i] = False
+    return frs, condensed
+
+
 def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None, r0: np.ndarray | None,
                      time_limit: float | None, history: bool, **options):
     from lcpgrain.solvers import _load
@@ -571,22 +599,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
 
     times = {"condense": 0.0, "coarse": 0.0, "recover": 0.0, "fix": 0.0}
     tc = time.perf_counter()
-    B = problem.blocks
-    mark = np.full(m, -1, dtype=np.int64)
-    nmark = np.full(m, -1, dtype=np.int64)
-    frs = []
-    condensed = np.ones(len(groups), dtype=bool)
-    for i, F in enumerate(groups):
-        if F.size > opt.max_fragment:
-            frs.append(None)
-            condensed[i] = False
-            continue
-        WFF, WFE, E = _gather(B.indptr, B.indices, B.data, F, mark, nmark)
-        try:
-            frs.append(_Fragment(F, WFF, WFE, E, problem.q[_dofs(F)], opt.rank_tol))
-        except _Singular:
-            frs.append(None)
-            condensed[i] = False
+    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment)
     neighbours = {}
     for i, fr in enumerate(frs):
         if fr is not None:
