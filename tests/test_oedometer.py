@@ -97,9 +97,14 @@ def test_resume_is_bit_identical(sample, tmp_path):
 
 def test_gamma_one_run(sample):
     s, _ = sample
-    res = gamma(s, runs=1, seed=0, strain=0.2, max_steps=10)
+    ref = oedometer(s, False, strain=0.2, max_steps=14)
+    res = gamma(s, runs=1, seed=0, strain=0.2, max_steps=10, reference=ref)
     assert set(res) >= {"gamma_mean", "gamma_std", "gamma_ledger_mean", "runs"}
-    assert len(res["runs"]) == 1 and set(res["runs"][0]) >= {"E_rupt", "dS", "gamma"}
+    row = res["runs"][0]
+    assert len(res["runs"]) == 1 and set(row) >= {"E_rupt", "dS", "gamma", "strain", "strain_end"}
+    # the two works are compared at the common strain: here the run's end (the reference ran longer)
+    assert row["strain"] == pytest.approx(min(row["strain_end"], ref.curves["strain"][-1]))
+    assert row["strain"] <= ref.curves["strain"][-1]
     with pytest.raises(OedometerError, match="runs"):
         gamma(s, runs=0)
 
@@ -122,3 +127,13 @@ def test_cli_contract(sample, tmp_path, capsys):
     assert row["n_grains"] == 40 and out.exists()
     assert main(["oedometer", "--grains", "41", "--sample", str(path), "--json"]) == 1
     assert "41" in capsys.readouterr().err
+
+
+def test_values_at_a_strain_take_the_first_crossing():
+    from lcpgrain.scenes.oedometer import _at_strain
+
+    # the plate goes down to 0.1, bounces back to 0.05, then on to 0.3
+    c = {"strain": np.array([0.0, 0.1, 0.1, 0.05, 0.3]), "W": np.array([0.0, 1.0, 2.0, 2.5, 5.0])}
+    assert _at_strain(c, "W", 0.05) == pytest.approx(0.5)
+    assert _at_strain(c, "W", 0.1) == pytest.approx(1.0)
+    np.testing.assert_allclose(_at_strain(c, "W", np.array([0.0, 0.3, 0.5])), [0.0, 5.0, 5.0])

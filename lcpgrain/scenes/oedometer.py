@@ -489,24 +489,54 @@ def save_result(results: dict, path, params: dict | None = None) -> Path:
     return path
 
 
+def _at_strain(curves: dict, key: str, eps):
+    """``curves[key]`` when the strain first reaches ``eps`` (scalar or array), linear between records.
+
+    The strain of a record is not monotone (the plate bounces back when the packing
+    jams and unjams): the value is taken at the first crossing, through the running
+    maximum of the strain; an ``eps`` beyond the curve's largest strain gets the last value.
+    """
+    s = np.maximum.accumulate(np.asarray(curves["strain"], dtype=float))
+    y = np.asarray(curves[key], dtype=float)
+    eps = np.asarray(eps, dtype=float)
+    i = np.clip(np.searchsorted(s, eps, side="left"), 1, max(s.size - 1, 1))
+    if s.size == 1:
+        return np.broadcast_to(y[0], eps.shape).copy() if eps.ndim else y[0]
+    s0, s1 = s[i - 1], s[i]
+    w = np.where(s1 > s0, np.clip((eps - s0) / np.where(s1 > s0, s1 - s0, 1.0), 0.0, 1.0), 1.0)
+    out = y[i - 1] + w * (y[i] - y[i - 1])
+    return out if eps.ndim else float(out)
+
+
 def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, **kw) -> tuple[dict, OedometerResult]:
     """One Gamma run: only ``grain`` breakable; E_rupt by the differential method against ``ref_curves``.
 
-    The reference's W_ext (the all-unbreakable run) is interpolated at the run's
-    final strain. Returns the run's values (grain, E_rupt, E_rupt_ledger, dS,
-    gamma, gamma_ledger, bonds_broken, strain) and its OedometerResult.
+    Both works are taken at the common strain eps_c = min(the run's final strain,
+    the reference's): W_ext of the all-unbreakable reference minus W_ext of the
+    run, each interpolated (linearly, in strain) at eps_c, and dS and the ledger's
+    cohesion work of the run at eps_c too. A run whose plate lags (the machine
+    spring takes the travel when the packing jams) ends below the target strain;
+    comparing it with the reference at its own end, or the reference at its end,
+    would mix two strains. Returns the run's values (grain, E_rupt, E_rupt_ledger,
+    dS, gamma, gamma_ledger, bonds_broken, strain = eps_c, strain_end, sigma_v: the
+    run's stress at eps_c, Pa) and its OedometerResult.
     """
     flags = np.zeros(sample.n_grains, dtype=bool)
     flags[grain] = True
     res = oedometer(sample, flags, **kw)
     c = res.curves
     eps_end = float(c["strain"][-1])
-    E = float(np.interp(eps_end, ref_curves["strain"], ref_curves["W_ext"])) - float(c["W_ext"][-1])
-    dS = float(c["dS"][-1])
-    El = float(c["E_rupt"][-1])
+    eps = min(eps_end, float(ref_curves["strain"][-1]))
+
+    def at(curves, key):
+        return float(_at_strain(curves, key, eps))
+
+    E = at(ref_curves, "W_ext") - at(c, "W_ext")
+    dS = at(c, "dS")
+    El = at(c, "E_rupt")
     return ({"grain": int(grain), "E_rupt": E, "E_rupt_ledger": El, "dS": dS, "gamma": E / dS if dS > 0 else None,
-             "gamma_ledger": El / dS if dS > 0 else None, "bonds_broken": int(c["bonds_broken"][-1]),
-             "strain": eps_end}, res)
+             "gamma_ledger": El / dS if dS > 0 else None, "bonds_broken": int(round(at(c, "bonds_broken"))),
+             "strain": eps, "strain_end": eps_end, "sigma_v": at(c, "sigma_v")}, res)
 
 
 def default_box_side(n_grains: int) -> float:
@@ -589,7 +619,7 @@ def plot_oedometer(results: dict, prefix) -> list[Path]:
         ax[0].plot(rb.curves["strain"], rb.curves["E_rupt"], label="ledger (cohesion work)")
         if "unbreakable" in results:
             ru = results["unbreakable"]
-            W_u = np.interp(rb.curves["strain"], ru.curves["strain"], ru.curves["W_ext"])
+            W_u = _at_strain(ru.curves, "W_ext", rb.curves["strain"])
             ax[0].plot(rb.curves["strain"], W_u - rb.curves["W_ext"], label="differential (W_unb - W_brk)")
         ax[0].set_xlabel("vertical strain")
         ax[0].set_ylabel("E_rupt, J")

@@ -71,11 +71,22 @@ class Options:
         then Newton, 0.72 s against 6.4 s at 1e-6.
     condense_above : int
         Contacts from which "size" condenses (default 1000).
+
+    Notes
+    -----
+    The NSGS window (``stall_sweeps`` 1000, ``predict_sweeps`` 4000, ``nsgs_sweeps``
+    5000) is set from settling steps of the 850-grain oedometer sample (2.5k-2.7k
+    contacts, unbreakable, tol 1e-4, from r = 0): NSGS converges there in 800-1900
+    sweeps (0.2-0.5 s) at a slow linear rate that the former window (300 sweeps to
+    halve the error, 1000 predicted) took for a stall, handing over to Newton at
+    1.8e-4, which then took 9-11 s (a Newton step costs about 250 sweeps at this
+    size). On the same steps at tol 1e-6 NSGS stalls near 1e-5 and Newton ends at its
+    cap near 1e-5 too, whichever window.
     """
 
-    nsgs_sweeps: int = 2000
-    stall_sweeps: int = 300
-    predict_sweeps: int = 1000
+    nsgs_sweeps: int = 5000
+    stall_sweeps: int = 1000
+    predict_sweeps: int = 4000
     fallback: str = "newton"
     fallback_start: str = "zero"
     bonded: str = "size"
