@@ -74,19 +74,23 @@ class Options:
 
     Notes
     -----
-    The NSGS window (``stall_sweeps`` 1000, ``predict_sweeps`` 4000, ``nsgs_sweeps``
-    5000) is set from settling steps of the 850-grain oedometer sample (2.5k-2.7k
-    contacts, unbreakable, tol 1e-4, from r = 0): NSGS converges there in 800-1900
-    sweeps (0.2-0.5 s) at a slow linear rate that the former window (300 sweeps to
-    halve the error, 1000 predicted) took for a stall, handing over to Newton at
-    1.8e-4, which then took 9-11 s (a Newton step costs about 250 sweeps at this
-    size). On the same steps at tol 1e-6 NSGS stalls near 1e-5 and Newton ends at its
-    cap near 1e-5 too, whichever window.
+    The NSGS window (``stall_sweeps`` 3000, ``predict_sweeps`` 15000, ``nsgs_sweeps``
+    20000) is set from oedometer steps of rigid grains, where NSGS converges at a
+    slow linear rate and Newton, non-smooth and degenerate there (hyperstatic
+    face-face contacts), is far slower per unit of error; a Newton step costs
+    200-250 sweeps at these sizes. Measured (auto from r = 0, tol 1e-4, load 3 on
+    2 cores): settling steps of the 850-grain sample (2.5k-2.7k contacts) took
+    9-11 s with the former window (300 / 1000 / 2000 sweeps: NSGS handed over to
+    Newton at 1.8e-4) and 0.2-0.5 s with NSGS alone (800-1900 sweeps); loading
+    steps of the 200-grain sample under the plate (700-730 contacts) took 4.7-5.7 s
+    (one ended at Newton's cap, 4.4e-4) and 1.0-1.1 s with this window (5900-6400
+    sweeps). At tol 1e-6 both fail on the 850-grain settling steps: NSGS stalls
+    near 1e-5, Newton ends at its cap near 1e-5.
     """
 
-    nsgs_sweeps: int = 5000
-    stall_sweeps: int = 1000
-    predict_sweeps: int = 4000
+    nsgs_sweeps: int = 20000
+    stall_sweeps: int = 3000
+    predict_sweeps: int = 15000
     fallback: str = "newton"
     fallback_start: str = "zero"
     bonded: str = "size"
