@@ -241,10 +241,35 @@ def _oed_kwargs(args) -> dict:
     return kw
 
 
+def _gamma_arg(text: str) -> tuple[float, float]:
+    """(mean, std) N/m from ``--gamma``: 'G', 'G,STD' or a `lcpgrain gamma` JSON file."""
+    path = Path(text)
+    if path.suffix == ".json" or path.exists():
+        try:
+            d = json.loads(path.read_text())
+            g, sd = float(d["gamma_mean"]), float(d.get("gamma_std") or 0.0)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CliError(f"--gamma {text}: not a `lcpgrain gamma` result ({type(exc).__name__}: {exc})") from None
+    else:
+        try:
+            parts = [float(x) for x in text.split(",")]
+        except ValueError:
+            raise CliError(f"--gamma must be a value in N/m, 'MEAN,STD' or a JSON file, got {text!r}") from None
+        if len(parts) not in (1, 2):
+            raise CliError(f"--gamma must be a value in N/m, 'MEAN,STD' or a JSON file, got {text!r}")
+        g, sd = parts[0], (parts[1] if len(parts) == 2 else 0.0)
+    if not (np.isfinite(g) and np.isfinite(sd) and sd >= 0):
+        raise CliError(f"--gamma {text}: Gamma must be finite and its std >= 0, got {g!r}, {sd!r}")
+    return g, sd
+
+
 def _oedometer_cmd(args) -> int:
-    from lcpgrain.scenes.oedometer import OedometerError, oedometer, plot_oedometer, save_result
+    from lcpgrain.scenes.oedometer import OedometerError, energy_split, oedometer, plot_energy_split, plot_oedometer, save_result
 
     kw = _oed_kwargs(args)
+    gam = _gamma_arg(args.gamma) if args.gamma is not None else None
+    if gam is not None and (args.breakable or args.unbreakable):
+        raise CliError("--gamma needs both forms (leave out --breakable / --unbreakable)")
     try:
         smp, spath = _sample_for(args)
         forms = {"breakable": True, "unbreakable": False}
@@ -280,6 +305,15 @@ def _oedometer_cmd(args) -> int:
                   f"{sc['steps']} steps, {sc['wall_s']:.1f} s")
         if out is not None:
             print(f"results: {out}; figures {out.with_suffix('')}_*.png")
+    if gam is not None:
+        sp = energy_split(results["breakable"], results["unbreakable"], *gam)
+        if out is not None:
+            plot_energy_split(sp, out.with_name(f"{out.stem}_split.png"))
+        if not args.json:
+            fs, fr = sp["fit_surf"], sp["fit_redist"]
+            print(f"split at Gamma {gam[0]:.4g} +- {gam[1]:.3g} N/m: E_rupt {sp['E_rupt'][-1]:.4g} J, E_surf "
+                  f"{sp['E_surf'][-1]:.4g} J, E_redist {sp['E_redist'][-1]:.4g} J; slopes (J per unit strain) "
+                  f"E_surf {'-' if fs is None else f'{fs[0]:.4g}'}, E_redist {'-' if fr is None else f'{fr[0]:.4g}'}")
     return 0 if all(r.summary["reached_strain"] for r in results.values()) else 2
 
 
@@ -393,6 +427,9 @@ def build_parser() -> argparse.ArgumentParser:
             grp.add_argument("--unbreakable", action="store_true", help="only the unbreakable sample")
             o.add_argument("--checkpoint", default=None, help="checkpoint file prefix (written every 1000 steps)")
             o.add_argument("--resume", action="store_true", help="continue from the checkpoint when there is one")
+            o.add_argument("--gamma", default=None,
+                           help="Gamma for the surface / redistribution split (both forms): a value in N/m, "
+                                "'MEAN,STD', or the JSON file of `lcpgrain gamma --out`")
         else:
             o.add_argument("--runs", type=int, default=11, help="runs, each with one breakable grain (default 11)")
         o.set_defaults(fn=fn)

@@ -12,7 +12,8 @@ solves it with every registered method, checks each answer by certificates
 * ``crush.h5``, ``crush.png``: one 2 cm grain crushed between two plates;
 * ``oedometer.h5`` and ``oedometer_*.png``: a reduced oedometric test (40 grains,
   breakable and unbreakable, to 0.5 % strain: e-log sigma, work, breakage, grain
-  sizes) and the Gamma protocol on 2 grains.
+  sizes) and the Gamma protocol on 2 grains, with ``oedometer_split.png`` (E_rupt split
+  into surface and redistribution energy at that Gamma).
 """
 from __future__ import annotations
 
@@ -52,7 +53,8 @@ def _plot(results: dict, path: Path, title: str) -> None:
 def _study_demo(out_dir: Path, say, grains: int = 40, strain: float = 0.005) -> None:
     """The study in small: one crushing test, a reduced oedometer (both forms) and Gamma on 2 grains."""
     from lcpgrain.scenes.crushing import crush, plot_force_displacement, save_results
-    from lcpgrain.scenes.oedometer import gamma, make_sample, oedometer, plot_oedometer, save_result
+    from lcpgrain.scenes.oedometer import (energy_split, gamma, make_sample, oedometer, plot_energy_split,
+                                           plot_oedometer, save_result)
 
     t0 = time.perf_counter()
     c = crush(size=0.04, seed=0)
@@ -79,6 +81,12 @@ def _study_demo(out_dir: Path, say, grains: int = 40, strain: float = 0.005) -> 
     g = gamma(smp, runs=2, seed=0, reference=res["unbreakable"], strain=strain, progress=True)
     say(f"  Gamma on 2 grains: {g['gamma_mean']:.3g} N/m (differential; {g['broken_runs']} of 2 broke), ledger "
         f"{g['gamma_ledger_mean']:.3g} N/m")
+    if np.isfinite(g["gamma_mean"]):
+        sp = energy_split(res["breakable"], res["unbreakable"], g["gamma_mean"],
+                          g["gamma_std"] if np.isfinite(g["gamma_std"]) else 0.0)
+        figs.append(plot_energy_split(sp, out_dir / "oedometer_split.png"))
+        say(f"  split at this Gamma, end of loading: E_rupt {sp['E_rupt'][-1]:.3g} J = E_surf {sp['E_surf'][-1]:.3g} J "
+            f"+ E_redist {sp['E_redist'][-1]:.3g} J")
     say(f"  wrote {out_dir / 'oedometer.h5'}, " + ", ".join(str(f.name) for f in figs))
     say(f"study demo: {time.perf_counter() - t0:.0f} s")
 

@@ -137,3 +137,44 @@ def test_values_at_a_strain_take_the_first_crossing():
     assert _at_strain(c, "W", 0.05) == pytest.approx(0.5)
     assert _at_strain(c, "W", 0.1) == pytest.approx(1.0)
     np.testing.assert_allclose(_at_strain(c, "W", np.array([0.0, 0.3, 0.5])), [0.0, 5.0, 5.0])
+
+
+def _result(strain, W, dS):
+    from lcpgrain.scenes.oedometer import OedometerResult
+
+    n = len(strain)
+    z = np.zeros(n)
+    curves = {"strain": np.asarray(strain, float), "W_ext": np.asarray(W, float), "dS": np.asarray(dS, float),
+              "sigma_v": z + 1.0, "e": z, "E_rupt": z}
+    return OedometerResult(1, 1, 0, 0.5, curves, {})
+
+
+def test_energy_split_of_known_curves():
+    from lcpgrain.scenes.oedometer import energy_split
+
+    eps = np.linspace(0.0, 0.1, 11)
+    dS = np.clip(eps - 0.03, 0.0, None) * 1e-2          # cracks from 3 % strain on, m^2
+    W_u = 100.0 * eps                                    # J
+    E_true = 2.0 * dS * 10.0 + 30.0 * np.clip(eps - 0.03, 0.0, None)
+    brk, unb = _result(eps, W_u - E_true, dS), _result(eps, W_u, np.zeros_like(eps))
+    sp = energy_split(brk, unb, 20.0, 5.0)
+    np.testing.assert_allclose(sp["E_rupt"], E_true, atol=1e-12)
+    np.testing.assert_allclose(sp["E_surf"], 20.0 * dS)
+    np.testing.assert_allclose(sp["E_surf"] + sp["E_redist"], sp["E_rupt"], atol=1e-12)
+    # both are linear in strain past 3 %: the fits are exact
+    assert sp["fit_surf"][0] == pytest.approx(20.0 * 1e-2, rel=1e-9)
+    assert sp["fit_redist"][0] == pytest.approx(30.0, rel=1e-9)
+    assert sp["n_fit"] == 7
+    np.testing.assert_allclose(sp["band_surf"][1] - sp["band_surf"][0], 10.0 * dS)
+    assert sp["share_surf"] == pytest.approx(20.0 * dS[-1] / E_true[-1])
+    with pytest.raises(OedometerError, match="gamma"):
+        energy_split(brk, unb, float("nan"))
+
+
+def test_cli_gamma_argument_errors(tmp_path, capsys):
+    bad = tmp_path / "g.json"
+    bad.write_text("{}")
+    for arg in ("ten", str(bad), "1,2,3", "5,-1"):
+        assert main(["oedometer", "--grains", "3", "--gamma", arg, "--sample", str(tmp_path / "none.h5")]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--gamma" in err[0], err

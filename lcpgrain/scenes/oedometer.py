@@ -56,7 +56,7 @@ from lcpgrain.geometry.grains import random_grain
 from lcpgrain.geometry.packing import pack_grains
 from lcpgrain.scenes.build import grain_model
 
-__all__ = ["loading_model", "default_box_side", "gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
+__all__ = ["energy_split", "plot_energy_split", "loading_model", "default_box_side", "gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
            "SAMPLE_SCHEMA", "RESULT_SCHEMA", "save_result"]
 
 SAMPLE_SCHEMA = "lcpgrain.oedometer-sample/1"
@@ -569,6 +569,89 @@ def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: 
             else nan, "gamma_ledger_mean": float(gl.mean()) if gl.size else nan,
             "gamma_ledger_std": float(gl.std(ddof=1)) if gl.size > 1 else nan, "runs": rows,
             "broken_runs": int(gs.size), "reference": ref.scalars()}
+
+
+def energy_split(breakable: OedometerResult, unbreakable: OedometerResult, gamma_mean: float,
+                 gamma_std: float = 0.0) -> dict:
+    """Split the breakage energy into surface and redistribution energy (the study's Fig. 7).
+
+    At every record of the breakable run (strain eps), the differential breakage
+    energy E_rupt(eps) = W_ext,unbreakable(eps) - W_ext,breakable(eps) (the same
+    sample, both at eps: :func:`_at_strain`), the surface energy E_surf = Gamma dS(eps)
+    and the redistribution energy E_redist = E_rupt - E_surf (DESIGN.md section 8).
+    Over the records with dS > 0, each of E_surf and E_redist gets a least-squares
+    line in eps; the +-1 standard deviation band of E_surf is (Gamma +- std) dS, and
+    E_redist's band the complement (E_rupt - (Gamma -+ std) dS).
+
+    Parameters
+    ----------
+    breakable, unbreakable : OedometerResult
+        The two forms of one sample.
+    gamma_mean, gamma_std : float, N/m
+        Gamma (per crack area dS) and its standard deviation, from :func:`gamma`.
+
+    Returns
+    -------
+    dict
+        strain, E_rupt, E_surf, E_redist, dS (arrays, J and m^2, the breakable run's
+        records); band_surf, band_redist ((2, n) J: low, high); fit_surf, fit_redist
+        (slope J per unit strain, intercept J, over the records with dS > 0, None when
+        fewer than 3); share_surf (E_surf / E_rupt at the last record, None when
+        E_rupt <= 0); n_fit (records in the fit).
+    """
+    if not (np.isfinite(gamma_mean) and np.isfinite(gamma_std) and gamma_std >= 0):
+        raise OedometerError(f"gamma must be finite (and its std >= 0), got {gamma_mean!r} +- {gamma_std!r}")
+    cb = breakable.curves
+    eps = np.asarray(cb["strain"], dtype=float)
+    E = np.asarray(_at_strain(unbreakable.curves, "W_ext", eps)) - np.asarray(cb["W_ext"], dtype=float)
+    dS = np.asarray(cb["dS"], dtype=float)
+    Es = gamma_mean * dS
+    Er = E - Es
+    lo, hi = (gamma_mean - gamma_std) * dS, (gamma_mean + gamma_std) * dS
+    on = dS > 0
+
+    def fit(y):
+        if on.sum() < 3 or np.ptp(eps[on]) == 0:
+            return None
+        b, a = np.polyfit(eps[on], y[on], 1)
+        return float(b), float(a)
+
+    return {"strain": eps, "E_rupt": E, "E_surf": Es, "E_redist": Er, "dS": dS,
+            "band_surf": np.vstack([lo, hi]), "band_redist": np.vstack([E - hi, E - lo]),
+            "fit_surf": fit(Es), "fit_redist": fit(Er), "n_fit": int(on.sum()),
+            "share_surf": float(Es[-1] / E[-1]) if E.size and E[-1] > 0 else None}
+
+
+def plot_energy_split(split: dict, path) -> Path:
+    """The split of :func:`energy_split` as a PNG: E_rupt, E_surf and E_redist against strain, lines and bands."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    eps = split["strain"]
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    ax.plot(eps, split["E_rupt"], "k-", lw=1, label="E_rupt (differential)")
+    for key, band, col, lab in (("E_surf", "band_surf", "C0", "E_surf = Gamma dS"),
+                                ("E_redist", "band_redist", "C3", "E_redist = E_rupt - E_surf")):
+        ax.plot(eps, split[key], ".", ms=3, color=col, label=lab)
+        ax.fill_between(eps, split[band][0], split[band][1], color=col, alpha=0.2, lw=0)
+        f = split["fit_" + key.split("_")[1]]
+        if f is not None:
+            on = split["dS"] > 0
+            x = np.array([eps[on].min(), eps[on].max()])
+            ax.plot(x, f[0] * x + f[1], "-", color=col, lw=1.5, label=f"fit: {f[0]:.3g} J per unit strain")
+    ax.set_xlabel("vertical strain")
+    ax.set_ylabel("energy, J")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
 
 
 def plot_oedometer(results: dict, prefix) -> list[Path]:
