@@ -6,8 +6,12 @@
 Runs the same sample at every (tol, dt) and compares each run with the
 tightest (smallest tol and dt): relative error of W_ext, E_rupt (ledger), dS
 and of the e - log sigma_v curve (largest |e - e_ref| at the same strain),
-with the ledger closure and the wall time. Writes
-``verification/out/results_vs_cost.{md,csv,png}`` and prints the table. Every
+with the ledger closure and the wall time. For the breakable form, when the
+unbreakable run of the same (tol, dt, strain, grains) is in the log (run the
+unbreakable form first), also the differential E_rupt (W_ext unbreakable -
+W_ext breakable, at the strain both reached) and the sample's Gamma = E_rupt / dS,
+with their errors. Writes ``verification/out/results_vs_cost_<form>.{md,csv,png}``
+and prints the table. Every
 run is kept in ``verification/out/results_vs_cost.jsonl`` (a stopped study
 resumes; delete the file to start again).
 """
@@ -64,12 +68,26 @@ def main(argv=None) -> int:
                        "closure": res.summary["ledger_closure"], "W_ext": float(c["W_ext"][-1]),
                        "E_rupt": float(c["E_rupt"][-1]), "dS": float(c["dS"][-1]),
                        "curve_strain": c["strain"].tolist(), "curve_e": c["e"].tolist(),
-                       "curve_sigma": c["sigma_v"].tolist()}
+                       "curve_sigma": c["sigma_v"].tolist(), "curve_W": c["W_ext"].tolist(),
+                       "curve_dS": c["dS"].tolist()}
                 with log.open("a") as f:
                     f.write(json.dumps(row) + "\n")
                 done[key] = row
                 print(f"  tol {tol:g} dt {dt:g}: {row['wall_s']:.1f} s, W_ext {row['W_ext']:.4g} J", flush=True)
             rows.append(done[key])
+    if a.form == "breakable":
+        from lcpgrain.scenes.oedometer import _at_strain
+
+        for r in rows:
+            u = done.get((r["tol"], r["dt"], "unbreakable", r["strain"], r["grains"]))
+            r["E_diff"] = r["gamma"] = None
+            if u is not None and "curve_W" in u and "curve_W" in r:
+                eps = min(r["curve_strain"][-1], u["curve_strain"][-1])
+                W_u = _at_strain({"strain": np.asarray(u["curve_strain"]), "W": np.asarray(u["curve_W"])}, "W", eps)
+                W_b = _at_strain({"strain": np.asarray(r["curve_strain"]), "W": np.asarray(r["curve_W"])}, "W", eps)
+                r["E_diff"] = float(W_u - W_b)
+                dS = _at_strain({"strain": np.asarray(r["curve_strain"]), "d": np.asarray(r["curve_dS"])}, "d", eps)
+                r["gamma"] = float(r["E_diff"] / dS) if dS > 0 else None
     ref = min(rows, key=lambda r: (r["dt"], r["tol"]))
 
     def rel(x, y):
@@ -84,14 +102,21 @@ def main(argv=None) -> int:
                       "err_E_rupt": rel(r["E_rupt"], ref["E_rupt"]), "err_dS": rel(r["dS"], ref["dS"]),
                       "err_e_curve": float(np.max(np.abs(np.asarray(r["curve_e"]) - e_ref))),
                       "closure": r["closure"]})
+        if a.form == "breakable":
+            ok = r.get("E_diff") is not None and ref.get("E_diff") is not None
+            table[-1]["E_rupt_diff"] = r.get("E_diff") if r.get("E_diff") is not None else float("nan")
+            table[-1]["err_E_rupt_diff"] = rel(r["E_diff"], ref["E_diff"]) if ok else float("nan")
+            table[-1]["gamma"] = r["gamma"] if r.get("gamma") is not None else float("nan")
+            okg = r.get("gamma") is not None and ref.get("gamma") is not None
+            table[-1]["err_gamma"] = rel(r["gamma"], ref["gamma"]) if okg else float("nan")
     cols = list(table[0])
     md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for t in table:
         md.append("| " + " | ".join(f"{t[c]:.3g}" if isinstance(t[c], float) else str(t[c]) for c in cols) + " |")
     text = (f"reduced oedometer, {a.grains} grains, {a.form}, to strain {a.strain}; reference tol {ref['tol']:g}, "
             f"dt {ref['dt']:g}\n\n" + "\n".join(md) + "\n")
-    (OUT / "results_vs_cost.md").write_text(text)
-    with (OUT / "results_vs_cost.csv").open("w", newline="") as f:
+    (OUT / f"results_vs_cost_{a.form}.md").write_text(text)
+    with (OUT / f"results_vs_cost_{a.form}.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         w.writerows(table)
@@ -116,7 +141,7 @@ def main(argv=None) -> int:
     ax[1].set_ylabel("ledger closure")
     ax[1].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(OUT / "results_vs_cost.png", dpi=120)
+    fig.savefig(OUT / f"results_vs_cost_{a.form}.png", dpi=120)
     print(text)
     return 0
 
