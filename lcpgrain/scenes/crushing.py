@@ -498,9 +498,6 @@ def plot_force_displacement(results, path, title: str | None = None) -> Path:
     ax.set_title(title or "crushing: force against time (dots: F_R)")
     if len(results) <= 10:
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    from lcpgrain.output import save_figure
+
+    return save_figure(fig, path)

@@ -43,7 +43,6 @@ E_rupt / dS per crack area (the free surface created is 2 dS).
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +53,7 @@ from lcpgrain.dynamics.model import Wall, spring_step_limit
 from lcpgrain.dynamics.simulation import Simulation
 from lcpgrain.geometry.grains import random_grain
 from lcpgrain.geometry.packing import pack_grains
+from lcpgrain.output import save_figure
 from lcpgrain.scenes.build import grain_model
 
 __all__ = ["energy_split", "plot_energy_split", "loading_model", "default_box_side", "gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
@@ -646,12 +646,7 @@ def plot_energy_split(split: dict, path) -> Path:
     ax.set_xlabel("vertical strain")
     ax.set_ylabel("energy, J")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_oedometer(results: dict, prefix) -> list[Path]:
@@ -672,13 +667,7 @@ def plot_oedometer(results: dict, prefix) -> list[Path]:
     paths = []
 
     def save(fig, name):
-        path = prefix.with_name(f"{prefix.name}_{name}.png")
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-        fig.tight_layout()
-        fig.savefig(tmp, dpi=120)
-        plt.close(fig)
-        os.replace(tmp, path)
-        paths.append(path)
+        paths.append(save_figure(fig, prefix.with_name(f"{prefix.name}_{name}.png")))
 
     fig, ax = plt.subplots(figsize=(5, 4))
     for name, r in results.items():
