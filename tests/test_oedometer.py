@@ -149,8 +149,8 @@ def _result(strain, W, dS):
     return OedometerResult(1, 1, 0, 0.5, curves, {})
 
 
-def test_energy_split_of_known_curves():
-    from lcpgrain.scenes.oedometer import energy_split
+def test_energy_split_of_known_curves(tmp_path):
+    from lcpgrain.scenes.oedometer import energy_split, plot_energy_split
 
     eps = np.linspace(0.0, 0.1, 11)
     dS = np.clip(eps - 0.03, 0.0, None) * 1e-2          # cracks from 3 % strain on, m^2
@@ -167,6 +167,8 @@ def test_energy_split_of_known_curves():
     assert sp["n_fit"] == 7
     np.testing.assert_allclose(sp["band_surf"][1] - sp["band_surf"][0], 10.0 * dS)
     assert sp["share_surf"] == pytest.approx(20.0 * dS[-1] / E_true[-1])
+    png = plot_energy_split(sp, tmp_path / "split.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and not list(tmp_path.glob(".*tmp*"))
     with pytest.raises(OedometerError, match="gamma"):
         energy_split(brk, unb, float("nan"))
 
