@@ -1,6 +1,6 @@
 """Per-step cost of the oedometer at full size (850 grains), breakable and unbreakable.
 
-    python benchmarks/oedometer.py [--grains 850] [--steps 20] [--settle 0.01] [--tol 1e-4]
+    python benchmarks/oedometer.py [--grains 850] [--steps 20] [--settle 0.01] [--tol 1e-4] [--cache on|off|both]
 
 Builds (or reuses, ``benchmarks/out/oedometer_sample_<N>.h5``) the sample,
 then runs ``--steps`` loading steps of each form from the same state and
@@ -9,6 +9,16 @@ into detection, assembly, solve, update and ledger, the peak memory of the
 process, and the projected wall time of a full run to 20 % strain at the
 default drive (velocity 0.01 m/s, dt 2e-4 s). The goal of issue 6: the full
 breakable run within 1 hour on this 2-core machine.
+
+``--cache`` (default "on"): the Simulation's
+:class:`lcpgrain.solvers.condensed.CondensationCache` (fragment factorisations kept
+between steps) on, off, or "both": each form is run twice from the same state,
+cache off then on, in the same process (compare the rows: the machine is shared).
+For each run whose steps were condensed, a second line gives the condensed
+solve's own stages per step (``info["times"]``: fragments = grouping, factor =
+fragment condensations, build = condensed problem and merge, coarse, recover,
+fix) and the cache's hits (same frames), rotated (reused after fitting the
+tangent-frame rotations) and misses (factorised).
 """
 from __future__ import annotations
 
@@ -37,7 +47,20 @@ def main(argv=None) -> int:
     p.add_argument("--velocity", type=float, default=0.01)
     p.add_argument("--method", default="auto")
     p.add_argument("--forms", nargs="+", default=["unbreakable", "breakable"])
+    p.add_argument("--cache", choices=("on", "off", "both"), default="on",
+                   help="the condensation cache between steps (both: a run without, then one with)")
     a = p.parse_args(argv)
+    import lcpgrain.solvers.condensed as condensed_mod
+
+    solve_condensed = condensed_mod.solve_condensed
+    infos = []
+
+    def recording(*args, **kw):  # keep the condensed solve's info (stage times, cache counts)
+        res = solve_condensed(*args, **kw)
+        infos.append(res.info)
+        return res
+
+    condensed_mod.solve_condensed = recording
     path = HERE / "out" / f"oedometer_sample_{a.grains}.h5"
     t0 = time.perf_counter()
     if path.exists():
@@ -54,13 +77,15 @@ def main(argv=None) -> int:
     print(f"a full run to 20 % strain: {steps_full} steps at v = {a.velocity} m/s, dt = {a.dt} s\n")
     print(f"{'form':12s} {'bodies':>7s} {'contacts':>9s} {'iters':>6s} {'err max':>8s} {'detect':>8s} {'assemble':>8s} "
           f"{'solve':>8s} {'update':>8s} {'ledger':>8s} {'total':>8s} {'projected':>10s}")
-    for form in a.forms:
+    runs = [(form, c) for form in a.forms for c in ({"on": [True], "off": [False], "both": [False, True]}[a.cache])]
+    for form, use_cache in runs:
         flags = form == "breakable"
         # oedometer()'s loading model and defaults, driven step by step here to time each stage
         model, _, _ = oed.loading_model(smp, flags, velocity=a.velocity, dt=a.dt, tol=a.tol, solver=a.method,
                                         C_n=1e6, mu=0.4, mu_wall=0.0, stress=None, machine_stiffness=1e7,
                                         plate_mass=1.0)
-        sim = Simulation(model, keep_history=False)
+        sim = Simulation(model, keep_history=False, condensation_cache=use_cache)
+        infos.clear()
         its, errs, contacts = [], [], []
         t1 = time.perf_counter()
         for _ in range(a.steps):
@@ -72,9 +97,20 @@ def main(argv=None) -> int:
         wall = time.perf_counter() - t1
         T = {k: v / a.steps * 1e3 for k, v in sim.times.items()}
         per = wall / a.steps
-        print(f"{form:12s} {model.n:7d} {int(np.median(contacts)):9d} {int(np.median(its)) if its else 0:6d} "
+        label = form + ("+cache" if use_cache else "") if a.cache == "both" else form
+        print(f"{label:12s} {model.n:7d} {int(np.median(contacts)):9d} {int(np.median(its)) if its else 0:6d} "
               f"{max(errs) if errs else 0:8.1e} {T['detect']:7.1f}ms {T['assemble']:7.1f}ms {T['solve']:7.1f}ms "
               f"{T['update']:7.1f}ms {T['ledger']:7.1f}ms {per * 1e3:7.1f}ms {per * steps_full / 3600:9.1f}h")
+        timed = [i["times"] for i in infos if "times" in i]
+        if timed:
+            st = {k: sum(t.get(k, 0.0) for t in timed) / a.steps * 1e3
+                  for k in ("fragments", "factor", "build", "coarse", "recover", "fix")}
+            line = "  condensed per step: " + " ".join(f"{k} {v:.1f}ms" for k, v in st.items())
+            cc = [i["cache"] for i in infos if "cache" in i]
+            if cc:
+                tot = {k: sum(c[k] for c in cc) for k in ("hits", "rotated", "misses")}
+                line += f"; cache hits {tot['hits']} rotated {tot['rotated']} misses {tot['misses']}"
+            print(line)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"\npeak memory {peak:.0f} MiB; the first {a.steps} steps of the loading (the plate has not reached the "
           "sample yet: gravity-settled contacts only)")

@@ -83,10 +83,12 @@ def test_condensed_problem_is_the_schur_complement_and_recovery_keeps_fragments_
     u = p.velocity(r)
     assert np.abs(u[b]).max() <= 1e-9 * np.abs(u).max()
     assert np.allclose(u[e], coarse.velocity(rE), rtol=0, atol=1e-10 * np.abs(u).max())
-    # the minimum-norm choice: orthogonal (in D-scaled variables) to the null space of W_FF
+    # the minimum-norm choice: orthogonal (in D-scaled variables) to the null space of W_FF,
+    # D = sqrt(W_nn) on normal rows, sqrt((W_t1t1 + W_t2t2) / 2) on both tangent rows
     fr = frs[0]
     WFF = W[np.ix_(fr.dofs, fr.dofs)]
-    d = np.sqrt(np.diag(WFF))
+    dd = np.diag(WFF).reshape(-1, 3)
+    d = np.sqrt(np.column_stack([dd[:, 0], (dd[:, 1] + dd[:, 2]) / 2, (dd[:, 1] + dd[:, 2]) / 2]).ravel())
     w, V = np.linalg.eigh(WFF / np.outer(d, d))
     null = V[:, w < 1e-10 * w.max()]
     assert np.abs(null.T @ (d * r[fr.dofs])).max() <= 1e-9 * np.abs(d * r[fr.dofs]).max()

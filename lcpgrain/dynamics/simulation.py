@@ -218,6 +218,12 @@ class Simulation:
     check_overlap : float or None
         Refuse an initial state whose bodies overlap (or lie behind a wall) by more
         than this fraction of their radius (:func:`check_overlaps`); None: no check.
+    condensation_cache : bool
+        Keep a :class:`lcpgrain.solvers.condensed.CondensationCache` (attribute
+        ``solver_cache``) from step to step for the rigid-fragment condensation of
+        bonded steps (solvers "auto" and "condensed"): a fragment's factorisation is
+        reused while its W_FF does not change. False: every step factorises afresh.
+        Not saved in checkpoints (a resumed run refactorises on its first step).
 
     Attributes
     ----------
@@ -237,7 +243,8 @@ class Simulation:
     """
 
     def __init__(self, model: Model, state: State | None = None, *, keep_history: bool = True,
-                 dump_dir=None, dump_every: int = 1, check_overlap: float | None = 0.01):
+                 dump_dir=None, dump_every: int = 1, check_overlap: float | None = 0.01,
+                 condensation_cache: bool = True):
         if not isinstance(model, Model):
             raise ModelError(f"model must be a Model, got {type(model).__name__}")
         self.model = model
@@ -259,13 +266,20 @@ class Simulation:
         self.stop_reason: str | None = None
         self.checkpoint_extra: dict = {}
         self._fingerprint = None
+        if not isinstance(condensation_cache, bool):
+            raise SimulationError(f"condensation_cache must be a bool, got {condensation_cache!r}")
+        self.solver_cache = None
+        if condensation_cache:
+            from lcpgrain.solvers.condensed import CondensationCache
+
+            self.solver_cache = CondensationCache()
         if self.dump_dir is not None:
             self.dump_dir.mkdir(parents=True, exist_ok=True)
 
     def step(self) -> StepReport:
         """One step; updates state, ledger and timings; returns the report."""
         dump = self.dump_dir is not None and (self.state.step % self.dump_every == 0)
-        new, rep = step(self.model, self.state, keep_problem=dump)
+        new, rep = step(self.model, self.state, keep_problem=dump, solver_cache=self.solver_cache)
         for k, v in rep.times.items():
             self.times[k] = self.times.get(k, 0.0) + v
         if rep.solver is not None:

@@ -35,7 +35,7 @@ from lcpgrain.dynamics.detection import Contacts, Planes, detect
 from lcpgrain.dynamics.energy import StepEnergy, kinetic_energy, step_energy
 from lcpgrain.dynamics.model import Model, ModelError, State, rodrigues
 
-__all__ = ["StepReport", "step", "detect_step", "wall_planes", "DETECTION_MODES"]
+__all__ = ["StepReport", "step", "detect_step", "wall_planes", "DETECTION_MODES", "CACHED_METHODS"]
 
 DETECTION_MODES = ("bonds", "all")
 """How :func:`step` detects the contacts of bonded grains (see the module notes)."""
@@ -143,8 +143,12 @@ def detect_step(model: Model, state: State, detection: str | None = None) -> Con
                   groups=plan.label, include_pairs=plan.include_pairs, face_contacts=plan.face_contacts)
 
 
+CACHED_METHODS = ("auto", "condensed")
+"""The solver methods that take a ``cache`` (:class:`lcpgrain.solvers.condensed.CondensationCache`)."""
+
+
 def step(model: Model, state: State, *, keep_problem: bool = False, solver_options: dict | None = None,
-         detection: str | None = None) -> tuple[State, StepReport]:
+         detection: str | None = None, solver_cache=None) -> tuple[State, StepReport]:
     """Advance ``state`` by one step of ``model``; returns the new state and a report.
 
     Parameters
@@ -158,6 +162,12 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
         Extra options for :func:`lcpgrain.solve`.
     detection : {"bonds", "all"}, optional
         How bonded grains are detected (:func:`detect_step`); default :data:`_DETECTION`.
+    solver_cache : lcpgrain.solvers.condensed.CondensationCache, optional
+        Kept by the caller from step to step (a :class:`lcpgrain.dynamics.simulation.Simulation`
+        keeps one): the rigid-fragment condensation reuses the factorisations of the
+        fragments whose W_FF has not changed (the problem's ids are the contact keys).
+        Passed to the solver as its option ``cache`` when ``model.solver`` is in
+        :data:`CACHED_METHODS`, ignored otherwise.
     """
     h, theta, n = model.dt, model.theta, model.n
     times = {}
@@ -229,8 +239,11 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
         if eps is not None:
             problem = _with_compliance(problem, eps)
         r0 = _warm_start(state, act.key)
+        opts = dict(solver_options or {})
+        if solver_cache is not None and model.solver in CACHED_METHODS:
+            opts.setdefault("cache", solver_cache)
         res = lcpgrain.solve(problem, method=model.solver, tol=model.tol, max_iter=model.max_iter, r0=r0,
-                             history=False, **(solver_options or {}))
+                             history=False, **opts)
         r = res.r
         solver = res.scalars()
         v_plus = asm.velocity(r)

@@ -71,6 +71,9 @@ class Options:
         then Newton, 0.72 s against 6.4 s at 1e-6.
     condense_above : int
         Contacts from which "size" condenses (default 1000).
+    cache : lcpgrain.solvers.condensed.CondensationCache or None
+        Passed to the condensation (its fragment factorisations kept between calls);
+        unused when the problem is not condensed.
     """
 
     nsgs_sweeps: int = 2000
@@ -80,6 +83,7 @@ class Options:
     fallback_start: str = "zero"
     bonded: str = "size"
     condense_above: int = 1000
+    cache: "object | None" = None
 
 
 _DEFAULTS = Options()
@@ -104,7 +108,7 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
         from lcpgrain.solvers.condensed import solve_condensed
 
         res = solve_condensed(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
-                              coarse="auto")
+                              coarse="auto", **({} if opts.cache is None else {"cache": opts.cache}))
         res.info["phases"] = [("condensed", res.status, res.iterations, res.error)]
         res.method = "auto"
         return res

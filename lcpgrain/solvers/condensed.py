@@ -96,7 +96,7 @@ from lcpgrain.problem import ContactProblem
 from lcpgrain.residual import fc3d_error, natural_map
 from lcpgrain.solvers import SolverOptionError, finish, make_options
 
-__all__ = ["Options", "solve_condensed", "fragments"]
+__all__ = ["Options", "solve_condensed", "fragments", "CondensationCache"]
 
 _COARSE = ("nsgs", "newton", "auto", "prox")
 
@@ -140,6 +140,10 @@ class Options:
         Merge the duplicate contacts of the condensed problem (see
         :func:`_merge_duplicates`; their free velocities may differ by
         min(1e-8, 0.01 tol) ||q_c|| at most).
+    cache : CondensationCache or None
+        Fragment factorisations kept between calls (the engine keeps one per
+        :class:`lcpgrain.dynamics.simulation.Simulation`); None: every fragment is
+        factorised. ``info["cache"]`` then counts this call's hits.
     """
 
     coarse: str = "auto"
@@ -151,8 +155,12 @@ class Options:
     polish_sweeps: int = 0
     max_fragment: int = 400
     merge: bool = True
+    cache: "CondensationCache | None" = None
 
     def __post_init__(self):
+        if self.cache is not None and not isinstance(self.cache, CondensationCache):
+            raise SolverOptionError(f"condensed option 'cache' must be a CondensationCache or None, "
+                                    f"got {type(self.cache).__name__}")
         if self.coarse not in _COARSE:
             raise SolverOptionError(f"condensed option 'coarse' must be one of {_COARSE}, got {self.coarse!r}")
         for name in ("coarse_iter", "rounds", "fragment_sweeps", "max_fragment"):
@@ -176,7 +184,9 @@ def fragments(problem: ContactProblem) -> list[np.ndarray]:
     """Intact fragments of a bonded problem: the cohesive contacts, grouped.
 
     Two cohesive contacts (c_a > 0) are in the same fragment when W couples them
-    (they share a body), and by transitivity.
+    (they share a body), and by transitivity (:func:`_cohesive_components`, union-find
+    over W's block pattern: 2-3 ms on the 49k-contact oedometer step where the sparse
+    graph route took 20-30 ms).
 
     Parameters
     ----------
@@ -191,18 +201,57 @@ def fragments(problem: ContactProblem) -> list[np.ndarray]:
     if not coh.any():
         return []
     B = problem.blocks
-    m = problem.m
-    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
-    keep = coh[rows] & coh[B.indices]
-    G = sp.csr_matrix((np.ones(int(keep.sum())), (rows[keep], B.indices[keep])), shape=(m, m))
-    _, lab = connected_components(G, directed=False)
+    lab = _cohesive_components(B.indptr, B.indices, coh)
     idx = np.flatnonzero(coh)
     lab = lab[idx]
     order = np.argsort(lab, kind="stable")
     cuts = np.flatnonzero(np.diff(lab[order])) + 1
-    groups = np.split(idx[order], cuts)
-    groups.sort(key=lambda g: int(g[0]))
-    return groups
+    return np.split(idx[order], cuts)   # labels are numbered by first contact: groups in that order
+
+
+@njit
+def _cohesive_components(indptr, indices, coh):
+    """Labels (m,) int64 of the connected components of the cohesive contacts.
+
+    Edges: the blocks (a, b) of W's pattern with coh[a] and coh[b] (undirected).
+    Components are numbered 0, 1, ... in the order of their first contact; a
+    contact without cohesion gets -1.
+    """
+    m = coh.shape[0]
+    parent = np.arange(m)
+    for a in range(m):
+        if not coh[a]:
+            continue
+        for k in range(indptr[a], indptr[a + 1]):
+            b = indices[k]
+            if not coh[b] or b == a:
+                continue
+            ra = a
+            while parent[ra] != ra:
+                parent[ra] = parent[parent[ra]]
+                ra = parent[ra]
+            rb = b
+            while parent[rb] != rb:
+                parent[rb] = parent[parent[rb]]
+                rb = parent[rb]
+            if ra != rb:
+                if ra < rb:
+                    parent[rb] = ra
+                else:
+                    parent[ra] = rb
+    lab = np.full(m, -1, dtype=np.int64)
+    n = 0
+    for a in range(m):
+        if not coh[a]:
+            continue
+        r = a
+        while parent[r] != r:
+            r = parent[r]
+        if lab[r] < 0:       # the root is the component's smallest contact: numbered on first sight
+            lab[r] = n
+            n += 1
+        lab[a] = lab[r]
+    return lab
 
 
 @njit
@@ -259,44 +308,268 @@ def _gather(indptr, indices, data, F, mark, nmark):
     return WFF, WFE, E
 
 
-class _Fragment:
-    """One intact fragment's condensation (see the module docstring)."""
+class _Factor:
+    """The part of a fragment's condensation that depends on W_FF only (what a cache keeps).
 
-    __slots__ = ("F", "dofs", "E", "dofs_E", "C", "g", "dinv", "Lf", "G", "rank", "range_defect")
+    Scaling D (per contact: sqrt(W_nn) on the normal row, sqrt((W_t1t1 + W_t2t2) / 2)
+    on both tangent rows: the same in every tangent basis, so D commutes with a
+    rotation of the tangent frame and the minimum-norm recovery does not depend on
+    that arbitrary basis). Pivoted Cholesky D^-1 W_FF D^-1 = L_f L_f^T (rank k),
+    G = L_f^T L_f and P = G^-1 L_f^T (k, 3f): C = P (D^-1 W_FE), g = P (D^-1 q_F),
+    r_F = -D^-1 P^T (g + C r_E).
 
-    def __init__(self, F, WFF, WFE, E, qF, rank_tol):
-        self.F = F
-        self.dofs = _dofs(F)
-        self.E = E
-        self.dofs_E = _dofs(E)
-        d = np.sqrt(np.maximum(np.diag(WFF), 0.0))
-        if not np.all(d > 0):
+    Attributes
+    ----------
+    W : (3f, 3f) float
+        The W_FF factorised (m/s per N s), in the frames it was given in.
+    d, dinv : (3f,) float
+        D and D^-1.
+    Lf : (3f, k) float
+    P : (k, 3f) float
+    rank : int
+    """
+
+    __slots__ = ("W", "d", "dinv", "Lf", "P", "rank")
+
+    def __init__(self, WFF, rank_tol):
+        diag = np.diag(WFF)
+        if not np.all(diag > 0):
             raise _Singular
+        dd = diag.reshape(-1, 3)
+        s = np.empty_like(dd)
+        s[:, 0] = dd[:, 0]
+        s[:, 1] = s[:, 2] = 0.5 * (dd[:, 1] + dd[:, 2])
+        d = np.sqrt(s.reshape(-1))
         dinv = 1.0 / d
         A = WFF * dinv[:, None] * dinv[None, :]
         c, piv, k, info = dpstrf(A, tol=rank_tol, lower=1)
         if info < 0 or k < 1:
             raise _Singular
         p = piv - 1                      # A[p][:, p] = L L^T, L (3f, k) in pivot order
-        L = np.tril(c)[:, :k]
-        L11 = L[:k]
-        Lf = np.empty_like(L)
-        Lf[p] = L                        # A = Lf Lf^T
-        pk = p[:k]
-        self.C = sla.solve_triangular(L11, (dinv[:, None] * WFE)[pk], lower=True, check_finite=False)
-        y = dinv * qF
-        self.g = sla.solve_triangular(L11, y[pk], lower=True, check_finite=False)
-        self.G = sla.cho_factor(Lf.T @ Lf, lower=True, check_finite=False)
-        self.Lf = Lf
+        Lf = np.empty((A.shape[0], k))
+        Lf[p] = np.tril(c[:, :k])        # A = Lf Lf^T
+        G = sla.cho_factor(Lf.T @ Lf, lower=True, check_finite=False)
+        self.P = sla.cho_solve(G, Lf.T, check_finite=False)
+        self.W = WFF
+        self.d = d
         self.dinv = dinv
+        self.Lf = Lf
         self.rank = int(k)
+
+
+class _Fragment:
+    """One intact fragment's condensation (see the module docstring and :class:`_Factor`).
+
+    ``cs`` (f, 2) or None: cos and sin of the rotation of each contact's tangent frame
+    from the frames ``factor`` was computed in to the problem's (see
+    :class:`CondensationCache`); None: the same frames.
+    """
+
+    __slots__ = ("F", "dofs", "E", "dofs_E", "C", "g", "factor", "cs", "rank", "range_defect")
+
+    def __init__(self, F, factor, WFE, E, qF, cs=None):
+        self.F = F
+        self.dofs = _dofs(F)
+        self.E = E
+        self.dofs_E = _dofs(E)
+        self.factor = factor
+        self.cs = cs
+        if cs is not None:               # into the factor's frames
+            WFE = _rotate_rows(WFE, cs, 1.0)
+            qF = _rotate_rows(qF.reshape(-1, 1), cs, 1.0).reshape(-1)
+        dinv = factor.dinv
+        self.C = factor.P @ (dinv[:, None] * WFE)
+        y = dinv * qF
+        self.g = factor.P @ y
+        self.rank = factor.rank
         # the part of q_F outside range(W_FF): what is left of u_F after the recovery
-        self.range_defect = float(np.linalg.norm(d * (y - Lf @ self.g)))
+        self.range_defect = float(np.linalg.norm(factor.d * (y - factor.Lf @ self.g)))
 
     def recover(self, rE: np.ndarray) -> np.ndarray:
-        """r_F = -D^-1 L_f (L_f^T L_f)^-1 (g + C r_E): the minimum-norm reactions that keep F rigid."""
-        y = sla.cho_solve(self.G, self.g + self.C @ rE, check_finite=False)
-        return -(self.dinv * (self.Lf @ y))
+        """r_F = -D^-1 P^T (g + C r_E): the minimum-norm reactions that keep F rigid."""
+        fa = self.factor
+        r = -(fa.dinv * (fa.P.T @ (self.g + self.C @ rE)))
+        if self.cs is not None:          # back into the problem's frames
+            r = _rotate_rows(r.reshape(-1, 1), self.cs, -1.0).reshape(-1)
+        return r
+
+
+@njit
+def _rotate_rows(X, cs, sign):
+    """Rotate the tangent rows of X (3f, n): contact i's rows (t1, t2) by R(sign theta_i).
+
+    cs (f, 2): cos, sin of theta_i. sign +1: from the problem's frames into the frames
+    of a cached factor (x_ref = R x); -1: back (x = R^T x_ref). Returns a new array.
+    """
+    Y = X.copy()
+    f = cs.shape[0]
+    n = X.shape[1]
+    for i in range(f):
+        c = cs[i, 0]
+        s = sign * cs[i, 1]
+        for j in range(n):
+            x1 = X[3 * i + 1, j]
+            x2 = X[3 * i + 2, j]
+            Y[3 * i + 1, j] = c * x1 - s * x2
+            Y[3 * i + 2, j] = s * x1 + c * x2
+    return Y
+
+
+@njit
+def _align(Wn, Wr, cs):
+    """Tangent-frame rotations taking Wn (the problem's frames) to Wr (a factor's); max |Q Wn Q^T - Wr|.
+
+    Per contact b, the rotation R_b = [[c, -s], [s, c]] of its tangent frame is fitted
+    (orthogonal Procrustes) on the normal rows, which a tangent rotation leaves alone:
+    Wn[n_a, t_b] = Wr[n_a, t_b] R_b for every contact a of the fragment. Written to
+    cs (f, 2); (1, 0) where the fit is undetermined. The returned mismatch (m/s per N s)
+    is what decides: the fit is only a candidate.
+    """
+    f = cs.shape[0]
+    for b in range(f):
+        m11 = 0.0
+        m12 = 0.0
+        m21 = 0.0
+        m22 = 0.0
+        for a in range(f):
+            x1 = Wr[3 * a, 3 * b + 1]
+            x2 = Wr[3 * a, 3 * b + 2]
+            y1 = Wn[3 * a, 3 * b + 1]
+            y2 = Wn[3 * a, 3 * b + 2]
+            m11 += x1 * y1
+            m12 += x1 * y2
+            m21 += x2 * y1
+            m22 += x2 * y2
+        c = m11 + m22
+        s = m21 - m12
+        h = math.hypot(c, s)
+        if h > 0.0:
+            cs[b, 0] = c / h
+            cs[b, 1] = s / h
+        else:
+            cs[b, 0] = 1.0
+            cs[b, 1] = 0.0
+    T = _rotate_rows(Wn, cs, 1.0)
+    err = 0.0
+    nr = 3 * f
+    for i in range(nr):
+        for b in range(f):
+            c = cs[b, 0]
+            s = cs[b, 1]
+            x1 = T[i, 3 * b + 1]
+            x2 = T[i, 3 * b + 2]
+            e0 = abs(T[i, 3 * b] - Wr[i, 3 * b])
+            e1 = abs(c * x1 - s * x2 - Wr[i, 3 * b + 1])
+            e2 = abs(s * x1 + c * x2 - Wr[i, 3 * b + 2])
+            err = max(err, e0, e1, e2)
+    return err
+
+
+class CondensationCache:
+    """Fragment factorisations kept from one condensed solve to the next (option ``cache``).
+
+    Most of a condensed solve's setup on a bonded engine step is the pivoted Cholesky
+    of every intact fragment's W_FF (850 of about 160 x 160 on the breakable
+    oedometer). While a grain's bonds stick its W_FF, written in the frames of its
+    bond points, is the same step after step but for the tangent frames: W_FF is
+    invariant under a rigid motion of the fragment, but the engine picks each
+    contact's tangents (t1, t2) as a fixed function of the normal in the world frame
+    (:func:`lcpgrain.dynamics.detection.contact_frames`), so when the grain turns they
+    turn about n with respect to it, and W_FF' = Q^T W_FF Q with Q = diag(1, R(theta_a))
+    per contact. A factor of W_FF is therefore kept with the matrix it factorised, and
+    reused for a later W_FF' of the same contacts when, with the rotations fitted by
+    :func:`_align`,
+
+        max |Q W_FF' Q^T - W_FF| <= rtol max |W_FF|;
+
+    then W_FE and q_F are rotated into the factor's frames, C and g are recomputed
+    (they change every step), and the recovered r_F is rotated back. The
+    comparison is always with the matrix that was factorised (no drift over steps).
+
+    Keys: the ``ids`` of the fragment's contacts (sorted), so a problem without ids,
+    or with repeated ids, is not cached. A fragment whose contacts change (a bond
+    breaks, a grain's bond set changes) has a new key: it is factorised and its old
+    entry dropped. Entries not used by a solve are dropped at its end, so the cache
+    holds the fragments of the last solve only. Whatever the cache holds, the
+    solver's error is measured on the whole problem every round, as without it.
+
+    Parameters
+    ----------
+    rtol : float or None
+        Reuse tolerance above, relative to the largest entry of W_FF. None (default):
+        min(1e-8, 1e-4 tol) for a solve to ``tol``. A factor of a W_FF off by delta
+        (entrywise, relative) leaves the recovered bond velocities off by
+        ||dW r_F|| <= 3 |F| delta max|W_FF| ||r_F||, at most 162 delta relative on star
+        grains (about sqrt(3 |F|) delta typically): 0.016 tol at worst with the default,
+        and the solver measures its error on the whole problem every round anyway.
+        Measured on the 850-grain oedometer steps (tangent rotations taken out, from
+        one step to the next): W_FF changes by 3e-15 (median: round-off) to 1e-10..3e-9
+        (the fragments that move: their bond points are not exactly fixed to
+        the tetrahedra, the gaps the drift correction closes), so 1e-11 would reuse 52-89 % of
+        the factors and 1e-8 all of them.
+    Attributes
+    ----------
+    stats : dict
+        Counts over the solves since construction: ``solves``, ``fragments`` (looked
+        up), ``hits`` (same frames), ``rotated`` (reused with tangent rotations),
+        ``misses`` (factorised: new key or W_FF changed), ``changed`` (misses whose
+        key was cached but whose W_FF differed).
+    last : dict or None
+        The same counts for the last solve that used the cache (None when its
+        problem had no usable ids).
+    """
+
+    def __init__(self, rtol: float | None = None):
+        if rtol is not None and not (isinstance(rtol, float) and 0.0 <= rtol < 1e-3):
+            raise SolverOptionError(f"CondensationCache rtol must be None or a float in [0, 1e-3), got {rtol!r}")
+        self.rtol = rtol
+        self._rtol = 0.0
+        self._entries: dict = {}
+        self._rank_tol = None
+        self.stats = {"solves": 0, "fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
+        self.last = None
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def clear(self) -> None:
+        """Forget every factor (the counts are kept)."""
+        self._entries.clear()
+
+    def _begin(self, rank_tol: float, tol: float) -> dict:
+        if rank_tol != self._rank_tol:   # factors of another pivot threshold are not reused
+            self._entries.clear()
+            self._rank_tol = rank_tol
+        self._rtol = min(1e-8, 1e-4 * float(tol)) if self.rtol is None else self.rtol
+        self.stats["solves"] += 1
+        return {}
+
+    def _factor(self, key: bytes, WFF: np.ndarray, rank_tol: float, used: dict, counts: dict):
+        """(factor, cs): the cached factor for ``key`` if WFF matches it (see the class notes), else a new one."""
+        counts["fragments"] += 1
+        fa = self._entries.get(key)
+        if fa is not None and fa.W.shape == WFF.shape:
+            tol = self._rtol * float(np.abs(fa.W).max())
+            if float(np.abs(WFF - fa.W).max()) <= tol:
+                counts["hits"] += 1
+                used[key] = fa
+                return fa, None
+            cs = np.empty((WFF.shape[0] // 3, 2))
+            if _align(WFF, fa.W, cs) <= tol:
+                counts["rotated"] += 1
+                used[key] = fa
+                return fa, cs
+            counts["changed"] += 1
+        counts["misses"] += 1
+        fa = _Factor(WFF, rank_tol)      # may raise _Singular
+        used[key] = fa
+        return fa, None
+
+    def _end(self, used: dict, counts: dict) -> None:
+        self._entries = used
+        self.last = counts
+        for k, v in counts.items():
+            self.stats[k] += v
 
 
 class _Singular(Exception):
@@ -536,7 +809,11 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
         after every round. ``info``: ``fragments``, ``released``, ``rounds`` (per
         round: coarse contacts, coarse tol, status, iterations, error after the round),
         ``fragment_fixes`` (NSGS runs on single fragments), ``range_defect`` (largest
-        ||u_F|| the recovery leaves, m/s), ``times`` (s: condense, coarse, recover, fix).
+        ||u_F|| the recovery leaves, m/s), ``times`` (s: condense = factor + build, coarse,
+        recover, fix; fragments: the grouping, W's block view included when it was
+        not built yet; factor: the fragments' condensations; build: the condensed
+        problem and its merge), ``cache`` (with option ``cache``: this call's counts,
+        :attr:`CondensationCache.stats`).
     """
     from threadpoolctl import threadpool_limits
 
@@ -546,15 +823,26 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
 
 
 def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
-              max_fragment: int | None = None) -> tuple[list, np.ndarray]:
-    """(fragments, condensed (k,) bool): a :class:`_Fragment` per group of bond points.
+              max_fragment: int | None = None, cache: "CondensationCache | None" = None, tol: float = 1e-8):
+    """(fragments, condensed (k,) bool): a :class:`_Fragment` per group.
 
     A group larger than ``max_fragment`` points (None: no limit), or whose W_FF
     cannot be factorised, is left uncondensed (None in the list, False in the mask).
+    With a ``cache`` (and unique ``problem.ids``) the factors come from it where
+    W_FF allows (:class:`CondensationCache`, its ``last`` counts this call; ``tol``
+    the solve's, for the cache's reuse tolerance); each group is then taken in the
+    order of its contacts' ids.
     """
     B = problem.blocks
     mark = np.full(problem.m, -1, dtype=np.int64)
     nmark = np.full(problem.m, -1, dtype=np.int64)
+    ids = problem.ids
+    if cache is not None and (ids is None or np.any(np.diff(np.sort(ids)) == 0)):
+        cache.last = None
+        cache = None
+    if cache is not None:
+        used = cache._begin(rank_tol, tol)
+        counts = {"fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
     frs = []
     condensed = np.ones(len(groups), dtype=bool)
     for i, F in enumerate(groups):
@@ -562,12 +850,24 @@ def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
             frs.append(None)
             condensed[i] = False
             continue
+        key = None
+        if cache is not None:
+            kF = ids[F]
+            o = np.argsort(kF)
+            F = F[o]
+            key = kF[o].tobytes()
         WFF, WFE, E = _gather(B.indptr, B.indices, B.data, F, mark, nmark)
         try:
-            frs.append(_Fragment(F, WFF, WFE, E, problem.q[_dofs(F)], rank_tol))
+            if cache is None:
+                fa, cs = _Factor(WFF, rank_tol), None
+            else:
+                fa, cs = cache._factor(key, WFF, rank_tol, used, counts)
+            frs.append(_Fragment(F, fa, WFE, E, problem.q[_dofs(F)], cs))
         except _Singular:
             frs.append(None)
             condensed[i] = False
+    if cache is not None:
+        cache._end(used, counts)
     return frs, condensed
 
 
@@ -589,7 +889,9 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     def left():
         return None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
 
+    tg = time.perf_counter()
     groups = fragments(problem)
+    tg = time.perf_counter() - tg
     if not groups:  # nothing to condense: the coarse method (auto: as it is) on the whole problem
         res = coarse_fn(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
                         **({"bonded": "nsgs"} if opt.coarse == "auto" else {}))
@@ -597,15 +899,18 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
         res.method = "condensed"
         return res
 
-    times = {"condense": 0.0, "coarse": 0.0, "recover": 0.0, "fix": 0.0}
+    times = {"condense": 0.0, "coarse": 0.0, "recover": 0.0, "fix": 0.0, "fragments": tg, "factor": 0.0,
+             "build": 0.0}
     tc = time.perf_counter()
-    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment)
+    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment, opt.cache, tol)
+    cache_counts = None if opt.cache is None else opt.cache.last
     neighbours = {}
     for i, fr in enumerate(frs):
         if fr is not None:
             for e in fr.E.tolist():
                 neighbours.setdefault(e, []).append(i)
-    times["condense"] += time.perf_counter() - tc
+    times["factor"] = time.perf_counter() - tc
+    times["condense"] += times["factor"]
 
     u = problem.velocity(r)
     err, err_q = fc3d_error(problem, r, u)
@@ -644,6 +949,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
             rebuild = False
             tol_c = None
         dE = _dofs(E)
+        times["build"] += time.perf_counter() - tc
         times["condense"] += time.perf_counter() - tc
         if tol_c is None:  # the coarse tolerance from the ratio of the two normalisations
             rE = r[dE] if merge is None else merge.gather(r[dE])
@@ -737,5 +1043,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
             "rounds": rounds_info, "fragment_fixes": n_fix, "polish_sweeps": polish, "coarse": opt.coarse,
             "range_defect": max((fr.range_defect for fr in frs if fr is not None), default=0.0),
             "times": times}
+    if cache_counts is not None:
+        info["cache"] = cache_counts
     return finish(problem, r, tol=tol, iterations=used + polish, status=status, t0=t0, history=hist,
                   method="condensed", info=info, u=u, errors=(err, err_q))
