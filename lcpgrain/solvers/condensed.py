@@ -322,6 +322,8 @@ class _Factor:
     ----------
     W : (3f, 3f) float
         The W_FF factorised (m/s per N s), in the frames it was given in.
+    scale : float
+        max |W| (m/s per N s).
     d, dinv : (3f,) float
         D and D^-1.
     Lf : (3f, k) float
@@ -329,7 +331,7 @@ class _Factor:
     rank : int
     """
 
-    __slots__ = ("W", "d", "dinv", "Lf", "P", "rank")
+    __slots__ = ("W", "scale", "d", "dinv", "Lf", "P", "rank")
 
     def __init__(self, WFF, rank_tol):
         diag = np.diag(WFF)
@@ -351,6 +353,7 @@ class _Factor:
         G = sla.cho_factor(Lf.T @ Lf, lower=True, check_finite=False)
         self.P = sla.cho_solve(G, Lf.T, check_finite=False)
         self.W = WFF
+        self.scale = float(np.abs(WFF).max())
         self.d = d
         self.dinv = dinv
         self.Lf = Lf
@@ -416,14 +419,24 @@ def _rotate_rows(X, cs, sign):
 
 
 @njit
+def _within(A, B, tol):
+    """max |A - B| <= tol on the lower triangle of two square arrays (what dpstrf(lower) reads)."""
+    for i in range(A.shape[0]):
+        for j in range(i + 1):
+            if abs(A[i, j] - B[i, j]) > tol:
+                return False
+    return True
+
+
+@njit
 def _align(Wn, Wr, cs):
     """Tangent-frame rotations taking Wn (the problem's frames) to Wr (a factor's); max |Q Wn Q^T - Wr|.
 
     Per contact b, the rotation R_b = [[c, -s], [s, c]] of its tangent frame is fitted
     (orthogonal Procrustes) on the normal rows, which a tangent rotation leaves alone:
     Wn[n_a, t_b] = Wr[n_a, t_b] R_b for every contact a of the fragment. Written to
-    cs (f, 2); (1, 0) where the fit is undetermined. The returned mismatch (m/s per N s)
-    is what decides: the fit is only a candidate.
+    cs (f, 2); (1, 0) where the fit is undetermined. The returned mismatch (m/s per N s,
+    over the block lower triangle) is what decides: the fit is only a candidate.
     """
     f = cs.shape[0]
     for b in range(f):
@@ -453,7 +466,7 @@ def _align(Wn, Wr, cs):
     err = 0.0
     nr = 3 * f
     for i in range(nr):
-        for b in range(f):
+        for b in range(i // 3 + 1):    # the lower triangle's block columns (what dpstrf(lower) reads)
             c = cs[b, 0]
             s = cs[b, 1]
             x1 = T[i, 3 * b + 1]
@@ -480,7 +493,9 @@ class CondensationCache:
     reused for a later W_FF' of the same contacts when, with the rotations fitted by
     :func:`_align`,
 
-        max |Q W_FF' Q^T - W_FF| <= rtol max |W_FF|;
+        max |Q W_FF' Q^T - W_FF| <= rtol max |W_FF|
+
+    (over the lower triangle, the part the factorisation reads);
 
     then W_FE and q_F are rotated into the factor's frames, C and g are recomputed
     (they change every step), and the recovered r_F is rotated back. The
@@ -549,8 +564,8 @@ class CondensationCache:
         counts["fragments"] += 1
         fa = self._entries.get(key)
         if fa is not None and fa.W.shape == WFF.shape:
-            tol = self._rtol * float(np.abs(fa.W).max())
-            if float(np.abs(WFF - fa.W).max()) <= tol:
+            tol = self._rtol * fa.scale
+            if _within(WFF, fa.W, tol):
                 counts["hits"] += 1
                 used[key] = fa
                 return fa, None

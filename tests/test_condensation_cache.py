@@ -1,0 +1,177 @@
+"""The condensation cache (lcpgrain.solvers.condensed.CondensationCache): fragment
+factorisations kept between solves, reused only where W_FF allows."""
+import numpy as np
+import pytest
+
+import lcpgrain
+from lcpgrain import ContactProblem
+from lcpgrain.dynamics.model import Wall, initial_state
+from lcpgrain.dynamics.simulation import Simulation
+from lcpgrain.dynamics.step import step
+from lcpgrain.geometry.grains import random_grain
+from lcpgrain.problem import _blocks_from_split
+from lcpgrain.scenes.build import grain_model, rest_on_largest_face
+from lcpgrain.solvers import SolverOptionError
+from lcpgrain.solvers.condensed import CondensationCache, fragments
+
+TOL = 1e-8
+
+
+def _column_model(solver="condensed"):
+    """3 breakable grains (12 tetrahedra, 54 bond points each) on a floor, a plate pressed by 200 N."""
+    grains, z = [], 0.0
+    for k in range(3):
+        g = rest_on_largest_face(random_grain(10 + k, d=0.04), z=z)
+        z = float(g.hull.vertices[:, 2].max())
+        grains.append(g)
+    walls = [Wall((0, 0, 0), (0, 0, 1), name="floor"),
+             Wall((0, 0, z), (0, 0, -1), mode="force", force=200.0, mass=0.5, name="plate")]
+    model, _ = grain_model(grains, True, walls=walls, dt=1e-5, C_n=1e6, solver=solver, tol=TOL)
+    return model
+
+
+@pytest.fixture(scope="module")
+def column():
+    model = _column_model()
+    state = initial_state(model)
+    for _ in range(2):
+        state, rep = step(model, state, keep_problem=True)
+    return rep.problem
+
+
+def _tangent_rotation(m, seed):
+    """Q (3m, 3m) block diagonal: identity on each normal row, a random rotation of each tangent pair."""
+    th = np.random.default_rng(seed).uniform(-np.pi, np.pi, m)
+    Q = np.zeros((m, 3, 3))
+    Q[:, 0, 0] = 1.0
+    Q[:, 1, 1] = Q[:, 2, 2] = np.cos(th)
+    Q[:, 1, 2] = -np.sin(th)
+    Q[:, 2, 1] = np.sin(th)
+    import scipy.sparse as sp
+    return sp.block_diag(list(Q), format="csr")
+
+
+def _agree(a, b, p):
+    """Same status, and reactions within what tol allows (relative to the largest reaction)."""
+    assert a.status == b.status == "converged", (a.message, b.message)
+    scale = np.abs(b.r).max()
+    assert np.abs(a.r - b.r).max() <= 1e-5 * scale
+    assert abs(a.error - b.error) <= TOL
+
+
+def test_engine_steps_with_and_without_the_cache_agree():
+    # the same states solved with a kept cache and without: same statuses, same reactions
+    model = _column_model()
+    state = initial_state(model)
+    cache = CondensationCache()
+    reused = 0
+    for k in range(4):
+        new_c, rc = step(model, state, solver_cache=cache)
+        new_u, ru = step(model, state)
+        assert rc.solver["status"] == ru.solver["status"] == "converged"
+        assert np.abs(rc.r - ru.r).max() <= 1e-6 * np.abs(ru.r).max()
+        assert rc.solver["error"] <= TOL and ru.solver["error"] <= TOL
+        if k:
+            reused += cache.last["hits"] + cache.last["rotated"]
+        state = new_c
+    assert cache.stats["solves"] == 4 and cache.stats["fragments"] == 12
+    assert cache.last["fragments"] == 3 and reused >= 6   # the 3 grains' bonds hold: their factors are kept
+    assert len(cache) == 3
+
+
+def test_simulation_keeps_a_cache_unless_told_not_to():
+    sim = Simulation(_column_model(), keep_history=False)
+    assert isinstance(sim.solver_cache, CondensationCache)
+    sim.run(2)
+    assert sim.solver_cache.stats["solves"] == 2
+    off = Simulation(_column_model(), keep_history=False, condensation_cache=False)
+    assert off.solver_cache is None
+    off.run(2)
+    assert np.allclose(off.state.x, sim.state.x, rtol=0, atol=1e-12)
+
+
+def test_tangent_frames_turned_reuse_the_factors_and_give_the_turned_solution(column):
+    p = column
+    cache = CondensationCache()
+    a = lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
+    assert cache.last == {"fragments": 3, "hits": 0, "rotated": 0, "misses": 3, "changed": 0}
+    Q = _tangent_rotation(p.m, 1)
+    pq = ContactProblem((Q.T @ p.W @ Q).tocsr(), Q.T @ p.q, p.mu, p.cohesion, ids=p.ids)
+    b = lcpgrain.solve(pq, method="condensed", tol=TOL, cache=cache)
+    assert cache.last["rotated"] == 3 and cache.last["misses"] == 0
+    fresh = lcpgrain.solve(pq, method="condensed", tol=TOL)
+    _agree(b, fresh, pq)
+    assert a.converged
+    # same problem again: plain hits, a result identical to a solve without the cache
+    c = lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
+    assert cache.last["misses"] == 0
+    _agree(c, lcpgrain.solve(p, method="condensed", tol=TOL), p)
+
+
+def test_changed_W_FF_is_factorised_again(column):
+    p = column
+    cache = CondensationCache()
+    lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
+    # W off by 1e-6 relative: above the reuse tolerance min(1e-8, 1e-4 tol)
+    p2 = ContactProblem(p.W * (1 + 1e-6), p.q, p.mu, p.cohesion, ids=p.ids)
+    res = lcpgrain.solve(p2, method="condensed", tol=TOL, cache=cache)
+    assert cache.last["misses"] == 3 and cache.last["changed"] == 3
+    _agree(res, lcpgrain.solve(p2, method="condensed", tol=TOL), p2)
+    # a looser cache tolerance takes it
+    loose = CondensationCache(rtol=1e-5)
+    lcpgrain.solve(p, method="condensed", tol=TOL, cache=loose)
+    lcpgrain.solve(p2, method="condensed", tol=TOL, cache=loose)
+    assert loose.last["hits"] == 3
+
+
+def test_a_changed_bond_set_or_missing_ids_are_not_reused(column):
+    p = column
+    cache = CondensationCache()
+    lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
+    # one bond of the first grain lost (its cohesion 0): that fragment has new contacts, a new key
+    first = fragments(p)[0]
+    c = p.c.copy()
+    c[first[0]] = 0.0
+    p2 = ContactProblem(p.W, p.q, p.mu, c, ids=p.ids)
+    res = lcpgrain.solve(p2, method="condensed", tol=TOL, cache=cache)
+    assert cache.last["misses"] == 1 and cache.last["hits"] == 2 and cache.last["changed"] == 0
+    _agree(res, lcpgrain.solve(p2, method="condensed", tol=TOL), p2)
+    assert len(cache) == 3    # the old entry of that grain was dropped
+    # contacts reordered: keys are ids, the factors still serve
+    perm = np.random.default_rng(2).permutation(p.m)
+    d = (3 * perm[:, None] + np.arange(3)).ravel()
+    pp = ContactProblem(p.W[d][:, d], p.q[d], p.mu[perm], p.cohesion[perm], ids=p.ids[perm])
+    lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
+    res = lcpgrain.solve(pp, method="condensed", tol=TOL, cache=cache)
+    assert cache.last["misses"] == 0
+    _agree(res, lcpgrain.solve(pp, method="condensed", tol=TOL), pp)
+    # no ids, or repeated ids: the cache is not used
+    for ids in (None, np.zeros(p.m, dtype=np.int64)):
+        q = ContactProblem(p.W, p.q, p.mu, p.cohesion, ids=ids)
+        res = lcpgrain.solve(q, method="condensed", tol=TOL, cache=cache)
+        assert cache.last is None and "cache" not in res.info and res.converged
+
+
+def test_auto_passes_the_cache_and_bad_caches_raise(column):
+    cache = CondensationCache()
+    lcpgrain.solve(column, method="auto", tol=TOL, bonded="condensed", cache=cache)
+    assert cache.stats["solves"] == 1
+    with pytest.raises(SolverOptionError):
+        lcpgrain.solve(column, method="condensed", tol=TOL, cache={})
+    with pytest.raises(SolverOptionError):
+        CondensationCache(rtol=1.0)
+
+
+def test_block_view_from_the_split_view_is_the_bsr_conversion(column):
+    p = column
+    assert "split_blocks" in p.__dict__
+    B = p.blocks
+    fresh = ContactProblem(p.W, p.q, p.mu, p.cohesion).blocks
+    for k in ("indptr", "indices", "data", "diag"):
+        assert np.array_equal(getattr(B, k), getattr(fresh, k))
+    # a missing diagonal block goes back nowhere
+    oi, ox, od, db, has = p.split_blocks
+    has = has.copy()
+    has[5] = False
+    indptr, indices, data, diag = _blocks_from_split(oi, ox, od, db, has)
+    assert diag[5] == -1 and indices.size == B.indices.size - 1 and (diag[has] >= 0).all()
