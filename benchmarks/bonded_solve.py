@@ -286,9 +286,8 @@ def spectrum(path) -> None:
           f"{bond.mean():.2f} of all): modes of the grains as rigid bodies, carried through their bonds")
     groups = fragments(P)
     frs, condensed = _condense(P, groups, 1e-10)
-    B = P.blocks
     mark = np.full(P.m, -1, dtype=np.int64)
-    WFF, _, _ = _gather(B.indptr, B.indices, B.data, groups[0], mark, mark.copy())
+    WFF, _, _ = _gather(*P.split_blocks[:4], groups[0], mark, mark.copy())
     n, k, lo, hi, _ = scaled(WFF)
     print(f"one grain's bonds W_FF ({len(groups[0])} points): size {n}, rank {k} (6 x 12 tetrahedra - 6 = 66); "
           f"nonzero eigenvalues in [{lo:.3g}, {hi:.3g}], condition {hi / lo:.3g}")

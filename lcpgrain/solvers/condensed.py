@@ -200,8 +200,8 @@ def fragments(problem: ContactProblem) -> list[np.ndarray]:
     coh = problem.c > 0
     if not coh.any():
         return []
-    B = problem.blocks
-    lab = _cohesive_components(B.indptr, B.indices, coh)
+    oi, ox = problem.split_blocks[:2]
+    lab = _cohesive_components(oi, ox, coh)
     idx = np.flatnonzero(coh)
     lab = lab[idx]
     order = np.argsort(lab, kind="stable")
@@ -213,7 +213,8 @@ def fragments(problem: ContactProblem) -> list[np.ndarray]:
 def _cohesive_components(indptr, indices, coh):
     """Labels (m,) int64 of the connected components of the cohesive contacts.
 
-    Edges: the blocks (a, b) of W's pattern with coh[a] and coh[b] (undirected).
+    Edges: the blocks (a, b) of W's pattern (``indptr``, ``indices``: block CSR, the
+    diagonal blocks may be left out) with coh[a] and coh[b] (undirected).
     Components are numbered 0, 1, ... in the order of their first contact; a
     contact without cohesion gets -1.
     """
@@ -255,11 +256,13 @@ def _cohesive_components(indptr, indices, coh):
 
 
 @njit
-def _gather(indptr, indices, data, F, mark, nmark):
+def _gather(off_indptr, off_indices, off_data, dblocks, F, mark, nmark):
     """Dense W_FF and W_FE of the fragment F (contacts), E_F its neighbours.
 
-    ``mark`` (m,) int64 is all -1 on entry and on return; ``nmark`` (m,) int64
-    likewise. Returns (WFF (3f, 3f), WFE (3f, 3e), E_F (e,) sorted).
+    W is given as :attr:`lcpgrain.problem.ContactProblem.split_blocks` (off-diagonal
+    blocks in block CSR, diagonal blocks apart). ``mark`` (m,) int64 is all -1 on
+    entry and on return; ``nmark`` (m,) int64 likewise. Returns (WFF (3f, 3f),
+    WFE (3f, 3e), E_F (e,) sorted).
     """
     f = F.shape[0]
     for i in range(f):
@@ -267,8 +270,8 @@ def _gather(indptr, indices, data, F, mark, nmark):
     ne = 0
     for i in range(f):
         a = F[i]
-        for k in range(indptr[a], indptr[a + 1]):
-            b = indices[k]
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            b = off_indices[k]
             if mark[b] < 0 and nmark[b] < 0:
                 nmark[b] = ne
                 ne += 1
@@ -276,8 +279,8 @@ def _gather(indptr, indices, data, F, mark, nmark):
     j = 0
     for i in range(f):
         a = F[i]
-        for k in range(indptr[a], indptr[a + 1]):
-            b = indices[k]
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            b = off_indices[k]
             if mark[b] < 0 and nmark[b] >= 0:
                 E[j] = b
                 j += 1
@@ -289,23 +292,63 @@ def _gather(indptr, indices, data, F, mark, nmark):
     WFE = np.zeros((3 * f, 3 * ne))
     for i in range(f):
         a = F[i]
-        for k in range(indptr[a], indptr[a + 1]):
-            b = indices[k]
+        for p in range(3):
+            for q in range(3):
+                WFF[3 * i + p, 3 * i + q] = dblocks[a, p, q]
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            b = off_indices[k]
             if mark[b] >= 0:
                 jb = mark[b]
                 for p in range(3):
                     for q in range(3):
-                        WFF[3 * i + p, 3 * jb + q] = data[k, p, q]
+                        WFF[3 * i + p, 3 * jb + q] = off_data[k, p, q]
             else:
                 jb = nmark[b]
                 for p in range(3):
                     for q in range(3):
-                        WFE[3 * i + p, 3 * jb + q] = data[k, p, q]
+                        WFE[3 * i + p, 3 * jb + q] = off_data[k, p, q]
     for i in range(f):
         mark[F[i]] = -1
     for j in range(ne):
         nmark[E[j]] = -1
     return WFF, WFE, E
+
+
+@njit
+def _outside_blocks(off_indptr, off_indices, off_data, dblocks, has, E, posE):
+    """The blocks of W between contacts of E (posE[b] >= 0 for b in E, -1 elsewhere).
+
+    Returns (rows, cols, data): positions in E and the (k, 3, 3) blocks, diagonal
+    blocks included (where present), by rows of E then the row's order.
+    """
+    nE = E.shape[0]
+    cnt = 0
+    for i in range(nE):
+        a = E[i]
+        if has[a]:
+            cnt += 1
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            if posE[off_indices[k]] >= 0:
+                cnt += 1
+    rows = np.empty(cnt, dtype=np.int64)
+    cols = np.empty(cnt, dtype=np.int64)
+    data = np.empty((cnt, 3, 3))
+    j = 0
+    for i in range(nE):
+        a = E[i]
+        if has[a]:
+            rows[j] = i
+            cols[j] = i
+            data[j] = dblocks[a]
+            j += 1
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            pb = posE[off_indices[k]]
+            if pb >= 0:
+                rows[j] = i
+                cols[j] = pb
+                data[j] = off_data[k]
+                j += 1
+    return rows, cols, data
 
 
 class _Factor:
@@ -387,16 +430,11 @@ class _Fragment:
         self.dofs_E = _dofs(E)
         self.factor = factor
         self.cs = cs
-        if cs is not None:               # into the factor's frames
-            WFE = _rotate_rows(WFE, cs, 1.0)
-            qF = _rotate_rows(qF.reshape(-1, 1), cs, 1.0).reshape(-1)
-        dinv = factor.dinv
-        self.C = factor.P @ (dinv[:, None] * WFE)
-        y = dinv * qF
-        self.g = factor.P @ y
+        # C, g (in the factor's frames), and the part of q_F outside range(W_FF): what
+        # is left of u_F after the recovery
+        self.C, self.g, self.range_defect = _couple(factor.P, factor.dinv, factor.d, factor.Lf, WFE, qF,
+                                                    _NO_ROTATION if cs is None else cs, cs is not None)
         self.rank = factor.rank
-        # the part of q_F outside range(W_FF): what is left of u_F after the recovery
-        self.range_defect = float(np.linalg.norm(factor.d * (y - factor.Lf @ self.g)))
 
     def recover(self, rE: np.ndarray) -> np.ndarray:
         """r_F = -D^-1 P^T (g + C r_E): the minimum-norm reactions that keep F rigid."""
@@ -472,20 +510,62 @@ def _align(Wn, Wr, cs):
         else:
             cs[b, 0] = 1.0
             cs[b, 1] = 0.0
-    T = _rotate_rows(Wn, cs, 1.0)
     err = 0.0
-    nr = 3 * f
-    for i in range(nr):
-        for b in range(i // 3 + 1):    # the lower triangle's block columns (what dpstrf(lower) reads)
-            c = cs[b, 0]
-            s = cs[b, 1]
-            x1 = T[i, 3 * b + 1]
-            x2 = T[i, 3 * b + 2]
-            e0 = abs(T[i, 3 * b] - Wr[i, 3 * b])
-            e1 = abs(c * x1 - s * x2 - Wr[i, 3 * b + 1])
-            e2 = abs(s * x1 + c * x2 - Wr[i, 3 * b + 2])
-            err = max(err, e0, e1, e2)
+    Y = np.empty((3, 3))
+    for a in range(f):            # block (a, b) of Q Wn Q^T: rows turned by R_a, columns by R_b
+        ca = cs[a, 0]
+        sa = cs[a, 1]
+        for b in range(a + 1):
+            cb = cs[b, 0]
+            sb = cs[b, 1]
+            for q in range(3):
+                x0 = Wn[3 * a, 3 * b + q]
+                x1 = Wn[3 * a + 1, 3 * b + q]
+                x2 = Wn[3 * a + 2, 3 * b + q]
+                Y[0, q] = x0
+                Y[1, q] = ca * x1 - sa * x2
+                Y[2, q] = sa * x1 + ca * x2
+            for p in range(3):
+                y1 = Y[p, 1]
+                y2 = Y[p, 2]
+                e0 = abs(Y[p, 0] - Wr[3 * a + p, 3 * b])
+                e1 = abs(cb * y1 - sb * y2 - Wr[3 * a + p, 3 * b + 1])
+                e2 = abs(sb * y1 + cb * y2 - Wr[3 * a + p, 3 * b + 2])
+                err = max(err, e0, e1, e2)
     return err
+
+
+@njit
+def _couple(P, dinv, d, Lf, WFE, qF, cs, rotate):
+    """C = P D^-1 W_FE, g = P D^-1 q_F and the range defect ||D (y - Lf g)||, y = D^-1 q_F.
+
+    With ``rotate``, W_FE's rows and q_F are first turned into the factor's frames
+    (``cs``, see :func:`_rotate_rows`).
+    """
+    n, e = WFE.shape
+    X = np.empty((n, e))
+    y = np.empty(n)
+    f = n // 3
+    for i in range(f):
+        c = cs[i, 0] if rotate else 1.0
+        s = cs[i, 1] if rotate else 0.0
+        r0 = 3 * i
+        for j in range(e):
+            x1 = WFE[r0 + 1, j]
+            x2 = WFE[r0 + 2, j]
+            X[r0, j] = dinv[r0] * WFE[r0, j]
+            X[r0 + 1, j] = dinv[r0 + 1] * (c * x1 - s * x2)
+            X[r0 + 2, j] = dinv[r0 + 2] * (s * x1 + c * x2)
+        y[r0] = dinv[r0] * qF[r0]
+        y[r0 + 1] = dinv[r0 + 1] * (c * qF[r0 + 1] - s * qF[r0 + 2])
+        y[r0 + 2] = dinv[r0 + 2] * (s * qF[r0 + 1] + c * qF[r0 + 2])
+    C = P @ X
+    g = P @ y
+    res = y - Lf @ g
+    defect = 0.0
+    for i in range(n):
+        defect += (d[i] * res[i]) ** 2
+    return C, g, math.sqrt(defect)
 
 
 class CondensationCache:
@@ -597,13 +677,19 @@ class CondensationCache:
             self.stats[k] += v
 
 
+_NO_ROTATION = np.zeros((0, 2))
+
+
 class _Singular(Exception):
     """A fragment whose scaled W_FF cannot be factorised (a zero diagonal)."""
 
 
+_AR3 = np.arange(3, dtype=np.int64)
+
+
 def _dofs(idx: np.ndarray) -> np.ndarray:
     """The 3 rows (n, t1, t2) of each contact of idx."""
-    return (3 * np.asarray(idx, dtype=np.int64)[:, None] + np.arange(3)).ravel()
+    return (3 * np.asarray(idx, dtype=np.int64)[:, None] + _AR3).ravel()
 
 
 def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
@@ -615,7 +701,7 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
     from lcpgrain.problem import BlockStructure
 
     m = problem.m
-    B = problem.blocks
+    oi, ox, od, db, has = problem.split_blocks
     inF = np.zeros(m, dtype=bool)
     for fr, on in zip(frs, condensed):
         if on:
@@ -626,11 +712,10 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
         return E, None, np.zeros(0, dtype=bool)
     posE = np.full(m, -1, dtype=np.int64)
     posE[E] = np.arange(nE)
-    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
-    keep = ~inF[rows] & ~inF[B.indices]
-    br = [posE[rows[keep]]]
-    bc = [posE[B.indices[keep]]]
-    bd = [B.data[keep]]
+    r0_, c0_, d0_ = _outside_blocks(oi, ox, od, db, has, E, posE)
+    br = [r0_]
+    bc = [c0_]
+    bd = [d0_]
     qc = problem.q[_dofs(E)].copy()
     for fr, on in zip(frs, condensed):
         if not on or fr.E.size == 0:
@@ -664,7 +749,7 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
     diag[urow[on]] = on
     coarse.__dict__["blocks"] = BlockStructure(indptr, ucol.astype(np.int64), np.ascontiguousarray(data), diag)
     # internal contacts: the condensed diagonal block vanishes against W's
-    Wdiag = np.abs(B.data[B.diag[E]]).reshape(nE, 9).max(axis=1) if nE else np.zeros(0)
+    Wdiag = np.abs(db[E]).reshape(nE, 9).max(axis=1) if nE else np.zeros(0)
     Sdiag = np.zeros(nE)
     ok = diag >= 0
     Sdiag[ok] = np.abs(data[diag[ok]]).reshape(-1, 9).max(axis=1)
@@ -858,7 +943,7 @@ def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
     the solve's, for the cache's reuse tolerance); each group is then taken in the
     order of its contacts' ids.
     """
-    B = problem.blocks
+    oi, ox, od, db = problem.split_blocks[:4]
     mark = np.full(problem.m, -1, dtype=np.int64)
     nmark = np.full(problem.m, -1, dtype=np.int64)
     ids = problem.ids
@@ -881,7 +966,7 @@ def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
             o = np.argsort(kF)
             F = F[o]
             key = kF[o].tobytes()
-        WFF, WFE, E = _gather(B.indptr, B.indices, B.data, F, mark, nmark)
+        WFF, WFE, E = _gather(oi, ox, od, db, F, mark, nmark)
         try:
             if cache is None:
                 fa, cs = _Factor(WFF, rank_tol), None
