@@ -487,22 +487,18 @@ def _align(Wn, Wr, cs):
     over the block lower triangle) is what decides: the fit is only a candidate.
     """
     f = cs.shape[0]
-    for b in range(f):
-        m11 = 0.0
-        m12 = 0.0
-        m21 = 0.0
-        m22 = 0.0
-        for a in range(f):
+    M = np.zeros((f, 2))          # per b: (M11 + M22, M21 - M12) of M = X_b^T X'_b
+    for a in range(f):            # row by row (contiguous)
+        for b in range(f):
             x1 = Wr[3 * a, 3 * b + 1]
             x2 = Wr[3 * a, 3 * b + 2]
             y1 = Wn[3 * a, 3 * b + 1]
             y2 = Wn[3 * a, 3 * b + 2]
-            m11 += x1 * y1
-            m12 += x1 * y2
-            m21 += x2 * y1
-            m22 += x2 * y2
-        c = m11 + m22
-        s = m21 - m12
+            M[b, 0] += x1 * y1 + x2 * y2
+            M[b, 1] += x2 * y1 - x1 * y2
+    for b in range(f):
+        c = M[b, 0]
+        s = M[b, 1]
         h = math.hypot(c, s)
         if h > 0.0:
             cs[b, 0] = c / h
@@ -692,6 +688,108 @@ def _dofs(idx: np.ndarray) -> np.ndarray:
     return (3 * np.asarray(idx, dtype=np.int64)[:, None] + _AR3).ravel()
 
 
+@njit
+def _assemble_coarse(nE, r0, c0, d0, pe_all, pe_ptr, S_all, s_ptr, Cg_all, qc):
+    """Block CSR of S = W_EE - sum_F S_F, and q_c -= sum_F C_F^T g_F (in place).
+
+    r0, c0, d0: W's blocks between contacts of E (positions in E, grouped by row).
+    Fragment j: its neighbours pe_all[pe_ptr[j]:pe_ptr[j + 1]] (positions in E, e_j
+    of them), S_j = C^T C row-major in S_all[s_ptr[j]:s_ptr[j + 1]] (3 e_j x 3 e_j),
+    C^T g in Cg_all[3 pe_ptr[j]:3 pe_ptr[j + 1]]. Duplicates are summed W's block
+    first, then the fragments in order. Returns (indptr, indices, data, diag): columns
+    sorted in each row, diag the position of each row's diagonal block (-1: none).
+    """
+    nf = pe_ptr.shape[0] - 1
+    # contact -> (fragment, local index)
+    fptr = np.zeros(nE + 1, dtype=np.int64)
+    for t in range(pe_all.shape[0]):
+        fptr[pe_all[t] + 1] += 1
+    for i in range(nE):
+        fptr[i + 1] += fptr[i]
+    fill = fptr[:-1].copy()
+    ffrag = np.empty(pe_all.shape[0], dtype=np.int64)
+    floc = np.empty(pe_all.shape[0], dtype=np.int64)
+    for j in range(nf):
+        for t in range(pe_ptr[j], pe_ptr[j + 1]):
+            i = pe_all[t]
+            ffrag[fill[i]] = j
+            floc[fill[i]] = t - pe_ptr[j]
+            fill[i] += 1
+    wptr = np.zeros(nE + 1, dtype=np.int64)
+    for k in range(r0.shape[0]):
+        wptr[r0[k] + 1] += 1
+    for i in range(nE):
+        wptr[i + 1] += wptr[i]
+    # pass 1: the columns of each row
+    seen = np.full(nE, -1, dtype=np.int64)
+    indptr = np.zeros(nE + 1, dtype=np.int64)
+    for i in range(nE):
+        n = 0
+        for k in range(wptr[i], wptr[i + 1]):
+            c = c0[k]
+            if seen[c] != i:
+                seen[c] = i
+                n += 1
+        for u in range(fptr[i], fptr[i + 1]):
+            j = ffrag[u]
+            for t in range(pe_ptr[j], pe_ptr[j + 1]):
+                c = pe_all[t]
+                if seen[c] != i:
+                    seen[c] = i
+                    n += 1
+        indptr[i + 1] = indptr[i] + n
+    nb = indptr[nE]
+    indices = np.empty(nb, dtype=np.int64)
+    data = np.zeros((nb, 3, 3))
+    diag = np.full(nE, -1, dtype=np.int64)
+    pos = np.full(nE, -1, dtype=np.int64)
+    seen[:] = -1
+    for i in range(nE):
+        s = indptr[i]
+        n = 0
+        for k in range(wptr[i], wptr[i + 1]):
+            c = c0[k]
+            if seen[c] != i:
+                seen[c] = i
+                indices[s + n] = c
+                n += 1
+        for u in range(fptr[i], fptr[i + 1]):
+            j = ffrag[u]
+            for t in range(pe_ptr[j], pe_ptr[j + 1]):
+                c = pe_all[t]
+                if seen[c] != i:
+                    seen[c] = i
+                    indices[s + n] = c
+                    n += 1
+        indices[s:s + n].sort()
+        for q in range(n):
+            pos[indices[s + q]] = s + q
+        if pos[i] >= 0:
+            diag[i] = pos[i]
+        for k in range(wptr[i], wptr[i + 1]):
+            p = pos[c0[k]]
+            for a in range(3):
+                for b in range(3):
+                    data[p, a, b] += d0[k, a, b]
+        for u in range(fptr[i], fptr[i + 1]):
+            j = ffrag[u]
+            la = floc[u]
+            e = pe_ptr[j + 1] - pe_ptr[j]
+            n3 = 3 * e
+            base = s_ptr[j]
+            for lb in range(e):
+                p = pos[pe_all[pe_ptr[j] + lb]]
+                for a in range(3):
+                    row = base + (3 * la + a) * n3 + 3 * lb
+                    for b in range(3):
+                        data[p, a, b] -= S_all[row + b]
+            for a in range(3):
+                qc[3 * i + a] -= Cg_all[3 * (pe_ptr[j] + la) + a]
+        for q in range(n):
+            pos[indices[s + q]] = -1
+    return indptr, indices, data, diag
+
+
 def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
     """The condensed problem on E (contacts outside the condensed fragments).
 
@@ -713,41 +811,28 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
     posE = np.full(m, -1, dtype=np.int64)
     posE[E] = np.arange(nE)
     r0_, c0_, d0_ = _outside_blocks(oi, ox, od, db, has, E, posE)
-    br = [r0_]
-    bc = [c0_]
-    bd = [d0_]
     qc = problem.q[_dofs(E)].copy()
-    for fr, on in zip(frs, condensed):
-        if not on or fr.E.size == 0:
-            continue
-        pe = posE[fr.E]
-        e = pe.size
-        S = fr.C.T @ fr.C
-        br.append(np.repeat(pe, e))
-        bc.append(np.tile(pe, e))
-        bd.append(-S.reshape(e, 3, e, 3).transpose(0, 2, 1, 3).reshape(e * e, 3, 3))
-        np.subtract.at(qc, _dofs(pe), fr.C.T @ fr.g)
-    br = np.concatenate(br)
-    bc = np.concatenate(bc)
-    bd = np.concatenate(bd)
-    key = br * max(nE, 1) + bc
-    order = np.argsort(key, kind="stable")
-    key = key[order]
-    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-    data = np.add.reduceat(bd[order], start, axis=0)
-    urow = br[order][start]
-    ucol = bc[order][start]
-    indptr = np.zeros(nE + 1, dtype=np.int64)
-    np.cumsum(np.bincount(urow, minlength=nE), out=indptr[1:])
+    # each condensed fragment's S_F = C^T C and C^T g, written straight into flat buffers
+    on = [fr for fr, c in zip(frs, condensed) if c and fr.E.size]
+    sizes = np.array([fr.E.size for fr in on], dtype=np.int64)
+    pe_ptr = np.zeros(sizes.size + 1, dtype=np.int64)
+    np.cumsum(sizes, out=pe_ptr[1:])
+    s_ptr = np.zeros(sizes.size + 1, dtype=np.int64)
+    np.cumsum(9 * sizes * sizes, out=s_ptr[1:])
+    pe_all = posE[np.concatenate([fr.E for fr in on])] if on else np.zeros(0, dtype=np.int64)
+    S_all = np.empty(int(s_ptr[-1]))
+    Cg_all = np.empty(3 * int(pe_ptr[-1]))
+    for j, fr in enumerate(on):
+        n3 = 3 * int(sizes[j])
+        np.dot(fr.C.T, fr.C, out=S_all[s_ptr[j]:s_ptr[j + 1]].reshape(n3, n3))
+        Cg_all[3 * pe_ptr[j]:3 * pe_ptr[j + 1]] = fr.C.T @ fr.g
+    indptr, ucol, data, diag = _assemble_coarse(nE, r0_, c0_, d0_, pe_all, pe_ptr, S_all, s_ptr, Cg_all, qc)
     Wc = sp.bsr_matrix((data, ucol, indptr), shape=(3 * nE, 3 * nE)).tocsr()
     cohesion = None if problem.cohesion is None else problem.cohesion[E]
     coarse = ContactProblem(Wc, qc, problem.mu[E], cohesion, None if problem.ids is None else problem.ids[E],
                             source=problem.source)
     # the block structure is known: seed the cached property (saves a BSR conversion)
-    diag = np.full(nE, -1, dtype=np.int64)
-    on = np.flatnonzero(urow == ucol)
-    diag[urow[on]] = on
-    coarse.__dict__["blocks"] = BlockStructure(indptr, ucol.astype(np.int64), np.ascontiguousarray(data), diag)
+    coarse.__dict__["blocks"] = BlockStructure(indptr, ucol, data, diag)
     # internal contacts: the condensed diagonal block vanishes against W's
     Wdiag = np.abs(db[E]).reshape(nE, 9).max(axis=1) if nE else np.zeros(0)
     Sdiag = np.zeros(nE)
@@ -788,6 +873,45 @@ class _Merge:
         return (R.reshape(-1, 3)[self.group] / self.count[self.group, None]).reshape(-1)
 
 
+@njit
+def _duplicate_pairs(indptr, indices, data, diag, mu, c, q, q_abs):
+    """The pairs a < b of :func:`_merge_duplicates`'s test, as two (k,) int64 arrays.
+
+    A stored block (a, b), a < b, with both diagonal blocks present, mu_a = mu_b,
+    c_a = c_b = 0, max |S_aa + S_bb - S_ab - S_ab^T| <= 1e-10 max(max |S_aa|, max |S_bb|)
+    and max |q_a - q_b| <= q_abs.
+    """
+    m = indptr.shape[0] - 1
+    ra = np.empty(indices.shape[0], dtype=np.int64)
+    rb = np.empty(indices.shape[0], dtype=np.int64)
+    n = 0
+    for a in range(m):
+        da = diag[a]
+        if da < 0 or c[a] != 0.0:
+            continue
+        for k in range(indptr[a], indptr[a + 1]):
+            b = indices[k]
+            if b <= a or mu[a] != mu[b] or c[b] != 0.0 or diag[b] < 0:
+                continue
+            db = diag[b]
+            dq = 0.0
+            for i in range(3):
+                dq = max(dq, abs(q[3 * a + i] - q[3 * b + i]))
+            if dq > q_abs:
+                continue
+            sc = 0.0
+            e = 0.0
+            for i in range(3):
+                for j in range(3):
+                    sc = max(sc, abs(data[da, i, j]), abs(data[db, i, j]))
+                    e = max(e, abs(data[da, i, j] + data[db, i, j] - data[k, i, j] - data[k, j, i]))
+            if e <= 1e-10 * sc:
+                ra[n] = a
+                rb[n] = b
+                n += 1
+    return ra[:n].copy(), rb[:n].copy()
+
+
 def _merge_duplicates(coarse: ContactProblem, q_rel: float) -> _Merge | None:
     """Merge the contacts of the condensed problem that are the same constraint.
 
@@ -811,23 +935,12 @@ def _merge_duplicates(coarse: ContactProblem, q_rel: float) -> _Merge | None:
 
     B = coarse.blocks
     m = coarse.m
-    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
-    k = np.flatnonzero(rows < B.indices)
-    a, b = rows[k], B.indices[k]
-    ok = coarse.mu[a] == coarse.mu[b]
-    if coarse.cohesion is not None:
-        ok &= (coarse.cohesion[a] == 0.0) & (coarse.cohesion[b] == 0.0)
-    S11 = B.data[B.diag[a]]
-    S22 = B.data[B.diag[b]]
-    S12 = B.data[k]
-    scale = np.maximum(np.abs(S11).reshape(-1, 9).max(axis=1), np.abs(S22).reshape(-1, 9).max(axis=1))
-    Q = S11 + S22 - S12 - S12.transpose(0, 2, 1)
-    ok &= np.abs(Q).reshape(-1, 9).max(axis=1) <= 1e-10 * scale
-    qq = coarse.q.reshape(-1, 3)
-    ok &= np.abs(qq[a] - qq[b]).max(axis=1) <= q_rel * float(np.linalg.norm(coarse.q))
-    if not ok.any():
+    a, b = _duplicate_pairs(B.indptr, B.indices, B.data, B.diag, coarse.mu, coarse.c, coarse.q,
+                            q_rel * float(np.linalg.norm(coarse.q)))
+    if a.size == 0:
         return None
-    G = sp.csr_matrix((np.ones(int(ok.sum())), (a[ok], b[ok])), shape=(m, m))
+    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
+    G = sp.csr_matrix((np.ones(a.size), (a, b)), shape=(m, m))
     _, lab = connected_components(G, directed=False)
     first = np.full(lab.max() + 1, m, dtype=np.int64)
     np.minimum.at(first, lab, np.arange(m, dtype=np.int64))
