@@ -1,6 +1,7 @@
 """Per-step cost of the oedometer at full size (850 grains), breakable and unbreakable.
 
     python benchmarks/oedometer.py [--grains 850] [--steps 20] [--settle 0.01] [--tol 1e-4] [--cache on|off|both]
+                                   [--cache-rtol 1e-13]
 
 Builds (or reuses, ``benchmarks/out/oedometer_sample_<N>.h5``) the sample,
 then runs ``--steps`` loading steps of each form from the same state and
@@ -18,7 +19,9 @@ For each run whose steps were condensed, a second line gives the condensed
 solve's own stages per step (``info["times"]``: fragments = grouping, factor =
 fragment condensations, build = condensed problem and merge, coarse, recover,
 fix) and the cache's hits (same frames), rotated (reused after fitting the
-tangent-frame rotations) and misses (factorised).
+tangent-frame rotations) and misses (factorised). ``--cache-rtol``: the cache's
+reuse tolerance (:class:`lcpgrain.solvers.condensed.CondensationCache`, default
+its own, 1e-13).
 """
 from __future__ import annotations
 
@@ -49,6 +52,7 @@ def main(argv=None) -> int:
     p.add_argument("--forms", nargs="+", default=["unbreakable", "breakable"])
     p.add_argument("--cache", choices=("on", "off", "both"), default="on",
                    help="the condensation cache between steps (both: a run without, then one with)")
+    p.add_argument("--cache-rtol", type=float, default=None, help="the cache's reuse tolerance (default: its own)")
     a = p.parse_args(argv)
     import lcpgrain.solvers.condensed as condensed_mod
 
@@ -85,6 +89,8 @@ def main(argv=None) -> int:
                                         C_n=1e6, mu=0.4, mu_wall=0.0, stress=None, machine_stiffness=1e7,
                                         plate_mass=1.0)
         sim = Simulation(model, keep_history=False, condensation_cache=use_cache)
+        if use_cache and a.cache_rtol is not None:
+            sim.solver_cache = condensed_mod.CondensationCache(rtol=a.cache_rtol)
         infos.clear()
         its, errs, contacts = [], [], []
         t1 = time.perf_counter()

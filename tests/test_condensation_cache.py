@@ -112,13 +112,21 @@ def test_changed_W_FF_is_factorised_again(column):
     p = column
     cache = CondensationCache()
     lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
-    # W off by 1e-6 relative: above the reuse tolerance min(1e-8, 1e-4 tol)
-    p2 = ContactProblem(p.W * (1 + 1e-6), p.q, p.mu, p.cohesion, ids=p.ids)
+    # W off by 1e-11 relative: above the reuse tolerance (1e-13)
+    p2 = ContactProblem(p.W * (1 + 1e-11), p.q, p.mu, p.cohesion, ids=p.ids)
     res = lcpgrain.solve(p2, method="condensed", tol=TOL, cache=cache)
     assert cache.last["misses"] == 3 and cache.last["changed"] == 3
     _agree(res, lcpgrain.solve(p2, method="condensed", tol=TOL), p2)
-    # a looser cache tolerance takes it
-    loose = CondensationCache(rtol=1e-5)
+    # the new factors are the matrix's: the condensed problem is the one without the cache
+    from lcpgrain.solvers.condensed import _coarse_problem, _condense
+    frs_c, on_c = _condense(p2, fragments(p2), 1e-10, None, cache)
+    assert cache.last["hits"] == 3
+    frs_f, on_f = _condense(p2, fragments(p2), 1e-10)
+    Sc = _coarse_problem(p2, frs_c, on_c)[1]
+    Sf = _coarse_problem(p2, frs_f, on_f)[1]
+    assert np.abs((Sc.W - Sf.W).toarray()).max() <= 1e-12 * np.abs(Sf.W).max()
+    # a looser reuse tolerance takes a 1e-11 change as it is
+    loose = CondensationCache(rtol=1e-9)
     lcpgrain.solve(p, method="condensed", tol=TOL, cache=loose)
     lcpgrain.solve(p2, method="condensed", tol=TOL, cache=loose)
     assert loose.last["hits"] == 3
@@ -159,7 +167,7 @@ def test_auto_passes_the_cache_and_bad_caches_raise(column):
     with pytest.raises(SolverOptionError):
         lcpgrain.solve(column, method="condensed", tol=TOL, cache={})
     with pytest.raises(SolverOptionError):
-        CondensationCache(rtol=1.0)
+        CondensationCache(rtol=1e-3)
 
 
 def test_block_view_from_the_split_view_is_the_bsr_conversion(column):

@@ -575,56 +575,55 @@ class CondensationCache:
     contact's tangents (t1, t2) as a fixed function of the normal in the world frame
     (:func:`lcpgrain.dynamics.detection.contact_frames`), so when the grain turns they
     turn about n with respect to it, and W_FF' = Q^T W_FF Q with Q = diag(1, R(theta_a))
-    per contact. A factor of W_FF is therefore kept with the matrix it factorised, and
-    reused for a later W_FF' of the same contacts when, with the rotations fitted by
-    :func:`_align`,
+    per contact. A factor of W_FF is therefore kept with the matrix it factorised;
+    for a later W_FF' of the same contacts (same ids), with the rotations fitted by
+    :func:`_align`, on the lower triangle (the part the factorisation reads):
 
-        max |Q W_FF' Q^T - W_FF| <= rtol max |W_FF|
+    - ``hits`` / ``rotated``: max |Q W_FF' Q^T - W_FF| <= rtol max |W_FF| (Q = I for a
+      hit): the factor is reused; W_FE and q_F are rotated into its frames, C and g
+      recomputed (they change every step), the recovered r_F rotated back;
+    - ``misses``: a fresh factorisation (new key, or a larger change; refactoring
+      on the cached scaling and pivot order was tried and measured no cheaper,
+      430-450 us against 410-420 us per star grain: the Cholesky and G, P are
+      flop-bound at this size).
 
-    (over the lower triangle, the part the factorisation reads);
-
-    then W_FE and q_F are rotated into the factor's frames, C and g are recomputed
-    (they change every step), and the recovered r_F is rotated back. The
-    comparison is always with the matrix that was factorised (no drift over steps).
-
-    Keys: the ``ids`` of the fragment's contacts (sorted), so a problem without ids,
-    or with repeated ids, is not cached. A fragment whose contacts change (a bond
-    breaks, a grain's bond set changes) has a new key: it is factorised and its old
-    entry dropped. Entries not used by a solve are dropped at its end, so the cache
-    holds the fragments of the last solve only. Whatever the cache holds, the
-    solver's error is measured on the whole problem every round, as without it.
+    The comparison is always with the matrix that was factorised (no drift over
+    steps). Keys are the ``ids`` of the fragment's contacts (sorted), so a problem
+    without ids, or with repeated ids, is not cached; a fragment whose contacts
+    change (a bond breaks) has a new key. Entries not used by a solve are dropped
+    at its end: the cache holds the fragments of the last solve only. Whatever it
+    holds, the solver's error is measured on the whole problem every round.
 
     Parameters
     ----------
-    rtol : float or None
-        Reuse tolerance above, relative to the largest entry of W_FF. None (default):
-        min(1e-8, 1e-4 tol) for a solve to ``tol``. A factor of a W_FF off by delta
-        (entrywise, relative) leaves the recovered bond velocities off by
-        ||dW r_F|| <= 3 |F| delta max|W_FF| ||r_F||, at most 162 delta relative on star
-        grains (about sqrt(3 |F|) delta typically): 0.016 tol at worst with the default,
-        and the solver measures its error on the whole problem every round anyway.
-        Measured on the 850-grain oedometer steps (tangent rotations taken out, from
-        one step to the next): W_FF changes by 3e-15 (median: round-off) to 1e-10..3e-9
-        (the fragments that move: their bond points are not exactly fixed to
-        the tetrahedra, the gaps the drift correction closes), so 1e-11 would reuse 52-89 % of
-        the factors and 1e-8 all of them.
+    rtol : float
+        Reuse tolerance, relative to the largest entry of W_FF. Default 1e-13: about
+        30 times the round-off of W_FF from one step to the next (3e-15, the median
+        change measured on the 850-grain oedometer once the tangent rotations are
+        taken out), so that a reused factor is one that would be computed again.
+        Looser is not free: measured there, the fragments that move change by
+        1e-10..3e-9 a step (their bond points are not exactly fixed to the
+        tetrahedra: the gaps the drift correction closes), and reusing their factors
+        at 1e-11..1e-8 left the condensed problem's duplicate contacts (equal in
+        exact arithmetic, :func:`_merge_duplicates`, tested at 1e-10 of S_aa, much
+        smaller than W_aa) apart: 5-16 % more coarse contacts than without the cache.
+        Those fragments are factorised afresh instead.
+
     Attributes
     ----------
     stats : dict
         Counts over the solves since construction: ``solves``, ``fragments`` (looked
-        up), ``hits`` (same frames), ``rotated`` (reused with tangent rotations),
-        ``misses`` (factorised: new key or W_FF changed), ``changed`` (misses whose
-        key was cached but whose W_FF differed).
+        up), ``hits``, ``rotated``, ``misses`` (as above), ``changed`` (misses whose
+        key was cached but whose W_FF differed beyond rtol).
     last : dict or None
         The same counts for the last solve that used the cache (None when its
         problem had no usable ids).
     """
 
-    def __init__(self, rtol: float | None = None):
-        if rtol is not None and not (isinstance(rtol, float) and 0.0 <= rtol < 1e-3):
-            raise SolverOptionError(f"CondensationCache rtol must be None or a float in [0, 1e-3), got {rtol!r}")
+    def __init__(self, rtol: float = 1e-13):
+        if not (isinstance(rtol, float) and 0.0 <= rtol < 1e-6):
+            raise SolverOptionError(f"CondensationCache rtol must be a float in [0, 1e-6), got {rtol!r}")
         self.rtol = rtol
-        self._rtol = 0.0
         self._entries: dict = {}
         self._rank_tol = None
         self.stats = {"solves": 0, "fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
@@ -637,11 +636,10 @@ class CondensationCache:
         """Forget every factor (the counts are kept)."""
         self._entries.clear()
 
-    def _begin(self, rank_tol: float, tol: float) -> dict:
+    def _begin(self, rank_tol: float) -> dict:
         if rank_tol != self._rank_tol:   # factors of another pivot threshold are not reused
             self._entries.clear()
             self._rank_tol = rank_tol
-        self._rtol = min(1e-8, 1e-4 * float(tol)) if self.rtol is None else self.rtol
         self.stats["solves"] += 1
         return {}
 
@@ -650,13 +648,14 @@ class CondensationCache:
         counts["fragments"] += 1
         fa = self._entries.get(key)
         if fa is not None and fa.W.shape == WFF.shape:
-            tol = self._rtol * fa.scale
+            tol = self.rtol * fa.scale
             if _within(WFF, fa.W, tol):
                 counts["hits"] += 1
                 used[key] = fa
                 return fa, None
             cs = np.empty((WFF.shape[0] // 3, 2))
-            if _align(WFF, fa.W, cs) <= tol:
+            err = _align(WFF, fa.W, cs)
+            if err <= tol:
                 counts["rotated"] += 1
                 used[key] = fa
                 return fa, cs
@@ -1046,15 +1045,14 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
 
 
 def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
-              max_fragment: int | None = None, cache: "CondensationCache | None" = None, tol: float = 1e-8):
+              max_fragment: int | None = None, cache: "CondensationCache | None" = None):
     """(fragments, condensed (k,) bool): a :class:`_Fragment` per group.
 
     A group larger than ``max_fragment`` points (None: no limit), or whose W_FF
     cannot be factorised, is left uncondensed (None in the list, False in the mask).
     With a ``cache`` (and unique ``problem.ids``) the factors come from it where
-    W_FF allows (:class:`CondensationCache`, its ``last`` counts this call; ``tol``
-    the solve's, for the cache's reuse tolerance); each group is then taken in the
-    order of its contacts' ids.
+    W_FF allows (:class:`CondensationCache`, its ``last`` counts this call); each
+    group is then taken in the order of its contacts' ids.
     """
     oi, ox, od, db = problem.split_blocks[:4]
     mark = np.full(problem.m, -1, dtype=np.int64)
@@ -1064,7 +1062,7 @@ def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
         cache.last = None
         cache = None
     if cache is not None:
-        used = cache._begin(rank_tol, tol)
+        used = cache._begin(rank_tol)
         counts = {"fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
     frs = []
     condensed = np.ones(len(groups), dtype=bool)
@@ -1125,7 +1123,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     times = {"condense": 0.0, "coarse": 0.0, "recover": 0.0, "fix": 0.0, "fragments": tg, "factor": 0.0,
              "build": 0.0}
     tc = time.perf_counter()
-    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment, opt.cache, tol)
+    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment, opt.cache)
     cache_counts = None if opt.cache is None else opt.cache.last
     neighbours = {}
     for i, fr in enumerate(frs):
