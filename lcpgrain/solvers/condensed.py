@@ -88,7 +88,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from scipy.linalg.lapack import dpotrf, dpotri, dpstrf
+from scipy.linalg.lapack import dpotrf, dpotri, dpstrf, dtrtri
 from scipy.sparse.csgraph import connected_components
 
 from lcpgrain._numba import njit
@@ -357,9 +357,12 @@ class _Factor:
     Scaling D (per contact: sqrt(W_nn) on the normal row, sqrt((W_t1t1 + W_t2t2) / 2)
     on both tangent rows: the same in every tangent basis, so D commutes with a
     rotation of the tangent frame and the minimum-norm recovery does not depend on
-    that arbitrary basis). Pivoted Cholesky D^-1 W_FF D^-1 = L_f L_f^T (rank k),
-    G = L_f^T L_f and P = G^-1 L_f^T (k, 3f): C = P (D^-1 W_FE), g = P (D^-1 q_F),
-    r_F = -D^-1 P^T (g + C r_E).
+    that arbitrary basis). Pivoted Cholesky D^-1 W_FF D^-1 = L_f L_f^T (rank k, L11
+    its k x k pivot block), G = L_f^T L_f: C = L11^-1 (D^-1 W_FE)[piv],
+    g = L11^-1 (D^-1 q_F)[piv], r_F = -D^-1 L_f G^-1 (g + C r_E). L11^-1 and G^-1
+    are kept explicitly (dtrtri, dpotri: 66 x 66 on star grains, G's condition that
+    of the scaled W_FF on its range, 35 there), so that a reused factor costs two
+    small products per step.
 
     Attributes
     ----------
@@ -369,12 +372,15 @@ class _Factor:
         max |W| (m/s per N s).
     d, dinv : (3f,) float
         D and D^-1.
+    pk : (k,) int64
+        The pivot rows.
+    Li, Gi : (k, k) float
+        L11^-1 (lower triangular) and G^-1.
     Lf : (3f, k) float
-    P : (k, 3f) float
     rank : int
     """
 
-    __slots__ = ("W", "scale", "d", "dinv", "Lf", "P", "rank")
+    __slots__ = ("W", "scale", "d", "dinv", "pk", "Li", "Gi", "Lf", "rank")
 
     def __init__(self, WFF, rank_tol):
         diag = np.diag(WFF)
@@ -391,11 +397,12 @@ class _Factor:
         if info < 0 or k < 1:
             raise _Singular
         p = piv - 1                      # A[p][:, p] = L L^T, L (3f, k) in pivot order
+        L = np.tril(c[:, :k])
         Lf = np.empty((A.shape[0], k))
-        Lf[p] = np.tril(c[:, :k])        # A = Lf Lf^T
-        # P = G^-1 Lf^T through G's Cholesky inverse (dpotrf, dpotri: a fifth of the cost
-        # of cho_solve on 3f right-hand sides for 66 x 66 blocks; G's condition is that of
-        # the scaled W_FF on its range, 35 on star grains)
+        Lf[p] = L                        # A = Lf Lf^T
+        Li, info = dtrtri(np.ascontiguousarray(L[:k]), lower=1)
+        if info != 0:
+            raise _Singular
         cf, info = dpotrf(Lf.T @ Lf, lower=1, clean=1)
         if info != 0:
             raise _Singular
@@ -404,11 +411,13 @@ class _Factor:
             raise _Singular
         Gi = np.tril(Gi)
         Gi += np.tril(Gi, -1).T
-        self.P = Gi @ Lf.T
         self.W = WFF
         self.scale = float(np.abs(WFF).max())
         self.d = d
         self.dinv = dinv
+        self.pk = np.ascontiguousarray(p[:k])
+        self.Li = np.ascontiguousarray(np.tril(Li))
+        self.Gi = Gi
         self.Lf = Lf
         self.rank = int(k)
 
@@ -432,14 +441,14 @@ class _Fragment:
         self.cs = cs
         # C, g (in the factor's frames), and the part of q_F outside range(W_FF): what
         # is left of u_F after the recovery
-        self.C, self.g, self.range_defect = _couple(factor.P, factor.dinv, factor.d, factor.Lf, WFE, qF,
+        self.C, self.g, self.range_defect = _couple(factor.Li, factor.pk, factor.dinv, factor.d, factor.Lf, WFE, qF,
                                                     _NO_ROTATION if cs is None else cs, cs is not None)
         self.rank = factor.rank
 
     def recover(self, rE: np.ndarray) -> np.ndarray:
-        """r_F = -D^-1 P^T (g + C r_E): the minimum-norm reactions that keep F rigid."""
+        """r_F = -D^-1 L_f G^-1 (g + C r_E): the minimum-norm reactions that keep F rigid."""
         fa = self.factor
-        r = -(fa.dinv * (fa.P.T @ (self.g + self.C @ rE)))
+        r = -(fa.dinv * (fa.Lf @ (fa.Gi @ (self.g + self.C @ rE))))
         if self.cs is not None:          # back into the problem's frames
             r = _rotate_rows(r.reshape(-1, 1), self.cs, -1.0).reshape(-1)
         return r
@@ -532,31 +541,44 @@ def _align(Wn, Wr, cs):
 
 
 @njit
-def _couple(P, dinv, d, Lf, WFE, qF, cs, rotate):
-    """C = P D^-1 W_FE, g = P D^-1 q_F and the range defect ||D (y - Lf g)||, y = D^-1 q_F.
+def _couple(Li, pk, dinv, d, Lf, WFE, qF, cs, rotate):
+    """C = L11^-1 (D^-1 W_FE)[pk], g = L11^-1 y[pk] and the range defect ||D (y - Lf g)||, y = D^-1 q_F.
 
     With ``rotate``, W_FE's rows and q_F are first turned into the factor's frames
     (``cs``, see :func:`_rotate_rows`).
     """
     n, e = WFE.shape
-    X = np.empty((n, e))
+    k = pk.shape[0]
     y = np.empty(n)
-    f = n // 3
-    for i in range(f):
+    for i in range(n // 3):
         c = cs[i, 0] if rotate else 1.0
         s = cs[i, 1] if rotate else 0.0
         r0 = 3 * i
-        for j in range(e):
-            x1 = WFE[r0 + 1, j]
-            x2 = WFE[r0 + 2, j]
-            X[r0, j] = dinv[r0] * WFE[r0, j]
-            X[r0 + 1, j] = dinv[r0 + 1] * (c * x1 - s * x2)
-            X[r0 + 2, j] = dinv[r0 + 2] * (s * x1 + c * x2)
         y[r0] = dinv[r0] * qF[r0]
         y[r0 + 1] = dinv[r0 + 1] * (c * qF[r0 + 1] - s * qF[r0 + 2])
         y[r0 + 2] = dinv[r0 + 2] * (s * qF[r0 + 1] + c * qF[r0 + 2])
-    C = P @ X
-    g = P @ y
+    X = np.empty((k, e))
+    yk = np.empty(k)
+    for t in range(k):
+        r = pk[t]
+        i = r // 3
+        comp = r - 3 * i
+        yk[t] = y[r]
+        if comp == 0 or not rotate:
+            for j in range(e):
+                X[t, j] = dinv[r] * WFE[r, j]
+        else:
+            c = cs[i, 0]
+            s = cs[i, 1]
+            a1 = 3 * i + 1
+            if comp == 1:
+                for j in range(e):
+                    X[t, j] = dinv[r] * (c * WFE[a1, j] - s * WFE[a1 + 1, j])
+            else:
+                for j in range(e):
+                    X[t, j] = dinv[r] * (s * WFE[a1, j] + c * WFE[a1 + 1, j])
+    C = Li @ X
+    g = Li @ yk
     res = y - Lf @ g
     defect = 0.0
     for i in range(n):
