@@ -21,7 +21,7 @@ fragment condensations, build = condensed problem and merge, coarse, recover,
 fix) and the cache's hits (same frames), rotated (reused after fitting the
 tangent-frame rotations) and misses (factorised). ``--cache-rtol``: the cache's
 reuse tolerance (:class:`lcpgrain.solvers.condensed.CondensationCache`, default
-its own, 1e-13).
+its own: min(1e-8, 1e-4 tol); 1e-13 reproduces the run without the cache).
 """
 from __future__ import annotations
 

@@ -112,7 +112,7 @@ def test_changed_W_FF_is_factorised_again(column):
     p = column
     cache = CondensationCache()
     lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
-    # W off by 1e-11 relative: above the reuse tolerance (1e-13)
+    # W off by 1e-11 relative: above the reuse tolerance (min(1e-8, 1e-4 tol) = 1e-12)
     p2 = ContactProblem(p.W * (1 + 1e-11), p.q, p.mu, p.cohesion, ids=p.ids)
     res = lcpgrain.solve(p2, method="condensed", tol=TOL, cache=cache)
     assert cache.last["misses"] == 3 and cache.last["changed"] == 3

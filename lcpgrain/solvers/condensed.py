@@ -602,7 +602,7 @@ class CondensationCache:
     :func:`_align`, on the lower triangle (the part the factorisation reads):
 
     - ``hits`` / ``rotated``: max |Q W_FF' Q^T - W_FF| <= rtol max |W_FF| (Q = I for a
-      hit): the factor is reused; W_FE and q_F are rotated into its frames, C and g
+      hit; rtol below): the factor is reused; W_FE and q_F are rotated into its frames, C and g
       recomputed (they change every step), the recovered r_F rotated back;
     - ``misses``: a fresh factorisation (new key, or a larger change; refactoring
       on the cached scaling and pivot order was tried and measured no cheaper,
@@ -618,19 +618,27 @@ class CondensationCache:
 
     Parameters
     ----------
-    rtol : float
-        Reuse tolerance, relative to the largest entry of W_FF. Default 1e-13: about
-        30 times the round-off of W_FF from one step to the next (3e-15, the median
-        change measured on the 850-grain oedometer once the tangent rotations are
-        taken out), so that a reused factor is one that would be computed again.
-        Looser is not free: measured there, the fragments that move change by
-        1e-10..3e-9 a step (their bond points are not exactly fixed to the
-        tetrahedra: the gaps the drift correction closes), and reusing their factors
-        at 1e-11..1e-8 left the condensed problem's duplicate contacts (equal in
-        exact arithmetic, :func:`_merge_duplicates`, tested at 1e-10 of S_aa, much
-        smaller than W_aa) apart: 5-16 % more coarse contacts than without the cache.
-        Those fragments are factorised afresh instead.
-
+    rtol : float or None
+        Reuse tolerance, relative to the largest entry of W_FF. None (default):
+        min(1e-8, 1e-4 tol) for a solve to ``tol``. A factor of a W_FF off by delta
+        (entrywise, relative) leaves the recovered bond velocities off by
+        ||dW r_F|| <= 3 |F| delta max|W_FF| ||r_F||, at most 162 delta relative on star
+        grains: 0.016 tol at worst with the default, and the error is measured on the
+        whole problem anyway. Measured on the 850-grain oedometer, from one step to
+        the next, tangent rotations taken out: W_FF changes by 3e-15 (the median:
+        round-off, the grains at rest) to 1e-10..3e-9 (the grains that move: their
+        bond points are not exactly fixed to the tetrahedra, the gaps the drift
+        correction closes). At tol 1e-4 the default reuses 98 % of the factors
+        after the first step (benchmarks/oedometer.py --cache both). The price:
+        the condensed problem's duplicate contacts (equal in exact arithmetic,
+        merged by :func:`_merge_duplicates` at 1e-10 of S_aa, much smaller than W_aa)
+        stay apart where a reused factor is off by more than round-off, 5-16 % more
+        coarse contacts, and the coarse solve costs 10-25 % more; the reactions then
+        differ from those without the cache as much as the problem allows at ``tol``
+        (bonded packings are statically indeterminate: permuting the contacts
+        changes them as much). ``rtol=1e-13`` (30 times the round-off) reuses only
+        the factors that would be computed again: the same merges, iterations and
+        reactions (to 1e-12) as without the cache, half the factors reused.
     Attributes
     ----------
     stats : dict
@@ -642,10 +650,11 @@ class CondensationCache:
         problem had no usable ids).
     """
 
-    def __init__(self, rtol: float = 1e-13):
-        if not (isinstance(rtol, float) and 0.0 <= rtol < 1e-6):
-            raise SolverOptionError(f"CondensationCache rtol must be a float in [0, 1e-6), got {rtol!r}")
+    def __init__(self, rtol: float | None = None):
+        if rtol is not None and not (isinstance(rtol, float) and 0.0 <= rtol < 1e-6):
+            raise SolverOptionError(f"CondensationCache rtol must be None or a float in [0, 1e-6), got {rtol!r}")
         self.rtol = rtol
+        self._rtol = 0.0
         self._entries: dict = {}
         self._rank_tol = None
         self.stats = {"solves": 0, "fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
@@ -658,10 +667,11 @@ class CondensationCache:
         """Forget every factor (the counts are kept)."""
         self._entries.clear()
 
-    def _begin(self, rank_tol: float) -> dict:
+    def _begin(self, rank_tol: float, tol: float) -> dict:
         if rank_tol != self._rank_tol:   # factors of another pivot threshold are not reused
             self._entries.clear()
             self._rank_tol = rank_tol
+        self._rtol = min(1e-8, 1e-4 * float(tol)) if self.rtol is None else self.rtol
         self.stats["solves"] += 1
         return {}
 
@@ -670,7 +680,7 @@ class CondensationCache:
         counts["fragments"] += 1
         fa = self._entries.get(key)
         if fa is not None and fa.W.shape == WFF.shape:
-            tol = self.rtol * fa.scale
+            tol = self._rtol * fa.scale
             if _within(WFF, fa.W, tol):
                 counts["hits"] += 1
                 used[key] = fa
@@ -1067,14 +1077,15 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
 
 
 def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
-              max_fragment: int | None = None, cache: "CondensationCache | None" = None):
+              max_fragment: int | None = None, cache: "CondensationCache | None" = None, tol: float = 1e-8):
     """(fragments, condensed (k,) bool): a :class:`_Fragment` per group.
 
     A group larger than ``max_fragment`` points (None: no limit), or whose W_FF
     cannot be factorised, is left uncondensed (None in the list, False in the mask).
     With a ``cache`` (and unique ``problem.ids``) the factors come from it where
-    W_FF allows (:class:`CondensationCache`, its ``last`` counts this call); each
-    group is then taken in the order of its contacts' ids.
+    W_FF allows (:class:`CondensationCache`, its ``last`` counts this call; ``tol``:
+    the solve's, for the cache's default reuse tolerance); each group is then taken
+    in the order of its contacts' ids.
     """
     oi, ox, od, db = problem.split_blocks[:4]
     mark = np.full(problem.m, -1, dtype=np.int64)
@@ -1084,7 +1095,7 @@ def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
         cache.last = None
         cache = None
     if cache is not None:
-        used = cache._begin(rank_tol)
+        used = cache._begin(rank_tol, tol)
         counts = {"fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
     frs = []
     condensed = np.ones(len(groups), dtype=bool)
@@ -1145,7 +1156,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     times = {"condense": 0.0, "coarse": 0.0, "recover": 0.0, "fix": 0.0, "fragments": tg, "factor": 0.0,
              "build": 0.0}
     tc = time.perf_counter()
-    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment, opt.cache)
+    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment, opt.cache, tol)
     cache_counts = None if opt.cache is None else opt.cache.last
     neighbours = {}
     for i, fr in enumerate(frs):
