@@ -63,6 +63,20 @@ Everything is bounded by counts (rounds, sweeps), never by the clock (the
 caller's ``time_limit`` excepted). On a problem without cohesion the method is
 the coarse method on the whole problem.
 
+Between engine steps (option ``cache``, a :class:`CondensationCache` that the
+:class:`lcpgrain.dynamics.simulation.Simulation` keeps): the factorisation of
+step 2 depends on W_FF only, which stays the same while a grain's bonds stick
+(up to the rotation of its contacts' tangent frames, which the cache fits and
+undoes); it is reused, keyed on the fragment's contact ids and checked against
+the matrix it factorised, and only C, g (W_FE, q_F change every step) are
+recomputed. W is read through its split view (``problem.split_blocks``, which the
+assembly fills), the grouping, the gathering of W_FF and W_FE, the assembly of the
+condensed problem and the duplicate test of step 3 are numba kernels. Measured on
+the 850-grain breakable oedometer (49,200 contacts, tol 1e-4, 20 steps,
+benchmarks/oedometer.py --cache both, same run on the loaded 2-core machine):
+the solve stage 822 ms a step without the cache, 562 ms with it (935 ms before
+this rework, same session).
+
 Limit: the part of q_F outside range(W_FF) (the bonds' drift correction and the
 tetrahedra's own gyroscopic terms are consistent with a rigid motion to first
 order only; 1e-12..1e-10 of ||q|| on the samples measured) cannot be cancelled
