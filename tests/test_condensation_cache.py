@@ -79,6 +79,20 @@ def test_engine_steps_with_and_without_the_cache_agree():
     assert len(cache) == 3
 
 
+def test_a_bond_broken_in_the_engine_refactorises_that_grain_only():
+    model = _column_model()
+    state = initial_state(model)
+    cache = CondensationCache()
+    state, _ = step(model, state, solver_cache=cache)
+    state.bond_state.intact[:3] = False           # the 3 points of one bond face of the first grain
+    new_c, rc = step(model, state, solver_cache=cache)
+    new_u, ru = step(model, state)
+    assert cache.last["fragments"] == 3 and cache.last["misses"] == 1
+    assert cache.last["hits"] + cache.last["rotated"] == 2
+    assert rc.solver["status"] == ru.solver["status"] == "converged"
+    assert np.abs(rc.r - ru.r).max() <= 1e-6 * np.abs(ru.r).max()
+
+
 def test_simulation_keeps_a_cache_unless_told_not_to():
     sim = Simulation(_column_model(), keep_history=False)
     assert isinstance(sim.solver_cache, CondensationCache)
