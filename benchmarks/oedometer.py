@@ -21,7 +21,8 @@ fragment condensations, build = condensed problem and merge, coarse, recover,
 fix) and the cache's hits (same frames), rotated (reused after fitting the
 tangent-frame rotations) and misses (factorised). ``--cache-rtol``: the cache's
 reuse tolerance (:class:`lcpgrain.solvers.condensed.CondensationCache`, default
-its own: min(1e-8, 1e-4 tol); 1e-13 reproduces the run without the cache).
+its own, 1e-13, which reproduces the run without the cache; a negative value
+stands for None, min(1e-8, 1e-4 tol)).
 """
 from __future__ import annotations
 
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
                                         plate_mass=1.0)
         sim = Simulation(model, keep_history=False, condensation_cache=use_cache)
         if use_cache and a.cache_rtol is not None:
-            sim.solver_cache = condensed_mod.CondensationCache(rtol=a.cache_rtol)
+            sim.solver_cache = condensed_mod.CondensationCache(rtol=None if a.cache_rtol < 0 else a.cache_rtol)
         infos.clear()
         its, errs, contacts = [], [], []
         t1 = time.perf_counter()

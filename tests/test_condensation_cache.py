@@ -87,8 +87,9 @@ def test_a_bond_broken_in_the_engine_refactorises_that_grain_only():
     state.bond_state.intact[:3] = False           # the 3 points of one bond face of the first grain
     new_c, rc = step(model, state, solver_cache=cache)
     new_u, ru = step(model, state)
-    assert cache.last["fragments"] == 3 and cache.last["misses"] == 1
-    assert cache.last["hits"] + cache.last["rotated"] == 2
+    # one fragment with new contacts (a key not in the cache); the others found theirs
+    assert cache.last["fragments"] == 3 and cache.last["misses"] - cache.last["changed"] == 1
+    assert cache.last["hits"] + cache.last["rotated"] + cache.last["changed"] == 2 and len(cache) == 3
     assert rc.solver["status"] == ru.solver["status"] == "converged"
     assert np.abs(rc.r - ru.r).max() <= 1e-6 * np.abs(ru.r).max()
 
@@ -126,7 +127,7 @@ def test_changed_W_FF_is_factorised_again(column):
     p = column
     cache = CondensationCache()
     lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
-    # W off by 1e-11 relative: above the reuse tolerance (min(1e-8, 1e-4 tol) = 1e-12)
+    # W off by 1e-11 relative: above the reuse tolerance (1e-13)
     p2 = ContactProblem(p.W * (1 + 1e-11), p.q, p.mu, p.cohesion, ids=p.ids)
     res = lcpgrain.solve(p2, method="condensed", tol=TOL, cache=cache)
     assert cache.last["misses"] == 3 and cache.last["changed"] == 3
@@ -139,7 +140,12 @@ def test_changed_W_FF_is_factorised_again(column):
     Sc = _coarse_problem(p2, frs_c, on_c)[1]
     Sf = _coarse_problem(p2, frs_f, on_f)[1]
     assert np.abs((Sc.W - Sf.W).toarray()).max() <= 1e-12 * np.abs(Sf.W).max()
-    # a looser reuse tolerance takes a 1e-11 change as it is
+    # a looser reuse tolerance takes a 1e-11 change as it is (None: min(1e-8, 1e-4 tol) = 1e-12 here: not)
+    for rtol, hits in ((1e-9, 3), (None, 0)):
+        c = CondensationCache(rtol=rtol)
+        lcpgrain.solve(p, method="condensed", tol=TOL, cache=c)
+        lcpgrain.solve(p2, method="condensed", tol=TOL, cache=c)
+        assert c.last["hits"] == hits
     loose = CondensationCache(rtol=1e-9)
     lcpgrain.solve(p, method="condensed", tol=TOL, cache=loose)
     lcpgrain.solve(p2, method="condensed", tol=TOL, cache=loose)

@@ -74,8 +74,9 @@ assembly fills), the grouping, the gathering of W_FF and W_FE, the assembly of t
 condensed problem and the duplicate test of step 3 are numba kernels. Measured on
 the 850-grain breakable oedometer (49,200 contacts, tol 1e-4, 20 steps,
 benchmarks/oedometer.py --cache both, same run on the loaded 2-core machine):
-the solve stage 822 ms a step without the cache, 562 ms with it (935 ms before
-this rework, same session).
+the solve stage 822 ms a step without the cache, 562 ms with it at the cache's
+``rtol=None`` (935 ms before this rework, same session); see
+:class:`CondensationCache` for the default, exact reuse tolerance.
 
 Limit: the part of q_F outside range(W_FF) (the bonds' drift correction and the
 tetrahedra's own gyroscopic terms are consistent with a rigid motion to first
@@ -633,26 +634,28 @@ class CondensationCache:
     Parameters
     ----------
     rtol : float or None
-        Reuse tolerance, relative to the largest entry of W_FF. None (default):
-        min(1e-8, 1e-4 tol) for a solve to ``tol``. A factor of a W_FF off by delta
-        (entrywise, relative) leaves the recovered bond velocities off by
+        Reuse tolerance, relative to the largest entry of W_FF. Default 1e-13: 30
+        times the round-off of W_FF from one step to the next (3e-15, the median
+        change measured on the 850-grain oedometer once the tangent rotations are
+        taken out), so a reused factor is one that would be computed again: the
+        solves give the same iterations, merges and reactions (to 1e-11) as without
+        the cache. About half the factors qualify there (the grains at rest): the
+        grains that move change by 1e-10..3e-9 a step (their bond points are not
+        exactly fixed to the tetrahedra: the gaps the drift correction closes).
+        None: min(1e-8, 1e-4 tol) for a solve to ``tol``, which reuses 98 % of the
+        factors after the first step. A factor of a W_FF off by delta (entrywise,
+        relative) leaves the recovered bond velocities off by
         ||dW r_F|| <= 3 |F| delta max|W_FF| ||r_F||, at most 162 delta relative on star
-        grains: 0.016 tol at worst with the default, and the error is measured on the
-        whole problem anyway. Measured on the 850-grain oedometer, from one step to
-        the next, tangent rotations taken out: W_FF changes by 3e-15 (the median:
-        round-off, the grains at rest) to 1e-10..3e-9 (the grains that move: their
-        bond points are not exactly fixed to the tetrahedra, the gaps the drift
-        correction closes). At tol 1e-4 the default reuses 98 % of the factors
-        after the first step (benchmarks/oedometer.py --cache both). The price:
-        the condensed problem's duplicate contacts (equal in exact arithmetic,
-        merged by :func:`_merge_duplicates` at 1e-10 of S_aa, much smaller than W_aa)
-        stay apart where a reused factor is off by more than round-off, 5-16 % more
-        coarse contacts, and the coarse solve costs 10-25 % more; the reactions then
-        differ from those without the cache as much as the problem allows at ``tol``
-        (bonded packings are statically indeterminate: permuting the contacts
-        changes them as much). ``rtol=1e-13`` (30 times the round-off) reuses only
-        the factors that would be computed again: the same merges, iterations and
-        reactions (to 1e-12) as without the cache, half the factors reused.
+        grains, 0.016 tol, and the error is measured on the whole problem anyway; but
+        the condensed problem's duplicate contacts (equal in exact arithmetic, merged
+        by :func:`_merge_duplicates` at 1e-10 of S_aa, much smaller than W_aa) then stay
+        apart: 5-16 % more coarse contacts. Measured (benchmarks/oedometer.py, 20
+        steps, same run): at tol 1e-4 the solve stage falls to 0.59 of the uncached
+        one with None against 0.84 with 1e-13, the same coarse iterations; at tol 1e-6
+        one step of four took 2,056 coarse sweeps against 767, the reactions differ
+        from the uncached ones as much as the problem allows at ``tol`` (bonded
+        packings are statically indeterminate: permuting the contacts changes them
+        as much).
     Attributes
     ----------
     stats : dict
@@ -664,7 +667,7 @@ class CondensationCache:
         problem had no usable ids).
     """
 
-    def __init__(self, rtol: float | None = None):
+    def __init__(self, rtol: float | None = 1e-13):
         if rtol is not None and not (isinstance(rtol, float) and 0.0 <= rtol < 1e-6):
             raise SolverOptionError(f"CondensationCache rtol must be None or a float in [0, 1e-6), got {rtol!r}")
         self.rtol = rtol
