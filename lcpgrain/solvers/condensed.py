@@ -63,6 +63,21 @@ Everything is bounded by counts (rounds, sweeps), never by the clock (the
 caller's ``time_limit`` excepted). On a problem without cohesion the method is
 the coarse method on the whole problem.
 
+Between engine steps (option ``cache``, a :class:`CondensationCache` that the
+:class:`lcpgrain.dynamics.simulation.Simulation` keeps): the factorisation of
+step 2 depends on W_FF only, which stays the same while a grain's bonds stick
+(up to the rotation of its contacts' tangent frames, which the cache fits and
+undoes); it is reused, keyed on the fragment's contact ids and checked against
+the matrix it factorised, and only C, g (W_FE, q_F change every step) are
+recomputed. W is read through its split view (``problem.split_blocks``, which the
+assembly fills), the grouping, the gathering of W_FF and W_FE, the assembly of the
+condensed problem and the duplicate test of step 3 are numba kernels. Measured on
+the 850-grain breakable oedometer (49,200 contacts, tol 1e-4, 20 steps,
+benchmarks/oedometer.py --cache both, same run on the loaded 2-core machine):
+the solve stage 822 ms a step without the cache, 562 ms with it at the cache's
+``rtol=None`` (935 ms before this rework, same session); see
+:class:`CondensationCache` for the default, exact reuse tolerance.
+
 Limit: the part of q_F outside range(W_FF) (the bonds' drift correction and the
 tetrahedra's own gyroscopic terms are consistent with a rigid motion to first
 order only; 1e-12..1e-10 of ||q|| on the samples measured) cannot be cancelled
@@ -88,7 +103,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from scipy.linalg.lapack import dpstrf
+from scipy.linalg.lapack import dpotrf, dpotri, dpstrf, dtrtri
 from scipy.sparse.csgraph import connected_components
 
 from lcpgrain._numba import njit
@@ -96,7 +111,7 @@ from lcpgrain.problem import ContactProblem
 from lcpgrain.residual import fc3d_error, natural_map
 from lcpgrain.solvers import SolverOptionError, finish, make_options
 
-__all__ = ["Options", "solve_condensed", "fragments"]
+__all__ = ["Options", "solve_condensed", "fragments", "CondensationCache"]
 
 _COARSE = ("nsgs", "newton", "auto", "prox")
 
@@ -140,6 +155,10 @@ class Options:
         Merge the duplicate contacts of the condensed problem (see
         :func:`_merge_duplicates`; their free velocities may differ by
         min(1e-8, 0.01 tol) ||q_c|| at most).
+    cache : CondensationCache or None
+        Fragment factorisations kept between calls (the engine keeps one per
+        :class:`lcpgrain.dynamics.simulation.Simulation`); None: every fragment is
+        factorised. ``info["cache"]`` then counts this call's hits.
     """
 
     coarse: str = "auto"
@@ -151,8 +170,12 @@ class Options:
     polish_sweeps: int = 0
     max_fragment: int = 400
     merge: bool = True
+    cache: "CondensationCache | None" = None
 
     def __post_init__(self):
+        if self.cache is not None and not isinstance(self.cache, CondensationCache):
+            raise SolverOptionError(f"condensed option 'cache' must be a CondensationCache or None, "
+                                    f"got {type(self.cache).__name__}")
         if self.coarse not in _COARSE:
             raise SolverOptionError(f"condensed option 'coarse' must be one of {_COARSE}, got {self.coarse!r}")
         for name in ("coarse_iter", "rounds", "fragment_sweeps", "max_fragment"):
@@ -176,7 +199,9 @@ def fragments(problem: ContactProblem) -> list[np.ndarray]:
     """Intact fragments of a bonded problem: the cohesive contacts, grouped.
 
     Two cohesive contacts (c_a > 0) are in the same fragment when W couples them
-    (they share a body), and by transitivity.
+    (they share a body), and by transitivity (:func:`_cohesive_components`, union-find
+    over W's block pattern: 2-3 ms on the 49k-contact oedometer step where the sparse
+    graph route took 20-30 ms).
 
     Parameters
     ----------
@@ -190,27 +215,69 @@ def fragments(problem: ContactProblem) -> list[np.ndarray]:
     coh = problem.c > 0
     if not coh.any():
         return []
-    B = problem.blocks
-    m = problem.m
-    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
-    keep = coh[rows] & coh[B.indices]
-    G = sp.csr_matrix((np.ones(int(keep.sum())), (rows[keep], B.indices[keep])), shape=(m, m))
-    _, lab = connected_components(G, directed=False)
+    oi, ox = problem.split_blocks[:2]
+    lab = _cohesive_components(oi, ox, coh)
     idx = np.flatnonzero(coh)
     lab = lab[idx]
     order = np.argsort(lab, kind="stable")
     cuts = np.flatnonzero(np.diff(lab[order])) + 1
-    groups = np.split(idx[order], cuts)
-    groups.sort(key=lambda g: int(g[0]))
-    return groups
+    return np.split(idx[order], cuts)   # labels are numbered by first contact: groups in that order
 
 
 @njit
-def _gather(indptr, indices, data, F, mark, nmark):
+def _cohesive_components(indptr, indices, coh):
+    """Labels (m,) int64 of the connected components of the cohesive contacts.
+
+    Edges: the blocks (a, b) of W's pattern (``indptr``, ``indices``: block CSR, the
+    diagonal blocks may be left out) with coh[a] and coh[b] (undirected).
+    Components are numbered 0, 1, ... in the order of their first contact; a
+    contact without cohesion gets -1.
+    """
+    m = coh.shape[0]
+    parent = np.arange(m)
+    for a in range(m):
+        if not coh[a]:
+            continue
+        for k in range(indptr[a], indptr[a + 1]):
+            b = indices[k]
+            if not coh[b] or b == a:
+                continue
+            ra = a
+            while parent[ra] != ra:
+                parent[ra] = parent[parent[ra]]
+                ra = parent[ra]
+            rb = b
+            while parent[rb] != rb:
+                parent[rb] = parent[parent[rb]]
+                rb = parent[rb]
+            if ra != rb:
+                if ra < rb:
+                    parent[rb] = ra
+                else:
+                    parent[ra] = rb
+    lab = np.full(m, -1, dtype=np.int64)
+    n = 0
+    for a in range(m):
+        if not coh[a]:
+            continue
+        r = a
+        while parent[r] != r:
+            r = parent[r]
+        if lab[r] < 0:       # the root is the component's smallest contact: numbered on first sight
+            lab[r] = n
+            n += 1
+        lab[a] = lab[r]
+    return lab
+
+
+@njit
+def _gather(off_indptr, off_indices, off_data, dblocks, F, mark, nmark):
     """Dense W_FF and W_FE of the fragment F (contacts), E_F its neighbours.
 
-    ``mark`` (m,) int64 is all -1 on entry and on return; ``nmark`` (m,) int64
-    likewise. Returns (WFF (3f, 3f), WFE (3f, 3e), E_F (e,) sorted).
+    W is given as :attr:`lcpgrain.problem.ContactProblem.split_blocks` (off-diagonal
+    blocks in block CSR, diagonal blocks apart). ``mark`` (m,) int64 is all -1 on
+    entry and on return; ``nmark`` (m,) int64 likewise. Returns (WFF (3f, 3f),
+    WFE (3f, 3e), E_F (e,) sorted).
     """
     f = F.shape[0]
     for i in range(f):
@@ -218,8 +285,8 @@ def _gather(indptr, indices, data, F, mark, nmark):
     ne = 0
     for i in range(f):
         a = F[i]
-        for k in range(indptr[a], indptr[a + 1]):
-            b = indices[k]
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            b = off_indices[k]
             if mark[b] < 0 and nmark[b] < 0:
                 nmark[b] = ne
                 ne += 1
@@ -227,8 +294,8 @@ def _gather(indptr, indices, data, F, mark, nmark):
     j = 0
     for i in range(f):
         a = F[i]
-        for k in range(indptr[a], indptr[a + 1]):
-            b = indices[k]
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            b = off_indices[k]
             if mark[b] < 0 and nmark[b] >= 0:
                 E[j] = b
                 j += 1
@@ -240,18 +307,21 @@ def _gather(indptr, indices, data, F, mark, nmark):
     WFE = np.zeros((3 * f, 3 * ne))
     for i in range(f):
         a = F[i]
-        for k in range(indptr[a], indptr[a + 1]):
-            b = indices[k]
+        for p in range(3):
+            for q in range(3):
+                WFF[3 * i + p, 3 * i + q] = dblocks[a, p, q]
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            b = off_indices[k]
             if mark[b] >= 0:
                 jb = mark[b]
                 for p in range(3):
                     for q in range(3):
-                        WFF[3 * i + p, 3 * jb + q] = data[k, p, q]
+                        WFF[3 * i + p, 3 * jb + q] = off_data[k, p, q]
             else:
                 jb = nmark[b]
                 for p in range(3):
                     for q in range(3):
-                        WFE[3 * i + p, 3 * jb + q] = data[k, p, q]
+                        WFE[3 * i + p, 3 * jb + q] = off_data[k, p, q]
     for i in range(f):
         mark[F[i]] = -1
     for j in range(ne):
@@ -259,53 +329,513 @@ def _gather(indptr, indices, data, F, mark, nmark):
     return WFF, WFE, E
 
 
-class _Fragment:
-    """One intact fragment's condensation (see the module docstring)."""
+@njit
+def _outside_blocks(off_indptr, off_indices, off_data, dblocks, has, E, posE):
+    """The blocks of W between contacts of E (posE[b] >= 0 for b in E, -1 elsewhere).
 
-    __slots__ = ("F", "dofs", "E", "dofs_E", "C", "g", "dinv", "Lf", "G", "rank", "range_defect")
+    Returns (rows, cols, data): positions in E and the (k, 3, 3) blocks, diagonal
+    blocks included (where present), by rows of E then the row's order.
+    """
+    nE = E.shape[0]
+    cnt = 0
+    for i in range(nE):
+        a = E[i]
+        if has[a]:
+            cnt += 1
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            if posE[off_indices[k]] >= 0:
+                cnt += 1
+    rows = np.empty(cnt, dtype=np.int64)
+    cols = np.empty(cnt, dtype=np.int64)
+    data = np.empty((cnt, 3, 3))
+    j = 0
+    for i in range(nE):
+        a = E[i]
+        if has[a]:
+            rows[j] = i
+            cols[j] = i
+            data[j] = dblocks[a]
+            j += 1
+        for k in range(off_indptr[a], off_indptr[a + 1]):
+            pb = posE[off_indices[k]]
+            if pb >= 0:
+                rows[j] = i
+                cols[j] = pb
+                data[j] = off_data[k]
+                j += 1
+    return rows, cols, data
 
-    def __init__(self, F, WFF, WFE, E, qF, rank_tol):
-        self.F = F
-        self.dofs = _dofs(F)
-        self.E = E
-        self.dofs_E = _dofs(E)
-        d = np.sqrt(np.maximum(np.diag(WFF), 0.0))
-        if not np.all(d > 0):
+
+class _Factor:
+    """The part of a fragment's condensation that depends on W_FF only (what a cache keeps).
+
+    Scaling D (per contact: sqrt(W_nn) on the normal row, sqrt((W_t1t1 + W_t2t2) / 2)
+    on both tangent rows: the same in every tangent basis, so D commutes with a
+    rotation of the tangent frame and the minimum-norm recovery does not depend on
+    that arbitrary basis). Pivoted Cholesky D^-1 W_FF D^-1 = L_f L_f^T (rank k, L11
+    its k x k pivot block), G = L_f^T L_f: C = L11^-1 (D^-1 W_FE)[piv],
+    g = L11^-1 (D^-1 q_F)[piv], r_F = -D^-1 L_f G^-1 (g + C r_E). L11^-1 and G^-1
+    are kept explicitly (dtrtri, dpotri: 66 x 66 on star grains, G's condition that
+    of the scaled W_FF on its range, 35 there), so that a reused factor costs two
+    small products per step.
+
+    Attributes
+    ----------
+    W : (3f, 3f) float
+        The W_FF factorised (m/s per N s), in the frames it was given in.
+    scale : float
+        max |W| (m/s per N s).
+    d, dinv : (3f,) float
+        D and D^-1.
+    pk : (k,) int64
+        The pivot rows.
+    Li, Gi : (k, k) float
+        L11^-1 (lower triangular) and G^-1.
+    Lf : (3f, k) float
+    rank : int
+    """
+
+    __slots__ = ("W", "scale", "d", "dinv", "pk", "Li", "Gi", "Lf", "rank")
+
+    def __init__(self, WFF, rank_tol):
+        diag = np.diag(WFF)
+        if not np.all(diag > 0):
             raise _Singular
+        dd = diag.reshape(-1, 3)
+        s = np.empty_like(dd)
+        s[:, 0] = dd[:, 0]
+        s[:, 1] = s[:, 2] = 0.5 * (dd[:, 1] + dd[:, 2])
+        d = np.sqrt(s.reshape(-1))
         dinv = 1.0 / d
         A = WFF * dinv[:, None] * dinv[None, :]
         c, piv, k, info = dpstrf(A, tol=rank_tol, lower=1)
         if info < 0 or k < 1:
             raise _Singular
         p = piv - 1                      # A[p][:, p] = L L^T, L (3f, k) in pivot order
-        L = np.tril(c)[:, :k]
-        L11 = L[:k]
-        Lf = np.empty_like(L)
+        L = np.tril(c[:, :k])
+        Lf = np.empty((A.shape[0], k))
         Lf[p] = L                        # A = Lf Lf^T
-        pk = p[:k]
-        self.C = sla.solve_triangular(L11, (dinv[:, None] * WFE)[pk], lower=True, check_finite=False)
-        y = dinv * qF
-        self.g = sla.solve_triangular(L11, y[pk], lower=True, check_finite=False)
-        self.G = sla.cho_factor(Lf.T @ Lf, lower=True, check_finite=False)
-        self.Lf = Lf
+        Li, info = dtrtri(np.ascontiguousarray(L[:k]), lower=1)
+        if info != 0:
+            raise _Singular
+        cf, info = dpotrf(Lf.T @ Lf, lower=1, clean=1)
+        if info != 0:
+            raise _Singular
+        Gi, info = dpotri(cf, lower=1)
+        if info != 0:
+            raise _Singular
+        Gi = np.tril(Gi)
+        Gi += np.tril(Gi, -1).T
+        self.W = WFF
+        self.scale = float(np.abs(WFF).max())
+        self.d = d
         self.dinv = dinv
+        self.pk = np.ascontiguousarray(p[:k])
+        self.Li = np.ascontiguousarray(np.tril(Li))
+        self.Gi = Gi
+        self.Lf = Lf
         self.rank = int(k)
-        # the part of q_F outside range(W_FF): what is left of u_F after the recovery
-        self.range_defect = float(np.linalg.norm(d * (y - Lf @ self.g)))
+
+
+class _Fragment:
+    """One intact fragment's condensation (see the module docstring and :class:`_Factor`).
+
+    ``cs`` (f, 2) or None: cos and sin of the rotation of each contact's tangent frame
+    from the frames ``factor`` was computed in to the problem's (see
+    :class:`CondensationCache`); None: the same frames.
+    """
+
+    __slots__ = ("F", "dofs", "E", "dofs_E", "C", "g", "factor", "cs", "rank", "range_defect")
+
+    def __init__(self, F, factor, WFE, E, qF, cs=None):
+        self.F = F
+        self.dofs = _dofs(F)
+        self.E = E
+        self.dofs_E = _dofs(E)
+        self.factor = factor
+        self.cs = cs
+        # C, g (in the factor's frames), and the part of q_F outside range(W_FF): what
+        # is left of u_F after the recovery
+        self.C, self.g, self.range_defect = _couple(factor.Li, factor.pk, factor.dinv, factor.d, factor.Lf, WFE, qF,
+                                                    _NO_ROTATION if cs is None else cs, cs is not None)
+        self.rank = factor.rank
 
     def recover(self, rE: np.ndarray) -> np.ndarray:
-        """r_F = -D^-1 L_f (L_f^T L_f)^-1 (g + C r_E): the minimum-norm reactions that keep F rigid."""
-        y = sla.cho_solve(self.G, self.g + self.C @ rE, check_finite=False)
-        return -(self.dinv * (self.Lf @ y))
+        """r_F = -D^-1 L_f G^-1 (g + C r_E): the minimum-norm reactions that keep F rigid."""
+        fa = self.factor
+        r = -(fa.dinv * (fa.Lf @ (fa.Gi @ (self.g + self.C @ rE))))
+        if self.cs is not None:          # back into the problem's frames
+            r = _rotate_rows(r.reshape(-1, 1), self.cs, -1.0).reshape(-1)
+        return r
+
+
+@njit
+def _rotate_rows(X, cs, sign):
+    """Rotate the tangent rows of X (3f, n): contact i's rows (t1, t2) by R(sign theta_i).
+
+    cs (f, 2): cos, sin of theta_i. sign +1: from the problem's frames into the frames
+    of a cached factor (x_ref = R x); -1: back (x = R^T x_ref). Returns a new array.
+    """
+    Y = X.copy()
+    f = cs.shape[0]
+    n = X.shape[1]
+    for i in range(f):
+        c = cs[i, 0]
+        s = sign * cs[i, 1]
+        for j in range(n):
+            x1 = X[3 * i + 1, j]
+            x2 = X[3 * i + 2, j]
+            Y[3 * i + 1, j] = c * x1 - s * x2
+            Y[3 * i + 2, j] = s * x1 + c * x2
+    return Y
+
+
+@njit
+def _within(A, B, tol):
+    """max |A - B| <= tol on the lower triangle of two square arrays (what dpstrf(lower) reads)."""
+    for i in range(A.shape[0]):
+        for j in range(i + 1):
+            if abs(A[i, j] - B[i, j]) > tol:
+                return False
+    return True
+
+
+@njit
+def _align(Wn, Wr, cs):
+    """Tangent-frame rotations taking Wn (the problem's frames) to Wr (a factor's); max |Q Wn Q^T - Wr|.
+
+    Per contact b, the rotation R_b = [[c, -s], [s, c]] of its tangent frame is fitted
+    (orthogonal Procrustes) on the normal rows, which a tangent rotation leaves alone:
+    Wn[n_a, t_b] = Wr[n_a, t_b] R_b for every contact a of the fragment. Written to
+    cs (f, 2); (1, 0) where the fit is undetermined. The returned mismatch (m/s per N s,
+    over the block lower triangle) is what decides: the fit is only a candidate.
+    """
+    f = cs.shape[0]
+    M = np.zeros((f, 2))          # per b: (M11 + M22, M21 - M12) of M = X_b^T X'_b
+    for a in range(f):            # row by row (contiguous)
+        for b in range(f):
+            x1 = Wr[3 * a, 3 * b + 1]
+            x2 = Wr[3 * a, 3 * b + 2]
+            y1 = Wn[3 * a, 3 * b + 1]
+            y2 = Wn[3 * a, 3 * b + 2]
+            M[b, 0] += x1 * y1 + x2 * y2
+            M[b, 1] += x2 * y1 - x1 * y2
+    for b in range(f):
+        c = M[b, 0]
+        s = M[b, 1]
+        h = math.hypot(c, s)
+        if h > 0.0:
+            cs[b, 0] = c / h
+            cs[b, 1] = s / h
+        else:
+            cs[b, 0] = 1.0
+            cs[b, 1] = 0.0
+    err = 0.0
+    Y = np.empty((3, 3))
+    for a in range(f):            # block (a, b) of Q Wn Q^T: rows turned by R_a, columns by R_b
+        ca = cs[a, 0]
+        sa = cs[a, 1]
+        for b in range(a + 1):
+            cb = cs[b, 0]
+            sb = cs[b, 1]
+            for q in range(3):
+                x0 = Wn[3 * a, 3 * b + q]
+                x1 = Wn[3 * a + 1, 3 * b + q]
+                x2 = Wn[3 * a + 2, 3 * b + q]
+                Y[0, q] = x0
+                Y[1, q] = ca * x1 - sa * x2
+                Y[2, q] = sa * x1 + ca * x2
+            for p in range(3):
+                y1 = Y[p, 1]
+                y2 = Y[p, 2]
+                e0 = abs(Y[p, 0] - Wr[3 * a + p, 3 * b])
+                e1 = abs(cb * y1 - sb * y2 - Wr[3 * a + p, 3 * b + 1])
+                e2 = abs(sb * y1 + cb * y2 - Wr[3 * a + p, 3 * b + 2])
+                err = max(err, e0, e1, e2)
+    return err
+
+
+@njit
+def _couple(Li, pk, dinv, d, Lf, WFE, qF, cs, rotate):
+    """C = L11^-1 (D^-1 W_FE)[pk], g = L11^-1 y[pk] and the range defect ||D (y - Lf g)||, y = D^-1 q_F.
+
+    With ``rotate``, W_FE's rows and q_F are first turned into the factor's frames
+    (``cs``, see :func:`_rotate_rows`).
+    """
+    n, e = WFE.shape
+    k = pk.shape[0]
+    y = np.empty(n)
+    for i in range(n // 3):
+        c = cs[i, 0] if rotate else 1.0
+        s = cs[i, 1] if rotate else 0.0
+        r0 = 3 * i
+        y[r0] = dinv[r0] * qF[r0]
+        y[r0 + 1] = dinv[r0 + 1] * (c * qF[r0 + 1] - s * qF[r0 + 2])
+        y[r0 + 2] = dinv[r0 + 2] * (s * qF[r0 + 1] + c * qF[r0 + 2])
+    X = np.empty((k, e))
+    yk = np.empty(k)
+    for t in range(k):
+        r = pk[t]
+        i = r // 3
+        comp = r - 3 * i
+        yk[t] = y[r]
+        if comp == 0 or not rotate:
+            for j in range(e):
+                X[t, j] = dinv[r] * WFE[r, j]
+        else:
+            c = cs[i, 0]
+            s = cs[i, 1]
+            a1 = 3 * i + 1
+            if comp == 1:
+                for j in range(e):
+                    X[t, j] = dinv[r] * (c * WFE[a1, j] - s * WFE[a1 + 1, j])
+            else:
+                for j in range(e):
+                    X[t, j] = dinv[r] * (s * WFE[a1, j] + c * WFE[a1 + 1, j])
+    C = Li @ X
+    g = Li @ yk
+    res = y - Lf @ g
+    defect = 0.0
+    for i in range(n):
+        defect += (d[i] * res[i]) ** 2
+    return C, g, math.sqrt(defect)
+
+
+class CondensationCache:
+    """Fragment factorisations kept from one condensed solve to the next (option ``cache``).
+
+    Most of a condensed solve's setup on a bonded engine step is the pivoted Cholesky
+    of every intact fragment's W_FF (850 of about 160 x 160 on the breakable
+    oedometer). While a grain's bonds stick its W_FF, written in the frames of its
+    bond points, is the same step after step but for the tangent frames: W_FF is
+    invariant under a rigid motion of the fragment, but the engine picks each
+    contact's tangents (t1, t2) as a fixed function of the normal in the world frame
+    (:func:`lcpgrain.dynamics.detection.contact_frames`), so when the grain turns they
+    turn about n with respect to it, and W_FF' = Q^T W_FF Q with Q = diag(1, R(theta_a))
+    per contact. A factor of W_FF is therefore kept with the matrix it factorised;
+    for a later W_FF' of the same contacts (same ids), with the rotations fitted by
+    :func:`_align`, on the lower triangle (the part the factorisation reads):
+
+    - ``hits`` / ``rotated``: max |Q W_FF' Q^T - W_FF| <= rtol max |W_FF| (Q = I for a
+      hit; rtol below): the factor is reused; W_FE and q_F are rotated into its frames, C and g
+      recomputed (they change every step), the recovered r_F rotated back;
+    - ``misses``: a fresh factorisation (new key, or a larger change; refactoring
+      on the cached scaling and pivot order was tried and measured no cheaper,
+      430-450 us against 410-420 us per star grain: the Cholesky and G, P are
+      flop-bound at this size).
+
+    The comparison is always with the matrix that was factorised (no drift over
+    steps). Keys are the ``ids`` of the fragment's contacts (sorted), so a problem
+    without ids, or with repeated ids, is not cached; a fragment whose contacts
+    change (a bond breaks) has a new key. Entries not used by a solve are dropped
+    at its end: the cache holds the fragments of the last solve only. Whatever it
+    holds, the solver's error is measured on the whole problem every round.
+
+    Parameters
+    ----------
+    rtol : float or None
+        Reuse tolerance, relative to the largest entry of W_FF. Default 1e-13: 30
+        times the round-off of W_FF from one step to the next (3e-15, the median
+        change measured on the 850-grain oedometer once the tangent rotations are
+        taken out), so a reused factor is one that would be computed again: the
+        solves give the same iterations, merges and reactions (to 1e-11) as without
+        the cache. About half the factors qualify there (the grains at rest): the
+        grains that move change by 1e-10..3e-9 a step (their bond points are not
+        exactly fixed to the tetrahedra: the gaps the drift correction closes).
+        None: min(1e-8, 1e-4 tol) for a solve to ``tol``, which reuses 98 % of the
+        factors after the first step. A factor of a W_FF off by delta (entrywise,
+        relative) leaves the recovered bond velocities off by
+        ||dW r_F|| <= 3 |F| delta max|W_FF| ||r_F||, at most 162 delta relative on star
+        grains, 0.016 tol, and the error is measured on the whole problem anyway; but
+        the condensed problem's duplicate contacts (equal in exact arithmetic, merged
+        by :func:`_merge_duplicates` at 1e-10 of S_aa, much smaller than W_aa) then stay
+        apart: 5-16 % more coarse contacts. Measured (benchmarks/oedometer.py, 20
+        steps, same run): at tol 1e-4 the solve stage falls to 0.59 of the uncached
+        one with None against 0.84 with 1e-13, the same coarse iterations; at tol 1e-6
+        one step of four took 2,056 coarse sweeps against 767, the reactions differ
+        from the uncached ones as much as the problem allows at ``tol`` (bonded
+        packings are statically indeterminate: permuting the contacts changes them
+        as much).
+    Attributes
+    ----------
+    stats : dict
+        Counts over the solves since construction: ``solves``, ``fragments`` (looked
+        up), ``hits``, ``rotated``, ``misses`` (as above), ``changed`` (misses whose
+        key was cached but whose W_FF differed beyond rtol).
+    last : dict or None
+        The same counts for the last solve that used the cache (None when its
+        problem had no usable ids).
+    """
+
+    def __init__(self, rtol: float | None = 1e-13):
+        if rtol is not None and not (isinstance(rtol, float) and 0.0 <= rtol < 1e-6):
+            raise SolverOptionError(f"CondensationCache rtol must be None or a float in [0, 1e-6), got {rtol!r}")
+        self.rtol = rtol
+        self._rtol = 0.0
+        self._entries: dict = {}
+        self._rank_tol = None
+        self.stats = {"solves": 0, "fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
+        self.last = None
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def clear(self) -> None:
+        """Forget every factor (the counts are kept)."""
+        self._entries.clear()
+
+    def _begin(self, rank_tol: float, tol: float) -> dict:
+        if rank_tol != self._rank_tol:   # factors of another pivot threshold are not reused
+            self._entries.clear()
+            self._rank_tol = rank_tol
+        self._rtol = min(1e-8, 1e-4 * float(tol)) if self.rtol is None else self.rtol
+        self.stats["solves"] += 1
+        return {}
+
+    def _factor(self, key: bytes, WFF: np.ndarray, rank_tol: float, used: dict, counts: dict):
+        """(factor, cs): the cached factor for ``key`` if WFF matches it (see the class notes), else a new one."""
+        counts["fragments"] += 1
+        fa = self._entries.get(key)
+        if fa is not None and fa.W.shape == WFF.shape:
+            tol = self._rtol * fa.scale
+            if _within(WFF, fa.W, tol):
+                counts["hits"] += 1
+                used[key] = fa
+                return fa, None
+            cs = np.empty((WFF.shape[0] // 3, 2))
+            err = _align(WFF, fa.W, cs)
+            if err <= tol:
+                counts["rotated"] += 1
+                used[key] = fa
+                return fa, cs
+            counts["changed"] += 1
+        counts["misses"] += 1
+        fa = _Factor(WFF, rank_tol)      # may raise _Singular
+        used[key] = fa
+        return fa, None
+
+    def _end(self, used: dict, counts: dict) -> None:
+        self._entries = used
+        self.last = counts
+        for k, v in counts.items():
+            self.stats[k] += v
+
+
+_NO_ROTATION = np.zeros((0, 2))
 
 
 class _Singular(Exception):
     """A fragment whose scaled W_FF cannot be factorised (a zero diagonal)."""
 
 
+_AR3 = np.arange(3, dtype=np.int64)
+
+
 def _dofs(idx: np.ndarray) -> np.ndarray:
     """The 3 rows (n, t1, t2) of each contact of idx."""
-    return (3 * np.asarray(idx, dtype=np.int64)[:, None] + np.arange(3)).ravel()
+    return (3 * np.asarray(idx, dtype=np.int64)[:, None] + _AR3).ravel()
+
+
+@njit
+def _assemble_coarse(nE, r0, c0, d0, pe_all, pe_ptr, S_all, s_ptr, Cg_all, qc):
+    """Block CSR of S = W_EE - sum_F S_F, and q_c -= sum_F C_F^T g_F (in place).
+
+    r0, c0, d0: W's blocks between contacts of E (positions in E, grouped by row).
+    Fragment j: its neighbours pe_all[pe_ptr[j]:pe_ptr[j + 1]] (positions in E, e_j
+    of them), S_j = C^T C row-major in S_all[s_ptr[j]:s_ptr[j + 1]] (3 e_j x 3 e_j),
+    C^T g in Cg_all[3 pe_ptr[j]:3 pe_ptr[j + 1]]. Duplicates are summed W's block
+    first, then the fragments in order. Returns (indptr, indices, data, diag): columns
+    sorted in each row, diag the position of each row's diagonal block (-1: none).
+    """
+    nf = pe_ptr.shape[0] - 1
+    # contact -> (fragment, local index)
+    fptr = np.zeros(nE + 1, dtype=np.int64)
+    for t in range(pe_all.shape[0]):
+        fptr[pe_all[t] + 1] += 1
+    for i in range(nE):
+        fptr[i + 1] += fptr[i]
+    fill = fptr[:-1].copy()
+    ffrag = np.empty(pe_all.shape[0], dtype=np.int64)
+    floc = np.empty(pe_all.shape[0], dtype=np.int64)
+    for j in range(nf):
+        for t in range(pe_ptr[j], pe_ptr[j + 1]):
+            i = pe_all[t]
+            ffrag[fill[i]] = j
+            floc[fill[i]] = t - pe_ptr[j]
+            fill[i] += 1
+    wptr = np.zeros(nE + 1, dtype=np.int64)
+    for k in range(r0.shape[0]):
+        wptr[r0[k] + 1] += 1
+    for i in range(nE):
+        wptr[i + 1] += wptr[i]
+    # pass 1: the columns of each row
+    seen = np.full(nE, -1, dtype=np.int64)
+    indptr = np.zeros(nE + 1, dtype=np.int64)
+    for i in range(nE):
+        n = 0
+        for k in range(wptr[i], wptr[i + 1]):
+            c = c0[k]
+            if seen[c] != i:
+                seen[c] = i
+                n += 1
+        for u in range(fptr[i], fptr[i + 1]):
+            j = ffrag[u]
+            for t in range(pe_ptr[j], pe_ptr[j + 1]):
+                c = pe_all[t]
+                if seen[c] != i:
+                    seen[c] = i
+                    n += 1
+        indptr[i + 1] = indptr[i] + n
+    nb = indptr[nE]
+    indices = np.empty(nb, dtype=np.int64)
+    data = np.zeros((nb, 3, 3))
+    diag = np.full(nE, -1, dtype=np.int64)
+    pos = np.full(nE, -1, dtype=np.int64)
+    seen[:] = -1
+    for i in range(nE):
+        s = indptr[i]
+        n = 0
+        for k in range(wptr[i], wptr[i + 1]):
+            c = c0[k]
+            if seen[c] != i:
+                seen[c] = i
+                indices[s + n] = c
+                n += 1
+        for u in range(fptr[i], fptr[i + 1]):
+            j = ffrag[u]
+            for t in range(pe_ptr[j], pe_ptr[j + 1]):
+                c = pe_all[t]
+                if seen[c] != i:
+                    seen[c] = i
+                    indices[s + n] = c
+                    n += 1
+        indices[s:s + n].sort()
+        for q in range(n):
+            pos[indices[s + q]] = s + q
+        if pos[i] >= 0:
+            diag[i] = pos[i]
+        for k in range(wptr[i], wptr[i + 1]):
+            p = pos[c0[k]]
+            for a in range(3):
+                for b in range(3):
+                    data[p, a, b] += d0[k, a, b]
+        for u in range(fptr[i], fptr[i + 1]):
+            j = ffrag[u]
+            la = floc[u]
+            e = pe_ptr[j + 1] - pe_ptr[j]
+            n3 = 3 * e
+            base = s_ptr[j]
+            for lb in range(e):
+                p = pos[pe_all[pe_ptr[j] + lb]]
+                for a in range(3):
+                    row = base + (3 * la + a) * n3 + 3 * lb
+                    for b in range(3):
+                        data[p, a, b] -= S_all[row + b]
+            for a in range(3):
+                qc[3 * i + a] -= Cg_all[3 * (pe_ptr[j] + la) + a]
+        for q in range(n):
+            pos[indices[s + q]] = -1
+    return indptr, indices, data, diag
 
 
 def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
@@ -317,7 +847,7 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
     from lcpgrain.problem import BlockStructure
 
     m = problem.m
-    B = problem.blocks
+    oi, ox, od, db, has = problem.split_blocks
     inF = np.zeros(m, dtype=bool)
     for fr, on in zip(frs, condensed):
         if on:
@@ -328,45 +858,31 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
         return E, None, np.zeros(0, dtype=bool)
     posE = np.full(m, -1, dtype=np.int64)
     posE[E] = np.arange(nE)
-    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
-    keep = ~inF[rows] & ~inF[B.indices]
-    br = [posE[rows[keep]]]
-    bc = [posE[B.indices[keep]]]
-    bd = [B.data[keep]]
+    r0_, c0_, d0_ = _outside_blocks(oi, ox, od, db, has, E, posE)
     qc = problem.q[_dofs(E)].copy()
-    for fr, on in zip(frs, condensed):
-        if not on or fr.E.size == 0:
-            continue
-        pe = posE[fr.E]
-        e = pe.size
-        S = fr.C.T @ fr.C
-        br.append(np.repeat(pe, e))
-        bc.append(np.tile(pe, e))
-        bd.append(-S.reshape(e, 3, e, 3).transpose(0, 2, 1, 3).reshape(e * e, 3, 3))
-        np.subtract.at(qc, _dofs(pe), fr.C.T @ fr.g)
-    br = np.concatenate(br)
-    bc = np.concatenate(bc)
-    bd = np.concatenate(bd)
-    key = br * max(nE, 1) + bc
-    order = np.argsort(key, kind="stable")
-    key = key[order]
-    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-    data = np.add.reduceat(bd[order], start, axis=0)
-    urow = br[order][start]
-    ucol = bc[order][start]
-    indptr = np.zeros(nE + 1, dtype=np.int64)
-    np.cumsum(np.bincount(urow, minlength=nE), out=indptr[1:])
+    # each condensed fragment's S_F = C^T C and C^T g, written straight into flat buffers
+    on = [fr for fr, c in zip(frs, condensed) if c and fr.E.size]
+    sizes = np.array([fr.E.size for fr in on], dtype=np.int64)
+    pe_ptr = np.zeros(sizes.size + 1, dtype=np.int64)
+    np.cumsum(sizes, out=pe_ptr[1:])
+    s_ptr = np.zeros(sizes.size + 1, dtype=np.int64)
+    np.cumsum(9 * sizes * sizes, out=s_ptr[1:])
+    pe_all = posE[np.concatenate([fr.E for fr in on])] if on else np.zeros(0, dtype=np.int64)
+    S_all = np.empty(int(s_ptr[-1]))
+    Cg_all = np.empty(3 * int(pe_ptr[-1]))
+    for j, fr in enumerate(on):
+        n3 = 3 * int(sizes[j])
+        np.dot(fr.C.T, fr.C, out=S_all[s_ptr[j]:s_ptr[j + 1]].reshape(n3, n3))
+        Cg_all[3 * pe_ptr[j]:3 * pe_ptr[j + 1]] = fr.C.T @ fr.g
+    indptr, ucol, data, diag = _assemble_coarse(nE, r0_, c0_, d0_, pe_all, pe_ptr, S_all, s_ptr, Cg_all, qc)
     Wc = sp.bsr_matrix((data, ucol, indptr), shape=(3 * nE, 3 * nE)).tocsr()
     cohesion = None if problem.cohesion is None else problem.cohesion[E]
     coarse = ContactProblem(Wc, qc, problem.mu[E], cohesion, None if problem.ids is None else problem.ids[E],
                             source=problem.source)
     # the block structure is known: seed the cached property (saves a BSR conversion)
-    diag = np.full(nE, -1, dtype=np.int64)
-    on = np.flatnonzero(urow == ucol)
-    diag[urow[on]] = on
-    coarse.__dict__["blocks"] = BlockStructure(indptr, ucol.astype(np.int64), np.ascontiguousarray(data), diag)
+    coarse.__dict__["blocks"] = BlockStructure(indptr, ucol, data, diag)
     # internal contacts: the condensed diagonal block vanishes against W's
-    Wdiag = np.abs(B.data[B.diag[E]]).reshape(nE, 9).max(axis=1) if nE else np.zeros(0)
+    Wdiag = np.abs(db[E]).reshape(nE, 9).max(axis=1) if nE else np.zeros(0)
     Sdiag = np.zeros(nE)
     ok = diag >= 0
     Sdiag[ok] = np.abs(data[diag[ok]]).reshape(-1, 9).max(axis=1)
@@ -405,6 +921,45 @@ class _Merge:
         return (R.reshape(-1, 3)[self.group] / self.count[self.group, None]).reshape(-1)
 
 
+@njit
+def _duplicate_pairs(indptr, indices, data, diag, mu, c, q, q_abs):
+    """The pairs a < b of :func:`_merge_duplicates`'s test, as two (k,) int64 arrays.
+
+    A stored block (a, b), a < b, with both diagonal blocks present, mu_a = mu_b,
+    c_a = c_b = 0, max |S_aa + S_bb - S_ab - S_ab^T| <= 1e-10 max(max |S_aa|, max |S_bb|)
+    and max |q_a - q_b| <= q_abs.
+    """
+    m = indptr.shape[0] - 1
+    ra = np.empty(indices.shape[0], dtype=np.int64)
+    rb = np.empty(indices.shape[0], dtype=np.int64)
+    n = 0
+    for a in range(m):
+        da = diag[a]
+        if da < 0 or c[a] != 0.0:
+            continue
+        for k in range(indptr[a], indptr[a + 1]):
+            b = indices[k]
+            if b <= a or mu[a] != mu[b] or c[b] != 0.0 or diag[b] < 0:
+                continue
+            db = diag[b]
+            dq = 0.0
+            for i in range(3):
+                dq = max(dq, abs(q[3 * a + i] - q[3 * b + i]))
+            if dq > q_abs:
+                continue
+            sc = 0.0
+            e = 0.0
+            for i in range(3):
+                for j in range(3):
+                    sc = max(sc, abs(data[da, i, j]), abs(data[db, i, j]))
+                    e = max(e, abs(data[da, i, j] + data[db, i, j] - data[k, i, j] - data[k, j, i]))
+            if e <= 1e-10 * sc:
+                ra[n] = a
+                rb[n] = b
+                n += 1
+    return ra[:n].copy(), rb[:n].copy()
+
+
 def _merge_duplicates(coarse: ContactProblem, q_rel: float) -> _Merge | None:
     """Merge the contacts of the condensed problem that are the same constraint.
 
@@ -428,23 +983,12 @@ def _merge_duplicates(coarse: ContactProblem, q_rel: float) -> _Merge | None:
 
     B = coarse.blocks
     m = coarse.m
-    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
-    k = np.flatnonzero(rows < B.indices)
-    a, b = rows[k], B.indices[k]
-    ok = coarse.mu[a] == coarse.mu[b]
-    if coarse.cohesion is not None:
-        ok &= (coarse.cohesion[a] == 0.0) & (coarse.cohesion[b] == 0.0)
-    S11 = B.data[B.diag[a]]
-    S22 = B.data[B.diag[b]]
-    S12 = B.data[k]
-    scale = np.maximum(np.abs(S11).reshape(-1, 9).max(axis=1), np.abs(S22).reshape(-1, 9).max(axis=1))
-    Q = S11 + S22 - S12 - S12.transpose(0, 2, 1)
-    ok &= np.abs(Q).reshape(-1, 9).max(axis=1) <= 1e-10 * scale
-    qq = coarse.q.reshape(-1, 3)
-    ok &= np.abs(qq[a] - qq[b]).max(axis=1) <= q_rel * float(np.linalg.norm(coarse.q))
-    if not ok.any():
+    a, b = _duplicate_pairs(B.indptr, B.indices, B.data, B.diag, coarse.mu, coarse.c, coarse.q,
+                            q_rel * float(np.linalg.norm(coarse.q)))
+    if a.size == 0:
         return None
-    G = sp.csr_matrix((np.ones(int(ok.sum())), (a[ok], b[ok])), shape=(m, m))
+    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
+    G = sp.csr_matrix((np.ones(a.size), (a, b)), shape=(m, m))
     _, lab = connected_components(G, directed=False)
     first = np.full(lab.max() + 1, m, dtype=np.int64)
     np.minimum.at(first, lab, np.arange(m, dtype=np.int64))
@@ -536,7 +1080,11 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
         after every round. ``info``: ``fragments``, ``released``, ``rounds`` (per
         round: coarse contacts, coarse tol, status, iterations, error after the round),
         ``fragment_fixes`` (NSGS runs on single fragments), ``range_defect`` (largest
-        ||u_F|| the recovery leaves, m/s), ``times`` (s: condense, coarse, recover, fix).
+        ||u_F|| the recovery leaves, m/s), ``times`` (s: condense = factor + build, coarse,
+        recover, fix; fragments: the grouping, W's block view included when it was
+        not built yet; factor: the fragments' condensations; build: the condensed
+        problem and its merge), ``cache`` (with option ``cache``: this call's counts,
+        :attr:`CondensationCache.stats`).
     """
     from threadpoolctl import threadpool_limits
 
@@ -546,15 +1094,26 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
 
 
 def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
-              max_fragment: int | None = None) -> tuple[list, np.ndarray]:
-    """(fragments, condensed (k,) bool): a :class:`_Fragment` per group of bond points.
+              max_fragment: int | None = None, cache: "CondensationCache | None" = None, tol: float = 1e-8):
+    """(fragments, condensed (k,) bool): a :class:`_Fragment` per group.
 
     A group larger than ``max_fragment`` points (None: no limit), or whose W_FF
     cannot be factorised, is left uncondensed (None in the list, False in the mask).
+    With a ``cache`` (and unique ``problem.ids``) the factors come from it where
+    W_FF allows (:class:`CondensationCache`, its ``last`` counts this call; ``tol``:
+    the solve's, for the cache's default reuse tolerance); each group is then taken
+    in the order of its contacts' ids.
     """
-    B = problem.blocks
+    oi, ox, od, db = problem.split_blocks[:4]
     mark = np.full(problem.m, -1, dtype=np.int64)
     nmark = np.full(problem.m, -1, dtype=np.int64)
+    ids = problem.ids
+    if cache is not None and (ids is None or np.any(np.diff(np.sort(ids)) == 0)):
+        cache.last = None
+        cache = None
+    if cache is not None:
+        used = cache._begin(rank_tol, tol)
+        counts = {"fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
     frs = []
     condensed = np.ones(len(groups), dtype=bool)
     for i, F in enumerate(groups):
@@ -562,12 +1121,24 @@ def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
             frs.append(None)
             condensed[i] = False
             continue
-        WFF, WFE, E = _gather(B.indptr, B.indices, B.data, F, mark, nmark)
+        key = None
+        if cache is not None:
+            kF = ids[F]
+            o = np.argsort(kF)
+            F = F[o]
+            key = kF[o].tobytes()
+        WFF, WFE, E = _gather(oi, ox, od, db, F, mark, nmark)
         try:
-            frs.append(_Fragment(F, WFF, WFE, E, problem.q[_dofs(F)], rank_tol))
+            if cache is None:
+                fa, cs = _Factor(WFF, rank_tol), None
+            else:
+                fa, cs = cache._factor(key, WFF, rank_tol, used, counts)
+            frs.append(_Fragment(F, fa, WFE, E, problem.q[_dofs(F)], cs))
         except _Singular:
             frs.append(None)
             condensed[i] = False
+    if cache is not None:
+        cache._end(used, counts)
     return frs, condensed
 
 
@@ -589,7 +1160,9 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     def left():
         return None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
 
+    tg = time.perf_counter()
     groups = fragments(problem)
+    tg = time.perf_counter() - tg
     if not groups:  # nothing to condense: the coarse method (auto: as it is) on the whole problem
         res = coarse_fn(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
                         **({"bonded": "nsgs"} if opt.coarse == "auto" else {}))
@@ -597,15 +1170,18 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
         res.method = "condensed"
         return res
 
-    times = {"condense": 0.0, "coarse": 0.0, "recover": 0.0, "fix": 0.0}
+    times = {"condense": 0.0, "coarse": 0.0, "recover": 0.0, "fix": 0.0, "fragments": tg, "factor": 0.0,
+             "build": 0.0}
     tc = time.perf_counter()
-    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment)
+    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment, opt.cache, tol)
+    cache_counts = None if opt.cache is None else opt.cache.last
     neighbours = {}
     for i, fr in enumerate(frs):
         if fr is not None:
             for e in fr.E.tolist():
                 neighbours.setdefault(e, []).append(i)
-    times["condense"] += time.perf_counter() - tc
+    times["factor"] = time.perf_counter() - tc
+    times["condense"] += times["factor"]
 
     u = problem.velocity(r)
     err, err_q = fc3d_error(problem, r, u)
@@ -644,6 +1220,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
             rebuild = False
             tol_c = None
         dE = _dofs(E)
+        times["build"] += time.perf_counter() - tc
         times["condense"] += time.perf_counter() - tc
         if tol_c is None:  # the coarse tolerance from the ratio of the two normalisations
             rE = r[dE] if merge is None else merge.gather(r[dE])
@@ -737,5 +1314,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
             "rounds": rounds_info, "fragment_fixes": n_fix, "polish_sweeps": polish, "coarse": opt.coarse,
             "range_defect": max((fr.range_defect for fr in frs if fr is not None), default=0.0),
             "times": times}
+    if cache_counts is not None:
+        info["cache"] = cache_counts
     return finish(problem, r, tol=tol, iterations=used + polish, status=status, t0=t0, history=hist,
                   method="condensed", info=info, u=u, errors=(err, err_q))
