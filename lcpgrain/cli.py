@@ -338,7 +338,8 @@ def _gamma_cmd(args) -> int:
     else:
         g, sd = res["gamma_mean"], res["gamma_std"]
         print(f"Gamma = {g} +- {sd} N/m (differential, {res['broken_runs']} of {len(res['runs'])} runs broke); "
-              f"ledger {res['gamma_ledger_mean']} N/m")
+              f"ledger {res['gamma_ledger_mean']} N/m; noise floor of the differential method (the "
+              f"{res['unbroken_runs']} runs that did not break): {res['noise_E']} J, {res['noise_gamma']} N/m")
     return 0
 
 

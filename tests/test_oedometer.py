@@ -180,3 +180,18 @@ def test_cli_gamma_argument_errors(tmp_path, capsys):
         assert main(["oedometer", "--grains", "3", "--gamma", arg, "--sample", str(tmp_path / "none.h5")]) == 1
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--gamma" in err[0], err
+
+
+def test_gamma_summary_reports_the_noise_of_unbroken_runs():
+    from lcpgrain.scenes.oedometer import gamma_summary
+
+    rows = [{"E_rupt": 0.03, "E_rupt_ledger": 0.001, "dS": 0.002, "gamma": 15.0, "gamma_ledger": 0.5},
+            {"E_rupt": 0.05, "E_rupt_ledger": 0.002, "dS": 0.004, "gamma": 12.5, "gamma_ledger": 0.5},
+            {"E_rupt": 0.03, "E_rupt_ledger": 0.0, "dS": 0.0, "gamma": None, "gamma_ledger": None},
+            {"E_rupt": -0.04, "E_rupt_ledger": 0.0, "dS": 0.0, "gamma": None, "gamma_ledger": None}]
+    g = gamma_summary(rows)
+    assert g["gamma_mean"] == pytest.approx(13.75) and g["gamma_std"] == pytest.approx(np.std([15, 12.5], ddof=1))
+    assert (g["broken_runs"], g["unbroken_runs"]) == (2, 2)
+    assert g["noise_E"] == pytest.approx(np.sqrt((0.03 ** 2 + 0.04 ** 2) / 2))
+    assert g["noise_gamma"] == pytest.approx(g["noise_E"] / 0.003)
+    assert gamma_summary(rows[:2])["noise_E"] is None

@@ -56,7 +56,7 @@ from lcpgrain.geometry.packing import pack_grains
 from lcpgrain.output import save_figure
 from lcpgrain.scenes.build import grain_model
 
-__all__ = ["energy_split", "plot_energy_split", "loading_model", "default_box_side", "gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
+__all__ = ["gamma_summary", "energy_split", "plot_energy_split", "loading_model", "default_box_side", "gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
            "SAMPLE_SCHEMA", "RESULT_SCHEMA", "save_result"]
 
 SAMPLE_SCHEMA = "lcpgrain.oedometer-sample/1"
@@ -548,10 +548,10 @@ def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: 
           progress: bool = False, **kw) -> dict:
     """The Gamma protocol (module docstring): ``runs`` runs with one breakable grain each.
 
-    Returns a dict: gamma_mean, gamma_std (N/m, differential E_rupt / dS over the
-    runs whose grain broke), gamma_ledger_mean, gamma_ledger_std (ledger cohesion
-    work / dS), runs (per run: grain, E_rupt, E_rupt_ledger, dS, gamma,
-    gamma_ledger, bonds_broken), reference (scalars of the all-unbreakable run).
+    Returns the dict of :func:`gamma_summary` (gamma_mean, gamma_std, the ledger's,
+    the noise floor from the runs whose grain did not break, runs: per run grain,
+    E_rupt, E_rupt_ledger, dS, gamma, gamma_ledger, bonds_broken, strain) and
+    reference (scalars of the all-unbreakable run).
     """
     if runs < 1 or runs > sample.n_grains:
         raise OedometerError(f"runs must be in [1, {sample.n_grains}], got {runs}")
@@ -562,13 +562,42 @@ def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: 
     for g in chosen:
         row, res = _one_grain_run(sample, int(g), ref.curves, progress=progress, **kw)
         rows.append({**row, "wall_s": res.summary["wall_s"]})
-    gs = np.array([r["gamma"] for r in rows if r["gamma"] is not None])
-    gl = np.array([r["gamma_ledger"] for r in rows if r["gamma_ledger"] is not None])
+    return {**gamma_summary(rows), "reference": ref.scalars()}
+
+
+def gamma_summary(rows: list) -> dict:
+    """Gamma over the runs of the protocol, with the differential method's noise floor.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Per run: E_rupt (J, differential), E_rupt_ledger (J), dS (m^2), gamma and
+        gamma_ledger (N/m, None when the grain did not break), as returned by
+        :func:`gamma` or stored by ``lcpgrain sweep gamma``.
+
+    Returns
+    -------
+    dict
+        gamma_mean, gamma_std (N/m, over the runs that broke), gamma_ledger_mean,
+        gamma_ledger_std, broken_runs, runs (the rows), and the control given by the
+        runs whose grain did NOT break (dS = 0): their differential E_rupt is pure
+        trajectory divergence (the breakable grain is made of tetrahedra, so its run
+        leaves the reference's path from the first step). ``noise_E`` (J): the RMS of
+        those E_rupt (None without such runs); ``noise_gamma`` (N/m): noise_E over the
+        median dS of the broken runs, the size of a Gamma the method cannot tell from zero.
+    """
+    gs = np.array([r["gamma"] for r in rows if r.get("gamma") is not None], dtype=float)
+    gl = np.array([r["gamma_ledger"] for r in rows if r.get("gamma_ledger") is not None], dtype=float)
+    ctrl = np.array([r["E_rupt"] for r in rows if not (r.get("dS") or 0) > 0], dtype=float)
+    dS = np.array([r["dS"] for r in rows if (r.get("dS") or 0) > 0], dtype=float)
     nan = float("nan")
-    return {"gamma_mean": float(gs.mean()) if gs.size else nan, "gamma_std": float(gs.std(ddof=1)) if gs.size > 1
-            else nan, "gamma_ledger_mean": float(gl.mean()) if gl.size else nan,
-            "gamma_ledger_std": float(gl.std(ddof=1)) if gl.size > 1 else nan, "runs": rows,
-            "broken_runs": int(gs.size), "reference": ref.scalars()}
+    noise = float(np.sqrt(np.mean(ctrl ** 2))) if ctrl.size else None
+    return {"gamma_mean": float(gs.mean()) if gs.size else nan,
+            "gamma_std": float(gs.std(ddof=1)) if gs.size > 1 else nan,
+            "gamma_ledger_mean": float(gl.mean()) if gl.size else nan,
+            "gamma_ledger_std": float(gl.std(ddof=1)) if gl.size > 1 else nan, "runs": list(rows),
+            "broken_runs": int(gs.size), "unbroken_runs": int(ctrl.size), "noise_E": noise,
+            "noise_gamma": (noise / float(np.median(dS))) if noise is not None and dS.size else None}
 
 
 def energy_split(breakable: OedometerResult, unbreakable: OedometerResult, gamma_mean: float,
