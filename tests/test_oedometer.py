@@ -194,4 +194,5 @@ def test_gamma_summary_reports_the_noise_of_unbroken_runs():
     assert (g["broken_runs"], g["unbroken_runs"]) == (2, 2)
     assert g["noise_E"] == pytest.approx(np.sqrt((0.03 ** 2 + 0.04 ** 2) / 2))
     assert g["noise_gamma"] == pytest.approx(g["noise_E"] / 0.003)
+    assert g["gamma_fit"] == pytest.approx((0.03 * 0.002 + 0.05 * 0.004) / (0.002 ** 2 + 0.004 ** 2))
     assert gamma_summary(rows[:2])["noise_E"] is None

@@ -585,6 +585,10 @@ def gamma_summary(rows: list) -> dict:
         leaves the reference's path from the first step). ``noise_E`` (J): the RMS of
         those E_rupt (None without such runs); ``noise_gamma`` (N/m): noise_E over the
         median dS of the broken runs, the size of a Gamma the method cannot tell from zero.
+        ``gamma_fit``, ``gamma_fit_se`` (N/m): the least-squares slope of E_rupt against
+        dS through the origin over the broken runs, sum(E dS) / sum(dS^2), and its
+        standard error (it weights the runs by their crack area, where the mean of the
+        ratios gives a run with a small dS the same weight as the noise makes it large).
     """
     gs = np.array([r["gamma"] for r in rows if r.get("gamma") is not None], dtype=float)
     gl = np.array([r["gamma_ledger"] for r in rows if r.get("gamma_ledger") is not None], dtype=float)
@@ -592,7 +596,13 @@ def gamma_summary(rows: list) -> dict:
     dS = np.array([r["dS"] for r in rows if (r.get("dS") or 0) > 0], dtype=float)
     nan = float("nan")
     noise = float(np.sqrt(np.mean(ctrl ** 2))) if ctrl.size else None
-    return {"gamma_mean": float(gs.mean()) if gs.size else nan,
+    Eb = np.array([r["E_rupt"] for r in rows if (r.get("dS") or 0) > 0], dtype=float)
+    fit = se = nan
+    if dS.size:
+        fit = float(np.sum(Eb * dS) / np.sum(dS ** 2))
+        if dS.size > 1:
+            se = float(np.sqrt(np.sum((Eb - fit * dS) ** 2) / (dS.size - 1) / np.sum(dS ** 2)))
+    return {"gamma_mean": float(gs.mean()) if gs.size else nan, "gamma_fit": fit, "gamma_fit_se": se,
             "gamma_std": float(gs.std(ddof=1)) if gs.size > 1 else nan,
             "gamma_ledger_mean": float(gl.mean()) if gl.size else nan,
             "gamma_ledger_std": float(gl.std(ddof=1)) if gl.size > 1 else nan, "runs": list(rows),
