@@ -74,9 +74,10 @@ assembly fills), the grouping, the gathering of W_FF and W_FE, the assembly of t
 condensed problem and the duplicate test of step 3 are numba kernels. Measured on
 the 850-grain breakable oedometer (49,200 contacts, tol 1e-4, 20 steps,
 benchmarks/oedometer.py --cache both, same run on the loaded 2-core machine):
-the solve stage 822 ms a step without the cache, 562 ms with it at the cache's
-``rtol=None`` (935 ms before this rework, same session); see
-:class:`CondensationCache` for the default, exact reuse tolerance.
+the solve stage 709 ms a step without the cache, 625 ms with it at the default,
+exact reuse tolerance (factorisations 438 and 326 ms); in another run 730 ms
+without and 410 ms with ``rtol=None``; 845 ms before this rework (same session).
+See :class:`CondensationCache`.
 
 Limit: the part of q_F outside range(W_FF) (the bonds' drift correction and the
 tetrahedra's own gyroscopic terms are consistent with a rigid motion to first
@@ -650,8 +651,8 @@ class CondensationCache:
         the condensed problem's duplicate contacts (equal in exact arithmetic, merged
         by :func:`_merge_duplicates` at 1e-10 of S_aa, much smaller than W_aa) then stay
         apart: 5-16 % more coarse contacts. Measured (benchmarks/oedometer.py, 20
-        steps, same run): at tol 1e-4 the solve stage falls to 0.59 of the uncached
-        one with None against 0.84 with 1e-13, the same coarse iterations; at tol 1e-6
+        steps, same run): at tol 1e-4 the solve stage falls to 0.56 of the uncached
+        one with None against 0.88 with 1e-13, the same coarse iterations; at tol 1e-6
         one step of four took 2,056 coarse sweeps against 767, the reactions differ
         from the uncached ones as much as the problem allows at ``tol`` (bonded
         packings are statically indeterminate: permuting the contacts changes them
