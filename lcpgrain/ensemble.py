@@ -724,7 +724,16 @@ def local_cluster(workers: int, **kwargs):
                 dashboard_address="127.0.0.1:0",  # the HTTP server starts anyway: no fixed port
                 silence_logs=logging.ERROR, env=env)
     opts.update(kwargs)
-    return LocalCluster(**opts)
+    import dask
+
+    # the worker process imports numba before it applies ``env``: numba would then run on
+    # the default thread count and refuse any later JIT compilation ("Cannot set
+    # NUMBA_NUM_THREADS to a different value once the threads have been launched", seen
+    # on sweep runs that compiled a kernel). The nanny's pre-spawn environment is in
+    # place before the process starts.
+    pre = {**dask.config.get("distributed.nanny.pre-spawn-environ", default={}), **env}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": pre}):
+        return LocalCluster(**opts)
 
 
 class _Collector:

@@ -126,6 +126,23 @@ def test_local_cluster_workers_import_this_tree(client):
     assert len(files) == 2 and set(files.values()) == {_lcpgrain_file()}
 
 
+def _numba_threads():
+    import os
+
+    import numba
+    from numba.core import config
+
+    config.reload_config()   # what every JIT compilation does first: raises if env and pool disagree
+    return os.environ.get("NUMBA_NUM_THREADS"), numba.config.NUMBA_NUM_THREADS
+
+
+def test_local_cluster_workers_run_numba_on_one_thread_and_can_compile(client):
+    # the worker imports numba before it applies the nanny's env: the env must be set before
+    # the process starts, or numba keeps the default pool and refuses later compilations
+    got = client.run(_numba_threads)
+    assert len(got) == 2 and set(got.values()) == {("1", 1)}
+
+
 def same_bits(a, b) -> bool:
     """Equal scalars, floats compared bit for bit (NaN == NaN)."""
     if isinstance(a, dict) and isinstance(b, dict):
