@@ -126,21 +126,43 @@ def test_local_cluster_workers_import_this_tree(client):
     assert len(files) == 2 and set(files.values()) == {_lcpgrain_file()}
 
 
-def _numba_threads():
+_NUMBA_PROBE = """
+import lcpgrain.ensemble as ens   # a script that imports lcpgrain first, as the `lcpgrain` command does
+
+
+def probe():
     import os
 
     import numba
     from numba.core import config
 
-    config.reload_config()   # what every JIT compilation does first: raises if env and pool disagree
-    return os.environ.get("NUMBA_NUM_THREADS"), numba.config.NUMBA_NUM_THREADS
+    n = numba.get_num_threads()   # launches the thread pool, as a parallel kernel does
+    config.reload_config()        # what every JIT compilation does first: raises if env and pool disagree
+    return os.environ.get("NUMBA_NUM_THREADS"), n
 
 
-def test_local_cluster_workers_run_numba_on_one_thread_and_can_compile(client):
-    # the worker imports numba before it applies the nanny's env: the env must be set before
-    # the process starts, or numba keeps the default pool and refuses later compilations
-    got = client.run(_numba_threads)
-    assert len(got) == 2 and set(got.values()) == {("1", 1)}
+if __name__ == "__main__":
+    import distributed
+
+    with ens.local_cluster(1) as cluster, distributed.Client(cluster) as c:
+        print(repr(c.submit(probe).result()))
+"""
+
+
+def test_local_cluster_workers_run_numba_on_one_thread_and_can_compile(tmp_path):
+    # a spawned worker re-imports the main script (here: lcpgrain, hence numba) before it
+    # applies the nanny's env; the env must be in place before the process starts, or
+    # numba keeps its default pool and refuses any later JIT compilation
+    import subprocess
+    import sys
+
+    pytest.importorskip("distributed")
+    script = tmp_path / "probe.py"
+    script.write_text(_NUMBA_PROBE)
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(ens.__file__).parents[1])})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "('1', 1)"
 
 
 def same_bits(a, b) -> bool:
