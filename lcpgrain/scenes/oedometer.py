@@ -346,7 +346,12 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         against tol 1e-8, dt 1e-4 s): at 1e-4 and looser the ledger closes only to
         5-25 % and W_ext is off by 1.5-16x; at 1e-6 the closure is 0.2-0.8 %, W_ext
         within 26-37 %, e within 2e-4 (a granular trajectory diverges: W_ext at a
-        given strain is not reproducible beyond that).
+        given strain is not reproducible beyond that). The breakable form (40 grains to
+        2 %, against tol 1e-6, dt 1e-4 s, ``--form breakable``) is better behaved: at
+        tol 1e-4 W_ext within 5.5-6 %, dS within 1-29 %, e within 4e-5, closure 8e-5 to
+        5e-4, at 1/5 of the cost of 1e-6, where 26 % of the steps miss 1e-6. At full
+        size (850 grains) 1e-6 is out of the solvers' reach (NSGS and Newton stall near
+        1e-5): use 1e-4 there.
     solver : str
     C_n : float, Pa
         Normal cohesion of the bonds (tangential mu C_n).
