@@ -6,12 +6,12 @@ from hypothesis import given, settings, strategies as st
 
 import lcpgrain
 from lcpgrain import ContactProblem
-from lcpgrain.dynamics.model import Wall, initial_state
+from lcpgrain.dynamics.model import initial_state
 from lcpgrain.dynamics.step import step
 from lcpgrain.generate import granular_problem, random_local_problem
-from lcpgrain.geometry.grains import random_grain
-from lcpgrain.scenes.build import grain_model, rest_on_largest_face
 from lcpgrain.solvers import SolverOptionError
+
+from _column_scene import column_model
 from lcpgrain.solvers.condensed import _coarse_problem, _condense, _dofs, _merge_duplicates, fragments
 from lcpgrain.verify import certificates
 
@@ -20,14 +20,7 @@ from lcpgrain.verify import certificates
 def column():
     """Step 2 of a column of 3 breakable grains (12 tetrahedra, 54 bond points each) on a
     floor under a plate pressed by 200 N: 186 contacts, 162 of them bond points."""
-    grains, z = [], 0.0
-    for k in range(3):
-        g = rest_on_largest_face(random_grain(10 + k, d=0.04), z=z)
-        z = float(g.hull.vertices[:, 2].max())
-        grains.append(g)
-    walls = [Wall((0, 0, 0), (0, 0, 1), name="floor"),
-             Wall((0, 0, z), (0, 0, -1), mode="force", force=200.0, mass=0.5, name="plate")]
-    model, _ = grain_model(grains, True, walls=walls, dt=1e-5, C_n=1e6, solver="newton", tol=1e-10)
+    model = column_model("newton", 1e-10)
     state = initial_state(model)
     for _ in range(2):
         state, rep = step(model, state, keep_problem=True)

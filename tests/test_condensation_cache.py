@@ -5,29 +5,20 @@ import pytest
 
 import lcpgrain
 from lcpgrain import ContactProblem
-from lcpgrain.dynamics.model import Wall, initial_state
+from lcpgrain.dynamics.model import initial_state
 from lcpgrain.dynamics.simulation import Simulation
 from lcpgrain.dynamics.step import step
-from lcpgrain.geometry.grains import random_grain
 from lcpgrain.problem import _blocks_from_split
-from lcpgrain.scenes.build import grain_model, rest_on_largest_face
 from lcpgrain.solvers import SolverOptionError
+
+from _column_scene import column_model
 from lcpgrain.solvers.condensed import CondensationCache, fragments
 
 TOL = 1e-8
 
 
 def _column_model(solver="condensed"):
-    """3 breakable grains (12 tetrahedra, 54 bond points each) on a floor, a plate pressed by 200 N."""
-    grains, z = [], 0.0
-    for k in range(3):
-        g = rest_on_largest_face(random_grain(10 + k, d=0.04), z=z)
-        z = float(g.hull.vertices[:, 2].max())
-        grains.append(g)
-    walls = [Wall((0, 0, 0), (0, 0, 1), name="floor"),
-             Wall((0, 0, z), (0, 0, -1), mode="force", force=200.0, mass=0.5, name="plate")]
-    model, _ = grain_model(grains, True, walls=walls, dt=1e-5, C_n=1e6, solver=solver, tol=TOL)
-    return model
+    return column_model(solver, TOL)
 
 
 @pytest.fixture(scope="module")
