@@ -31,6 +31,7 @@ OUT = HERE / "out"
 
 
 def main(argv=None) -> int:
+    from lcpgrain.output import save_figure
     from lcpgrain.scenes.oedometer import load_sample, make_sample, oedometer
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -76,17 +77,19 @@ def main(argv=None) -> int:
                 print(f"  tol {tol:g} dt {dt:g}: {row['wall_s']:.1f} s, W_ext {row['W_ext']:.4g} J", flush=True)
             rows.append(done[key])
     if a.form == "breakable":
-        from lcpgrain.scenes.oedometer import _at_strain
+        from lcpgrain.scenes.oedometer import _at_strain, _differential
+
+        def curves(row):
+            return {"strain": np.asarray(row["curve_strain"]), "W_ext": np.asarray(row["curve_W"]),
+                    "dS": np.asarray(row.get("curve_dS", []))}
 
         for r in rows:
             u = done.get((r["tol"], r["dt"], "unbreakable", r["strain"], r["grains"]))
             r["E_diff"] = r["gamma"] = None
             if u is not None and "curve_W" in u and "curve_W" in r:
-                eps = min(r["curve_strain"][-1], u["curve_strain"][-1])
-                W_u = _at_strain({"strain": np.asarray(u["curve_strain"]), "W": np.asarray(u["curve_W"])}, "W", eps)
-                W_b = _at_strain({"strain": np.asarray(r["curve_strain"]), "W": np.asarray(r["curve_W"])}, "W", eps)
-                r["E_diff"] = float(W_u - W_b)
-                dS = _at_strain({"strain": np.asarray(r["curve_strain"]), "d": np.asarray(r["curve_dS"])}, "d", eps)
+                cr = curves(r)
+                eps, r["E_diff"] = _differential(cr, curves(u))
+                dS = _at_strain(cr, "dS", eps)
                 r["gamma"] = float(r["E_diff"] / dS) if dS > 0 else None
     ref = min(rows, key=lambda r: (r["dt"], r["tol"]))
 
@@ -140,8 +143,7 @@ def main(argv=None) -> int:
     ax[1].set_xlabel("wall time, s")
     ax[1].set_ylabel("ledger closure")
     ax[1].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(OUT / f"results_vs_cost_{a.form}.png", dpi=120)
+    save_figure(fig, OUT / f"results_vs_cost_{a.form}.png")
     print(text)
     return 0
 

@@ -513,6 +513,17 @@ def _at_strain(curves: dict, key: str, eps):
     return out if eps.ndim else float(out)
 
 
+def _differential(run: dict, reference: dict) -> tuple[float, float]:
+    """(eps_c, E_rupt): the differential breakage energy of ``run`` against ``reference``.
+
+    Both are curves with ``strain`` and ``W_ext``. The common strain eps_c = min(the
+    run's final strain, the reference's); E_rupt = W_ext,reference(eps_c) -
+    W_ext,run(eps_c), each taken at its first crossing of eps_c (:func:`_at_strain`).
+    """
+    eps = min(float(run["strain"][-1]), float(reference["strain"][-1]))
+    return eps, float(_at_strain(reference, "W_ext", eps)) - float(_at_strain(run, "W_ext", eps))
+
+
 def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, **kw) -> tuple[dict, OedometerResult]:
     """One Gamma run: only ``grain`` breakable; E_rupt by the differential method against ``ref_curves``.
 
@@ -531,12 +542,11 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, **kw) 
     res = oedometer(sample, flags, **kw)
     c = res.curves
     eps_end = float(c["strain"][-1])
-    eps = min(eps_end, float(ref_curves["strain"][-1]))
+    eps, E = _differential(c, ref_curves)
 
     def at(curves, key):
         return float(_at_strain(curves, key, eps))
 
-    E = at(ref_curves, "W_ext") - at(c, "W_ext")
     dS = at(c, "dS")
     El = at(c, "E_rupt")
     return ({"grain": int(grain), "E_rupt": E, "E_rupt_ledger": El, "dS": dS, "gamma": E / dS if dS > 0 else None,
@@ -597,11 +607,12 @@ def gamma_summary(rows: list) -> dict:
     """
     gs = np.array([r["gamma"] for r in rows if r.get("gamma") is not None], dtype=float)
     gl = np.array([r["gamma_ledger"] for r in rows if r.get("gamma_ledger") is not None], dtype=float)
-    ctrl = np.array([r["E_rupt"] for r in rows if not (r.get("dS") or 0) > 0], dtype=float)
-    dS = np.array([r["dS"] for r in rows if (r.get("dS") or 0) > 0], dtype=float)
+    broke = np.array([(r.get("dS") or 0) > 0 for r in rows], dtype=bool)
+    E_all = np.array([r["E_rupt"] for r in rows], dtype=float)
+    ctrl, Eb = E_all[~broke], E_all[broke]
+    dS = np.array([r["dS"] for r, b in zip(rows, broke) if b], dtype=float)
     nan = float("nan")
     noise = float(np.sqrt(np.mean(ctrl ** 2))) if ctrl.size else None
-    Eb = np.array([r["E_rupt"] for r in rows if (r.get("dS") or 0) > 0], dtype=float)
     fit = se = nan
     if dS.size:
         fit = float(np.sum(Eb * dS) / np.sum(dS ** 2))
@@ -673,8 +684,6 @@ def plot_energy_split(split: dict, path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     eps = split["strain"]
     fig, ax = plt.subplots(figsize=(6, 4.2))
     ax.plot(eps, split["E_rupt"], "k-", lw=1, label="E_rupt (differential)")
