@@ -226,6 +226,15 @@ def fragments(problem: ContactProblem) -> list[np.ndarray]:
 
 
 @njit
+def _root(parent, x):
+    """The root of x in the union-find forest ``parent``, halving the path on the way."""
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@njit
 def _cohesive_components(indptr, indices, coh):
     """Labels (m,) int64 of the connected components of the cohesive contacts.
 
@@ -243,14 +252,8 @@ def _cohesive_components(indptr, indices, coh):
             b = indices[k]
             if not coh[b] or b == a:
                 continue
-            ra = a
-            while parent[ra] != ra:
-                parent[ra] = parent[parent[ra]]
-                ra = parent[ra]
-            rb = b
-            while parent[rb] != rb:
-                parent[rb] = parent[parent[rb]]
-                rb = parent[rb]
+            ra = _root(parent, a)
+            rb = _root(parent, b)
             if ra != rb:
                 if ra < rb:
                     parent[rb] = ra
@@ -261,9 +264,7 @@ def _cohesive_components(indptr, indices, coh):
     for a in range(m):
         if not coh[a]:
             continue
-        r = a
-        while parent[r] != r:
-            r = parent[r]
+        r = _root(parent, a)
         if lab[r] < 0:       # the root is the component's smallest contact: numbered on first sight
             lab[r] = n
             n += 1
@@ -738,6 +739,33 @@ def _dofs(idx: np.ndarray) -> np.ndarray:
 
 
 @njit
+def _row_columns(i, wptr, c0, fptr, ffrag, pe_ptr, pe_all, seen, cols):
+    """The columns of row i of the condensed problem, once each, into cols[:n]; returns n.
+
+    W's blocks of row i (c0[wptr[i]:wptr[i + 1]]), then the neighbours of every
+    fragment row i touches (see :func:`_assemble_coarse`). ``seen`` (nE,) marks the
+    columns met for row i (seen[c] == i); rows must come in increasing order between
+    two resets of ``seen`` to -1.
+    """
+    n = 0
+    for k in range(wptr[i], wptr[i + 1]):
+        c = c0[k]
+        if seen[c] != i:
+            seen[c] = i
+            cols[n] = c
+            n += 1
+    for u in range(fptr[i], fptr[i + 1]):
+        j = ffrag[u]
+        for t in range(pe_ptr[j], pe_ptr[j + 1]):
+            c = pe_all[t]
+            if seen[c] != i:
+                seen[c] = i
+                cols[n] = c
+                n += 1
+    return n
+
+
+@njit
 def _assemble_coarse(nE, r0, c0, d0, pe_all, pe_ptr, S_all, s_ptr, Cg_all, qc):
     """Block CSR of S = W_EE - sum_F S_F, and q_c -= sum_F C_F^T g_F (in place).
 
@@ -769,24 +797,12 @@ def _assemble_coarse(nE, r0, c0, d0, pe_all, pe_ptr, S_all, s_ptr, Cg_all, qc):
         wptr[r0[k] + 1] += 1
     for i in range(nE):
         wptr[i + 1] += wptr[i]
-    # pass 1: the columns of each row
+    # pass 1: the number of columns of each row
     seen = np.full(nE, -1, dtype=np.int64)
+    cols = np.empty(nE, dtype=np.int64)
     indptr = np.zeros(nE + 1, dtype=np.int64)
     for i in range(nE):
-        n = 0
-        for k in range(wptr[i], wptr[i + 1]):
-            c = c0[k]
-            if seen[c] != i:
-                seen[c] = i
-                n += 1
-        for u in range(fptr[i], fptr[i + 1]):
-            j = ffrag[u]
-            for t in range(pe_ptr[j], pe_ptr[j + 1]):
-                c = pe_all[t]
-                if seen[c] != i:
-                    seen[c] = i
-                    n += 1
-        indptr[i + 1] = indptr[i] + n
+        indptr[i + 1] = indptr[i] + _row_columns(i, wptr, c0, fptr, ffrag, pe_ptr, pe_all, seen, cols)
     nb = indptr[nE]
     indices = np.empty(nb, dtype=np.int64)
     data = np.zeros((nb, 3, 3))
@@ -795,21 +811,8 @@ def _assemble_coarse(nE, r0, c0, d0, pe_all, pe_ptr, S_all, s_ptr, Cg_all, qc):
     seen[:] = -1
     for i in range(nE):
         s = indptr[i]
-        n = 0
-        for k in range(wptr[i], wptr[i + 1]):
-            c = c0[k]
-            if seen[c] != i:
-                seen[c] = i
-                indices[s + n] = c
-                n += 1
-        for u in range(fptr[i], fptr[i + 1]):
-            j = ffrag[u]
-            for t in range(pe_ptr[j], pe_ptr[j + 1]):
-                c = pe_all[t]
-                if seen[c] != i:
-                    seen[c] = i
-                    indices[s + n] = c
-                    n += 1
+        n = _row_columns(i, wptr, c0, fptr, ffrag, pe_ptr, pe_all, seen, cols)
+        indices[s:s + n] = cols[:n]
         indices[s:s + n].sort()
         for q in range(n):
             pos[indices[s + q]] = s + q
