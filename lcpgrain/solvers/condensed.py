@@ -744,8 +744,8 @@ def _row_columns(i, wptr, c0, fptr, ffrag, pe_ptr, pe_all, seen, cols):
 
     W's blocks of row i (c0[wptr[i]:wptr[i + 1]]), then the neighbours of every
     fragment row i touches (see :func:`_assemble_coarse`). ``seen`` (nE,) marks the
-    columns met for row i (seen[c] == i); rows must come in increasing order between
-    two resets of ``seen`` to -1.
+    columns met for row i (seen[c] == i): each row is taken once between two resets
+    of ``seen`` to -1.
     """
     n = 0
     for k in range(wptr[i], wptr[i + 1]):
