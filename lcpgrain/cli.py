@@ -323,7 +323,7 @@ def _gamma_cmd(args) -> int:
     kw = _oed_kwargs(args)
     try:
         smp, _ = _sample_for(args)
-        res = gamma(smp, runs=args.runs, seed=args.seed, progress=not args.json, **kw)
+        res = gamma(smp, runs=args.runs, seed=args.seed, progress=not args.json, paired=not args.no_control, **kw)
     except OedometerError as exc:
         raise CliError(str(exc)) from None
     res = _nan_to_none(res)
@@ -340,6 +340,10 @@ def _gamma_cmd(args) -> int:
         print(f"Gamma = {g} +- {sd} N/m (differential, {res['broken_runs']} of {len(res['runs'])} runs broke); "
               f"ledger {res['gamma_ledger_mean']} N/m; noise floor of the differential method (the "
               f"{res['unbroken_runs']} runs that did not break): {res['noise_E']} J, {res['noise_gamma']} N/m")
+        if not args.no_control:
+            print(f"Gamma against the paired control (the same grain held unbreakable, {res['paired_runs']} runs): "
+                  f"{res['gamma_paired_mean']} +- {res['gamma_paired_std']} N/m, slope fit "
+                  f"{res['gamma_paired_fit']} +- {res['gamma_paired_fit_se']} N/m")
     return 0
 
 
@@ -433,6 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
                                 "'MEAN,STD', or the JSON file of `lcpgrain gamma --out`")
         else:
             o.add_argument("--runs", type=int, default=11, help="runs, each with one breakable grain (default 11)")
+            o.add_argument("--no-control", action="store_true",
+                           help="leave out the paired control (the same grain held unbreakable; up to twice the "
+                                "cost): only the study's differential against the all-unbreakable sample")
         o.set_defaults(fn=fn)
     from lcpgrain.ensemble import add_sweep_parser  # `lcpgrain sweep` (issue 8)
 

@@ -548,6 +548,7 @@ def test_cli_sweep_gamma_runs_the_oedometer_scene(tmp_path, capsys):
     assert {r.scene for r in done} == {ens.GAMMA_SCENE}
     grains = {r.scalars["grain"] for r in done}
     assert len(grains) == 2
+    assert all("E_rupt_paired" in r.scalars for r in done)  # the paired control, by default
 
 
 @pytest.mark.parametrize("argv, match", [

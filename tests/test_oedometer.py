@@ -109,6 +109,28 @@ def test_gamma_one_run(sample):
         gamma(s, runs=0)
 
 
+def test_gamma_paired_control(sample):
+    """A weak grain (C_n 100 Pa) breaks under gravity: its control holds the same bonds and differs from then on."""
+    from lcpgrain.scenes.oedometer import _differential
+
+    s, _ = sample
+    ref = oedometer(s, False, strain=0.2, max_steps=14)
+    res = gamma(s, runs=1, seed=0, strain=0.2, max_steps=10, reference=ref, C_n=100.0)
+    row = res["runs"][0]
+    assert row["dS"] > 0 and row["dS_paired"] == row["dS"]
+    assert row["control_wall_s"] > 0 and row["control_scale_max"] >= 10.0
+    flags = np.arange(s.n_grains) == row["grain"]
+    run = oedometer(s, flags, strain=0.2, max_steps=10, C_n=100.0)
+    ctl = oedometer(s, flags, hold=flags, strain=0.2, max_steps=10, C_n=100.0)
+    assert ctl.summary["bond_points_broken"] == 0 and ctl.curves["dS"][-1] == 0.0
+    assert run.summary["bond_points_broken"] > 0
+    assert (row["strain_paired"], row["E_rupt_paired"]) == _differential(run.curves, ctl.curves)
+    assert res["paired_runs"] == 1 and res["gamma_paired_mean"] == row["E_rupt_paired"] / row["dS"]
+    plain = gamma(s, runs=1, seed=0, strain=0.2, max_steps=10, reference=ref, C_n=100.0, paired=False)
+    assert "E_rupt_paired" not in plain["runs"][0] and plain["paired_runs"] == 0
+    assert plain["runs"][0]["E_rupt"] == row["E_rupt"]
+
+
 def test_bad_parameters(sample):
     s, _ = sample
     with pytest.raises(OedometerError, match="strain"):

@@ -8,7 +8,9 @@ Reads the runs of a ``lcpgrain sweep gamma`` file (one breakable grain per run),
 prints one row per run (grain, broken faces, dS, the common strain of the
 comparison, the differential E_rupt and the ledger's, Gamma both ways) and the
 summary of :func:`lcpgrain.scenes.oedometer.gamma_summary`, whose noise floor
-comes from the runs whose grain did not break. Writes ``<out>.md`` and
+comes from the runs whose grain did not break, and, when the runs have it, the
+differential against each run's paired control (the same grain held unbreakable,
+identical to the run until its first bond breaks). Writes ``<out>.md`` and
 ``<out>.png`` (E_rupt against dS: a Gamma is the slope through the origin; the
 unbroken runs sit on dS = 0 and show the scatter of the method).
 """
@@ -64,16 +66,22 @@ def main(argv=None) -> int:
         return "-" if x is None else format(x, fmt)
 
     lines = ["| grain | faces broken | dS (cm^2) | strain compared | strain reached | E_rupt diff (J) | E_rupt ledger (J) "
-             "| Gamma diff (N/m) | Gamma ledger (N/m) |", "|" + "---|" * 9]
+             "| Gamma diff (N/m) | Gamma ledger (N/m) | strain paired | E_rupt paired (J) | Gamma paired (N/m) |",
+             "|" + "---|" * 12]
     for r in rows:
         lines.append(f"| {r['grain']} | {r['bonds_broken']} | {r['dS'] * 1e4:.3g} | {r['strain']:.4g} | "
                      f"{f(r.get('strain_end'), '.4g')} | {r['E_rupt']:.3g} | {r['E_rupt_ledger']:.3g} | "
-                     f"{f(r['gamma'], '.3g')} | {f(r['gamma_ledger'], '.3g')} |")
+                     f"{f(r['gamma'], '.3g')} | {f(r['gamma_ledger'], '.3g')} | {f(r.get('strain_paired'), '.4g')} | "
+                     f"{f(r.get('E_rupt_paired'), '.3g')} | {f(r.get('gamma_paired'), '.3g')} |")
     summary = (f"{len(rows)} runs, {g['broken_runs']} broke. Gamma (differential) {g['gamma_mean']:.3g} +- "
                f"{g['gamma_std']:.3g} N/m (mean of the ratios), {g['gamma_fit']:.3g} +- {g['gamma_fit_se']:.3g} N/m "
                f"(slope of E_rupt against dS through the origin); ledger {g['gamma_ledger_mean']:.3g} +- {g['gamma_ledger_std']:.3g} N/m. "
                f"Noise floor from the {g['unbroken_runs']} unbroken runs: E_rupt RMS {f(g['noise_E'], '.3g')} J, "
                f"that is {f(g['noise_gamma'], '.3g')} N/m at the median dS of the broken runs.")
+    if g["paired_runs"]:
+        summary += (f" Against the paired control (the same grain held unbreakable, {g['paired_runs']} runs): "
+                    f"{g['gamma_paired_mean']:.3g} +- {g['gamma_paired_std']:.3g} N/m (mean of the ratios), "
+                    f"{g['gamma_paired_fit']:.3g} +- {g['gamma_paired_fit_se']:.3g} N/m (slope).")
     text = f"Gamma protocol, {a.sweep}\n\n" + "\n".join(lines) + "\n\n" + summary + "\n"
     a.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.out.with_name(f".{a.out.name}.md.tmp")
@@ -90,6 +98,13 @@ def main(argv=None) -> int:
     El = np.array([r["E_rupt_ledger"] for r in rows])
     ax.plot(dS, E, "o", label="differential E_rupt")
     ax.plot(dS, El, "s", mfc="none", label="ledger (cohesion work)")
+    if g["paired_runs"]:
+        Sp = np.array([r.get("dS_paired") or 0.0 for r in rows]) * 1e4
+        Ep = np.array([np.nan if r.get("E_rupt_paired") is None else r["E_rupt_paired"] for r in rows])
+        ax.plot(Sp, Ep, "^", label="paired control E_rupt")
+        if np.isfinite(g["gamma_paired_fit"]):
+            ax.plot(x_end := np.array([0.0, max(Sp.max(), 1e-9)]), g["gamma_paired_fit"] * x_end * 1e-4, "C2--",
+                    lw=1, label=f"paired slope {g['gamma_paired_fit']:.3g} N/m")
     x = np.array([0.0, max(dS.max(), 1e-9)])
     if np.isfinite(g["gamma_mean"]):
         ax.plot(x, g["gamma_mean"] * x * 1e-4, "k-", lw=1, label=f"mean of ratios {g['gamma_mean']:.3g} N/m")

@@ -52,16 +52,20 @@ pairs of different fragments.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["BondTable", "BondState", "BondError", "DetectionPlan", "build_bonds", "DELTA"]
+__all__ = ["BondTable", "BondState", "BondError", "DetectionPlan", "build_bonds", "DELTA", "HOLD_FACTOR"]
 
 #: relative margin of "strictly inside the shifted cone"
 DELTA = 1e-6
+
+#: factor on a held point's cohesion each time the solve reaches its cone's boundary
+HOLD_FACTOR = 10.0
 
 EPS = float(np.finfo(np.float64).eps)
 #: a bond point's separation below this many ulps of its coordinates is round-off, not drift
@@ -83,14 +87,21 @@ class BondState:
         Step at which each point broke (-1 while intact).
     lost : int
         Points broken because they were no longer detected.
+    scale : (nbp,) float or None
+        Multiplier of each point's cohesion (None: 1 everywhere). Only the held points
+        of a table (:attr:`BondTable.hold`) get one > 1: each time the solve puts a held
+        point on its shifted cone's boundary, the engine multiplies its cohesion by
+        :data:`HOLD_FACTOR` and solves the step again (:func:`lcpgrain.dynamics.step.step`).
     """
 
     intact: np.ndarray
     broken_step: np.ndarray
     lost: int = 0
+    scale: np.ndarray | None = None
 
     def copy(self) -> "BondState":
-        return BondState(self.intact.copy(), self.broken_step.copy(), self.lost)
+        return BondState(self.intact.copy(), self.broken_step.copy(), self.lost,
+                         None if self.scale is None else self.scale.copy())
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,6 +166,14 @@ class BondTable:
         face (the other body's face holding them) of each bond face, global face indices
         of the ShapeTable; -1 where the points are not generated from the table (not a
         plain shared face: they are always detected). None: every face is detected.
+    hold : (nbp,) bool or None
+        Points that never break (None: none). A held point keeps its cohesion as long
+        as its reaction stays strictly inside the shifted cone, exactly as any other
+        point (so a run with held bonds is the same run, step for step, as long as no
+        bond would break); where the solve reaches the boundary, the engine raises its
+        cohesion (:attr:`BondState.scale`) and solves the step again, so the grain
+        stays rigid. It is the control of the Gamma protocol
+        (:func:`lcpgrain.scenes.oedometer.gamma`): the same grain, unbreakable.
     """
 
     keys: np.ndarray
@@ -174,6 +193,7 @@ class BondTable:
     modulus: float = float("inf")
     face_ref: np.ndarray | None = None
     face_inc: np.ndarray | None = None
+    hold: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __len__(self) -> int:
@@ -228,6 +248,8 @@ class BondTable:
         if bonded.any():
             j = idx[bonded]
             c[bonded] = self.C_n * self.area[j] * self.dt
+            if state.bond_state.scale is not None:
+                c[bonded] *= state.bond_state.scale[j]
             a, b = self.body_a[j], self.body_b[j]
             Ra = np.einsum("kij,kj->ki", state.R[a], self.anchor_a[j])
             Rb = np.einsum("kij,kj->ki", state.R[b], self.anchor_b[j])
@@ -270,18 +292,40 @@ class BondTable:
             new.lost += int(lost.sum())
         if cohesion is None or not bonded.any():
             return new
+        breaking = self._not_inside(r, cohesion, bonded, mu)
+        if self.hold is not None:
+            breaking = breaking[~self.hold[idx[breaking]]]
+        if breaking.size:
+            j = idx[breaking]
+            new.intact[j] = False
+            new.broken_step[j] = step
+        return new
+
+    @staticmethod
+    def _not_inside(r: np.ndarray, cohesion: np.ndarray, bonded: np.ndarray, mu: np.ndarray) -> np.ndarray:
+        """Indices of the bonded contacts whose reaction is not strictly inside the shifted cone."""
         a = np.flatnonzero(bonded)
         c = cohesion[a]
         rn = r[a, 0] + c
         rt = np.hypot(r[a, 1], r[a, 2])
         m = mu[a]
         inside = (rn > DELTA * c) & ((rt < m * rn - DELTA * m * c) | (m == 0.0))
-        breaking = a[~inside]
-        if breaking.size:
-            j = idx[breaking]
-            new.intact[j] = False
-            new.broken_step[j] = step
-        return new
+        return a[~inside]
+
+    def held_at_limit(self, contacts, r: np.ndarray, cohesion, bonded: np.ndarray, mu: np.ndarray) -> np.ndarray:
+        """(k,) int: the contacts (indices into ``contacts``) that are held bond points
+        (:attr:`hold`) whose reaction ``r`` (m, 3) N s is not strictly inside the shifted cone."""
+        if self.hold is None or cohesion is None or not bonded.any():
+            return np.zeros(0, dtype=np.int64)
+        a = self._not_inside(r, cohesion, bonded, mu)
+        idx = self._lookup(contacts.key[a])
+        return a[self.hold[idx]]
+
+    def with_hold(self, grains) -> "BondTable":
+        """This table with the points of ``grains`` (grain indices) held: they never break (:attr:`hold`)."""
+        g = np.asarray(grains, dtype=np.int64).reshape(-1)
+        hold = np.isin(self.face_grain[self.face], g)
+        return dataclasses.replace(self, hold=hold if hold.any() else None, _cache={})
 
     # ---------------------------------------------------------- diagnostics
     def broken_faces(self, bstate: BondState) -> np.ndarray:

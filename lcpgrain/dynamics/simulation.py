@@ -112,6 +112,10 @@ def validate_state(model: Model, state: State) -> None:
             if not isinstance(a, np.ndarray) or a.shape != (nbp,) or a.dtype != dt:
                 got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
                 raise _state_error(f"bond_state/{name}", f"must be a ({nbp},) {np.dtype(dt)} array, got {got}")
+        sc = getattr(bs, "scale", None)
+        if sc is not None and (not isinstance(sc, np.ndarray) or sc.shape != (nbp,) or not np.all(sc >= 1.0)):
+            got = f"{sc.dtype} {sc.shape}" if isinstance(sc, np.ndarray) else type(sc).__name__
+            raise _state_error("bond_state/scale", f"must be None or a ({nbp},) float array >= 1, got {got}")
 
 
 def check_overlaps(model: Model, state: State, rel: float = 0.01) -> None:

@@ -24,6 +24,8 @@ reactions of the contacts with the same persistent key.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from dataclasses import dataclass, field
 
@@ -105,6 +107,51 @@ def _with_compliance(problem, eps: np.ndarray):
             db[:, a, a] += e[:, a]
         P.__dict__["split_blocks"] = (oi, ox, od, db, flag)
     return P
+
+
+#: most re-solves of a step for held bond points (each multiplies their cohesion by HOLD_FACTOR)
+HOLD_ROUNDS = 12
+
+
+def _hold(model: Model, state: State, act, bonded, problem, res, opts):
+    """Keep the held bond points (:attr:`lcpgrain.dynamics.bonds.BondTable.hold`) inside their cones.
+
+    While the solution puts a held point on its shifted cone's boundary (where it would
+    break), that point's cohesion is multiplied by ``HOLD_FACTOR`` and the step is solved
+    again, warm-started from the last reactions (at most :data:`HOLD_ROUNDS` times).
+    Returns (result, problem, cohesion (m,), scale) with scale the new
+    :attr:`BondState.scale` (nbp,), or None when nothing was raised (then the step is
+    exactly the one without held points).
+    """
+    from lcpgrain.dynamics.bonds import HOLD_FACTOR
+
+    B = model.bonds
+    cohesion = problem.cohesion
+    scale = None
+    for _ in range(HOLD_ROUNDS):
+        k = B.held_at_limit(act, res.r.reshape(-1, 3), cohesion, bonded, problem.mu)
+        if k.size == 0:
+            break
+        if scale is None:
+            base = state.bond_state.scale
+            scale = np.ones(len(B)) if base is None else base.copy()
+        j = B._lookup(act.key[k])
+        scale[j] *= HOLD_FACTOR
+        cohesion = cohesion.copy()
+        cohesion[k] *= HOLD_FACTOR
+        problem = _with_cohesion(problem, cohesion)
+        res = lcpgrain.solve(problem, method=model.solver, tol=model.tol, max_iter=model.max_iter, r0=res.r,
+                             history=False, **opts)
+    return res, problem, cohesion, scale
+
+
+def _with_cohesion(problem, cohesion: np.ndarray):
+    """The problem with another cohesion vector, its block views (independent of it) kept."""
+    out = dataclasses.replace(problem, cohesion=cohesion)
+    for name in ("split_blocks", "blocks"):
+        if name in problem.__dict__:
+            out.__dict__[name] = problem.__dict__[name]
+    return out
 
 
 def _warm_start(state: State, keys: np.ndarray) -> np.ndarray | None:
@@ -234,6 +281,7 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     m = len(act)
     solver = None
     problem = None
+    hold_scale = None
     if m:
         problem = asm.local(ids=act.key)
         if eps is not None:
@@ -244,6 +292,11 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
             opts.setdefault("cache", solver_cache)
         res = lcpgrain.solve(problem, method=model.solver, tol=model.tol, max_iter=model.max_iter, r0=r0,
                              history=False, **opts)
+        if model.bonds is not None and model.bonds.hold is not None and cohesion is not None:
+            res, problem, cohesion, scale = _hold(model, state, act, bonded[idx], problem, res, opts)
+            if scale is not None:
+                asm.cohesion = cohesion
+                hold_scale = scale
         r = res.r
         solver = res.scalars()
         v_plus = asm.velocity(r)
@@ -278,6 +331,8 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     if model.bonds is not None:
         new.bond_state = model.bonds.update(state.bond_state, act, r.reshape(-1, 3), cohesion, bonded[idx],
                                             asm.mu, new.step)
+        if hold_scale is not None:
+            new.bond_state.scale = hold_scale
     t4 = time.perf_counter()
     times["update"] = t4 - t3
     # ledger

@@ -42,7 +42,7 @@ class GrainBodies:
 
 def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float = 0.4, mu_wall: float | None = None,
                 dt: float = 1e-5, alert: float | None = None, density: float | None = None,
-                bond_modulus: float = float("inf"), **model_kw):
+                bond_modulus: float = float("inf"), hold=None, **model_kw):
     """A Model of ``grains`` (list of :class:`lcpgrain.geometry.grains.Grain`) and its GrainBodies.
 
     Parameters
@@ -64,6 +64,10 @@ def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float
     bond_modulus : float, Pa
         Bond modulus E_b (inf: rigid bonds as in the study; finite: elastic bonds,
         see :meth:`lcpgrain.dynamics.bonds.BondTable.compliance`).
+    hold : bool or sequence of bool, optional
+        Per grain: its bonds never break (:attr:`lcpgrain.dynamics.bonds.BondTable.hold`);
+        only for breakable grains. The same tetrahedra and bonds, unbreakable: the
+        control of the Gamma protocol.
     **model_kw
         Passed to :func:`lcpgrain.dynamics.model.make_model` (gravity, solver, tol, ...).
     """
@@ -101,6 +105,13 @@ def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float
             bonds = build_bonds(shapes, shapes.centroid, shapes.rotation, fb, np.concatenate(faces_vertices),
                                 np.concatenate(faces_area), np.concatenate(faces_grain), C_n=C_n, dt=dt, alert=alert,
                                 modulus=bond_modulus)
+            if hold is not None:
+                held = np.broadcast_to(np.asarray(hold, dtype=bool), (len(grains),))
+                if (held & ~flags).any():
+                    g = int(np.flatnonzero(held & ~flags)[0])
+                    raise ValueError(f"hold: grain {g} is not breakable (only the bonds of a breakable grain "
+                                     "can be held)")
+                bonds = bonds.with_hold(np.flatnonzero(held))
     model = make_model(shapes, density=np.array(rho), walls=walls, mu=mu, mu_wall=mu_wall, dt=dt, alert=alert,
                        bonds=bonds, **model_kw)
     info = GrainBodies(np.array(body_grain, dtype=np.int64), flags, int(sum(len(gr.tets) for gr, f in

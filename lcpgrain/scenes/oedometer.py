@@ -300,7 +300,7 @@ def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
 
 def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float, tol: float, solver: str,
                   C_n: float, mu: float, mu_wall: float, stress: float | None, machine_stiffness: float,
-                  plate_mass: float, bond_modulus: float | None = None):
+                  plate_mass: float, bond_modulus: float | None = None, hold=None):
     """(model, grain bodies, index of the top plate) of the loading (see :func:`oedometer`).
 
     The box's floor and sides, and the top plate at the sample's height: driven
@@ -318,7 +318,8 @@ def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float,
     walls = _box_walls(sample.box) + [plate]
     model, info = grain_model(sample.grains, flags, walls=walls, C_n=C_n, mu=mu, mu_wall=mu_wall, dt=dt,
                               solver=solver, tol=tol,
-                              bond_modulus=float("inf") if bond_modulus is None else float(bond_modulus))
+                              bond_modulus=float("inf") if bond_modulus is None else float(bond_modulus),
+                              hold=hold)
     return model, info, len(walls) - 1
 
 
@@ -327,7 +328,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
               mu_wall: float = 0.0, stress: float | None = None, machine_stiffness: float = 1e7,
               plate_mass: float = 1.0, record_every: int = 10, max_steps: int | None = None,
               progress: bool = False, checkpoint=None, checkpoint_every: int = 1000,
-              resume: bool = False, bond_modulus: float | None = None) -> OedometerResult:
+              resume: bool = False, bond_modulus: float | None = None, hold=None) -> OedometerResult:
     """Compress the sample to ``strain`` (see the module docstring).
 
     Parameters
@@ -371,6 +372,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     bond_modulus : float, Pa, optional
         None or inf (default): the study's rigid bonds; finite: elastic bonds
         (:meth:`lcpgrain.dynamics.bonds.BondTable.compliance`), as in the crushing test.
+    hold : bool or (n,) bool, optional
+        Per breakable grain: its bonds never break (the paired control of the Gamma
+        protocol, :func:`gamma`; :attr:`lcpgrain.dynamics.bonds.BondTable.hold`).
     """
     if not (0 < strain < 1):
         raise OedometerError(f"strain must be in (0, 1), got {strain!r}")
@@ -391,7 +395,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         raise OedometerError(f"stress must be finite and > 0, got {stress!r}")
     model, info, kp = loading_model(sample, flags, velocity=velocity, dt=dt, tol=tol, solver=solver, C_n=C_n, mu=mu,
                                     mu_wall=mu_wall, stress=stress, machine_stiffness=machine_stiffness,
-                                    plate_mass=plate_mass, bond_modulus=bond_modulus)
+                                    plate_mass=plate_mass, bond_modulus=bond_modulus, hold=hold)
     keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "E_bond", "dK", "dS",
             "bonds_broken", "inertial_number", "contacts")
     rec = {k: [] for k in keys}
@@ -464,6 +468,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
                "times": dict(sim.times), "n_breakable": int(flags.sum()),
                "inertial_number_median": float(np.nanmedian(I)) if np.isfinite(I).any() else float("nan"),
                "interrupted": bool(sim.interrupted),
+               "bond_points_broken": 0 if B is None else int((~sim.state.bond_state.intact).sum()),
+               "hold_scale_max": (1.0 if B is None or sim.state.bond_state.scale is None
+                                  else float(sim.state.bond_state.scale.max())),
                "reached_strain": bool(len(curves["strain"]) and curves["strain"][-1] >= strain * (1 - 1e-9))}
     frag_after = _fragment_sizes(model, B, None if B is None else sim.state.bond_state, info)
     return OedometerResult(sample.n_grains, model.n, int(flags.sum()), sample.e0, curves, summary, frag_before,
@@ -524,18 +531,31 @@ def _differential(run: dict, reference: dict) -> tuple[float, float]:
     return eps, float(_at_strain(reference, "W_ext", eps)) - float(_at_strain(run, "W_ext", eps))
 
 
-def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, **kw) -> tuple[dict, OedometerResult]:
-    """One Gamma run: only ``grain`` breakable; E_rupt by the differential method against ``ref_curves``.
+def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, paired: bool = True,
+                   **kw) -> tuple[dict, OedometerResult]:
+    """One Gamma run: only ``grain`` breakable; E_rupt by the differential method, two ways.
 
-    Both works are taken at the common strain eps_c = min(the run's final strain,
-    the reference's): W_ext of the all-unbreakable reference minus W_ext of the
-    run, each interpolated (linearly, in strain) at eps_c, and dS and the ledger's
-    cohesion work of the run at eps_c too. A run whose plate lags (the machine
-    spring takes the travel when the packing jams) ends below the target strain;
-    comparing it with the reference at its own end, or the reference at its end,
-    would mix two strains. Returns the run's values (grain, E_rupt, E_rupt_ledger,
-    dS, gamma, gamma_ledger, bonds_broken, strain = eps_c, strain_end, sigma_v: the
-    run's stress at eps_c, Pa) and its OedometerResult.
+    Against the all-unbreakable reference ``ref_curves`` (the study's method): both
+    works are taken at the common strain eps_c = min(the run's final strain, the
+    reference's): W_ext of the reference minus W_ext of the run, each at its first
+    crossing of eps_c (:func:`_differential`), and dS and the ledger's cohesion work
+    of the run at eps_c too. A run whose plate lags (the machine spring takes the
+    travel when the packing jams) ends below the target strain; comparing it with the
+    reference at its own end, or the reference at its end, would mix two strains.
+
+    Against the paired control (``paired``): the same run with the grain's bonds held
+    (``hold``: the same tetrahedra and bonds, never breaking). The two runs are the
+    same, step for step, until the first bond point breaks, so the difference
+    W_ext,control - W_ext,run at their common strain holds no divergence from before
+    the breakage (the reference's rigid grain is another body, detected on its hull:
+    that run leaves the others' path from the first step). A run where no bond point
+    broke IS its control (E_rupt_paired = 0, not run again).
+
+    Returns the run's values (grain, E_rupt, E_rupt_ledger, dS, gamma, gamma_ledger,
+    bonds_broken, strain = eps_c, strain_end, sigma_v: the run's stress at eps_c, Pa;
+    with ``paired``: E_rupt_paired, dS_paired, gamma_paired, strain_paired,
+    control_wall_s, control_scale_max, the largest factor the control put on a held
+    point's cohesion) and its OedometerResult.
     """
     flags = np.zeros(sample.n_grains, dtype=bool)
     flags[grain] = True
@@ -543,15 +563,23 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, **kw) 
     c = res.curves
     eps_end = float(c["strain"][-1])
     eps, E = _differential(c, ref_curves)
-
-    def at(curves, key):
-        return float(_at_strain(curves, key, eps))
-
-    dS = at(c, "dS")
-    El = at(c, "E_rupt")
-    return ({"grain": int(grain), "E_rupt": E, "E_rupt_ledger": El, "dS": dS, "gamma": E / dS if dS > 0 else None,
-             "gamma_ledger": El / dS if dS > 0 else None, "bonds_broken": int(round(at(c, "bonds_broken"))),
-             "strain": eps, "strain_end": eps_end, "sigma_v": at(c, "sigma_v")}, res)
+    dS = float(_at_strain(c, "dS", eps))
+    El = float(_at_strain(c, "E_rupt", eps))
+    row = {"grain": int(grain), "E_rupt": E, "E_rupt_ledger": El, "dS": dS, "gamma": E / dS if dS > 0 else None,
+           "gamma_ledger": El / dS if dS > 0 else None,
+           "bonds_broken": int(round(float(_at_strain(c, "bonds_broken", eps)))), "strain": eps,
+           "strain_end": eps_end, "sigma_v": float(_at_strain(c, "sigma_v", eps))}
+    if paired:
+        if res.summary["bond_points_broken"] == 0:
+            eps_p, E_p, wall, scale = eps_end, 0.0, 0.0, 1.0
+        else:
+            ctl = oedometer(sample, flags, hold=flags, **kw)
+            eps_p, E_p = _differential(c, ctl.curves)
+            wall, scale = ctl.summary["wall_s"], ctl.summary["hold_scale_max"]
+        dS_p = float(_at_strain(c, "dS", eps_p))
+        row.update({"E_rupt_paired": E_p, "dS_paired": dS_p, "gamma_paired": E_p / dS_p if dS_p > 0 else None,
+                    "strain_paired": eps_p, "control_wall_s": wall, "control_scale_max": scale})
+    return row, res
 
 
 def default_box_side(n_grains: int) -> float:
@@ -560,13 +588,19 @@ def default_box_side(n_grains: int) -> float:
 
 
 def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: OedometerResult | None = None,
-          progress: bool = False, **kw) -> dict:
+          progress: bool = False, paired: bool = True, **kw) -> dict:
     """The Gamma protocol (module docstring): ``runs`` runs with one breakable grain each.
 
+    With ``paired`` (default) each run whose grain broke also gets its paired
+    control, the same run with the grain's bonds held (:func:`_one_grain_run`): up
+    to twice the cost, and a differential E_rupt free of the divergence the rigid
+    reference grain brings from the first step.
+
     Returns the dict of :func:`gamma_summary` (gamma_mean, gamma_std, the ledger's,
-    the noise floor from the runs whose grain did not break, runs: per run grain,
-    E_rupt, E_rupt_ledger, dS, gamma, gamma_ledger, bonds_broken, strain) and
-    reference (scalars of the all-unbreakable run).
+    the paired method's, the noise floor from the runs whose grain did not break,
+    runs: per run grain, E_rupt, E_rupt_ledger, dS, gamma, gamma_ledger,
+    bonds_broken, strain, and the paired values) and reference (scalars of the
+    all-unbreakable run).
     """
     if runs < 1 or runs > sample.n_grains:
         raise OedometerError(f"runs must be in [1, {sample.n_grains}], got {runs}")
@@ -575,7 +609,7 @@ def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: 
     ref = reference if reference is not None else oedometer(sample, False, progress=progress, **kw)
     rows = []
     for g in chosen:
-        row, res = _one_grain_run(sample, int(g), ref.curves, progress=progress, **kw)
+        row, res = _one_grain_run(sample, int(g), ref.curves, paired=paired, progress=progress, **kw)
         rows.append({**row, "wall_s": res.summary["wall_s"]})
     return {**gamma_summary(rows), "reference": ref.scalars()}
 
@@ -604,7 +638,19 @@ def gamma_summary(rows: list) -> dict:
         dS through the origin over the broken runs, sum(E dS) / sum(dS^2), and its
         standard error (it weights the runs by their crack area, where the mean of the
         ratios gives a run with a small dS the same weight as the noise makes it large).
+        With the paired control (rows with ``E_rupt_paired``): gamma_paired_mean,
+        gamma_paired_std (over the runs that broke), gamma_paired_fit and
+        gamma_paired_fit_se (the same slope on E_rupt_paired against dS_paired);
+        NaN without such rows.
     """
+    def slope(E, S):
+        fit = se = float("nan")
+        if S.size:
+            fit = float(np.sum(E * S) / np.sum(S ** 2))
+            if S.size > 1:
+                se = float(np.sqrt(np.sum((E - fit * S) ** 2) / (S.size - 1) / np.sum(S ** 2)))
+        return fit, se
+
     gs = np.array([r["gamma"] for r in rows if r.get("gamma") is not None], dtype=float)
     gl = np.array([r["gamma_ledger"] for r in rows if r.get("gamma_ledger") is not None], dtype=float)
     broke = np.array([(r.get("dS") or 0) > 0 for r in rows], dtype=bool)
@@ -613,12 +659,15 @@ def gamma_summary(rows: list) -> dict:
     dS = np.array([r["dS"] for r, b in zip(rows, broke) if b], dtype=float)
     nan = float("nan")
     noise = float(np.sqrt(np.mean(ctrl ** 2))) if ctrl.size else None
-    fit = se = nan
-    if dS.size:
-        fit = float(np.sum(Eb * dS) / np.sum(dS ** 2))
-        if dS.size > 1:
-            se = float(np.sqrt(np.sum((Eb - fit * dS) ** 2) / (dS.size - 1) / np.sum(dS ** 2)))
-    return {"gamma_mean": float(gs.mean()) if gs.size else nan, "gamma_fit": fit, "gamma_fit_se": se,
+    fit, se = slope(Eb, dS)
+    pr = [r for r in rows if r.get("E_rupt_paired") is not None and (r.get("dS_paired") or 0) > 0]
+    gp = np.array([r["E_rupt_paired"] / r["dS_paired"] for r in pr], dtype=float)
+    pfit, pse = slope(np.array([r["E_rupt_paired"] for r in pr], dtype=float),
+                      np.array([r["dS_paired"] for r in pr], dtype=float))
+    paired = {"gamma_paired_mean": float(gp.mean()) if gp.size else nan,
+              "gamma_paired_std": float(gp.std(ddof=1)) if gp.size > 1 else nan,
+              "gamma_paired_fit": pfit, "gamma_paired_fit_se": pse, "paired_runs": len(pr)}
+    return {**paired, "gamma_mean": float(gs.mean()) if gs.size else nan, "gamma_fit": fit, "gamma_fit_se": se,
             "gamma_std": float(gs.std(ddof=1)) if gs.size > 1 else nan,
             "gamma_ledger_mean": float(gl.mean()) if gl.size else nan,
             "gamma_ledger_std": float(gl.std(ddof=1)) if gl.size > 1 else nan, "runs": list(rows),
@@ -790,7 +839,8 @@ def _cached_sample(grains: int, sample_seed: int, box, folder: Path, settle_time
 
 
 def gamma_run(seed: int = 0, *, grains: int = 60, sample_seed: int = 0, box: float | None = None,
-              strain: float = 0.2, folder: str = "out/oedometer", settle_time: float = 0.2, **kw) -> GammaRun:
+              strain: float = 0.2, folder: str = "out/oedometer", settle_time: float = 0.2, paired: bool = True,
+              **kw) -> GammaRun:
     """Run k = ``seed`` of the Gamma protocol, for ``lcpgrain sweep gamma`` (scene "gamma_run").
 
     The breakable grain of run k is the k-th of a fixed random permutation of the
@@ -798,7 +848,8 @@ def gamma_run(seed: int = 0, *, grains: int = 60, sample_seed: int = 0, box: flo
     all-unbreakable reference run are cached in ``folder`` (deterministic: every
     worker would write the same files). Scalars: grain, E_rupt (differential,
     J), E_rupt_ledger (J), dS (m^2), gamma, gamma_ledger (N/m, None when the
-    grain did not break), bonds_broken, strain.
+    grain did not break), bonds_broken, strain, and with ``paired`` the values of
+    the paired control (:func:`_one_grain_run`).
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -818,6 +869,6 @@ def gamma_run(seed: int = 0, *, grains: int = 60, sample_seed: int = 0, box: flo
         ref = oedometer(smp, False, strain=strain, **kw)
         save_result({"unbreakable": ref}, ref_path, params={"strain": strain, **kw})
         ref_curves = ref.curves
-    vals, res = _one_grain_run(smp, g, ref_curves, strain=strain, **kw)
+    vals, res = _one_grain_run(smp, g, ref_curves, paired=bool(paired), strain=strain, **kw)
     vals["steps"] = int(res.summary["steps"])
     return GammaRun(vals, {k: res.curves[k] for k in ("strain", "W_ext", "E_rupt", "dS")})
