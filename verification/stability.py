@@ -59,7 +59,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+if __name__ == "__main__":
+    # one numba thread for the timings of a script run; never on import: tests/test_stability.py
+    # imports this module into the pytest process, whose numba threads may already run with 2, and
+    # numba's next compile would raise "Cannot set NUMBA_NUM_THREADS to a different value once the
+    # threads have been launched" (seen in the default test run, test_assembly, after collection)
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 from _common import ROOT, write_csv  # noqa: E402  (puts the repository on sys.path)
 

@@ -39,6 +39,16 @@ The same sample with ONE random grain breakable and all others unbreakable;
 (W_ext of the all-unbreakable run minus W_ext of the run, at the same strain),
 the ledger's cohesion work E_rupt_ledger and the crack area dS; Gamma =
 E_rupt / dS per crack area (the free surface created is 2 dS).
+
+The paired control (``paired``, default): each run whose grain broke is run again
+with that grain's bonds held (the same tetrahedra, never breaking:
+:attr:`lcpgrain.dynamics.bonds.BondTable.hold`). It is the same run, step for step,
+until the first bond breaks, so W_ext,control - W_ext,run holds no divergence from
+before the breakage; against the all-unbreakable sample, the grain is another body
+(one hull instead of 12 tetrahedra, other contact points) and the two runs part from
+the first step. Measured on 40 grains (``lcpgrain sweep gamma``, strain 3 %): that
+divergence alone gave the runs that did not break E_rupt = 0.015 and 0.064 J, a
+noise of 33 N/m at the median crack area.
 """
 from __future__ import annotations
 
