@@ -722,18 +722,30 @@ def local_cluster(workers: int, **kwargs):
            "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     opts = dict(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                 dashboard_address="127.0.0.1:0",  # the HTTP server starts anyway: no fixed port
-                silence_logs=logging.ERROR, env=env)
+                silence_logs=logging.ERROR, env={k: v for k, v in env.items() if k != "NUMBA_NUM_THREADS"})
     opts.update(kwargs)
-    import dask
-
-    # the worker process imports numba before it applies ``env``: numba would then run on
-    # the default thread count and refuse any later JIT compilation ("Cannot set
-    # NUMBA_NUM_THREADS to a different value once the threads have been launched", seen
-    # on sweep runs that compiled a kernel). The nanny's pre-spawn environment is in
-    # place before the process starts.
-    pre = {**dask.config.get("distributed.nanny.pre-spawn-environ", default={}), **env}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": pre}):
+    # The worker process imports numba (it re-imports the main script, e.g. the `lcpgrain`
+    # command) before the nanny applies ``env``: numba would start on the default thread
+    # count and refuse any later JIT compilation ("Cannot set NUMBA_NUM_THREADS to a
+    # different value once the threads have been launched", seen on sweep runs that
+    # compiled a kernel). So the environment is in this process's os.environ while the
+    # workers are spawned (they inherit it), and put back right after: distributed's own
+    # pre-spawn environment gives way to a variable this process already has (a parent
+    # with NUMBA_NUM_THREADS=2 gave its workers 2) and stays behind in this process (whose
+    # next compilation then raised the same error: seen in the test run after test_ensemble).
+    # A worker the nanny restarts later is spawned with this process's own environment: the
+    # nanny's ``env`` leaves NUMBA_NUM_THREADS out, so such a worker keeps numba's thread
+    # count from its start (oversubscribed, but it can compile).
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
         return LocalCluster(**opts)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 class _Collector:

@@ -142,10 +142,18 @@ def probe():
 
 
 if __name__ == "__main__":
+    import os
+
     import distributed
+    import numba
+
+    from numba.core import config
 
     with ens.local_cluster(1) as cluster, distributed.Client(cluster) as c:
         print(repr(c.submit(probe).result()))
+        # this process keeps its own environment and can still compile with its own pool
+        print(repr(os.environ.get("NUMBA_NUM_THREADS")), numba.get_num_threads())
+        config.reload_config()
 """
 
 
@@ -159,10 +167,14 @@ def test_local_cluster_workers_run_numba_on_one_thread_and_can_compile(tmp_path)
     pytest.importorskip("distributed")
     script = tmp_path / "probe.py"
     script.write_text(_NUMBA_PROBE)
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
-                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(ens.__file__).parents[1])})
+                         cwd=tmp_path, env={**env, "PYTHONPATH": str(Path(ens.__file__).parents[1]),
+                                            "NUMBA_NUM_THREADS": "2"})
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip().splitlines()[-1] == "('1', 1)"
+    worker, parent = out.stdout.strip().splitlines()[-2:]
+    assert worker == "('1', 1)"
+    assert parent == "'2' 2"
 
 
 def same_bits(a, b) -> bool:
