@@ -301,7 +301,8 @@ def _oedometer_cmd(args) -> int:
         for name, sc in rows.items():
             print(f"{name}: {sc['n_grains']} grains, {sc['n_bodies']} bodies, e0 {sc['e0']:.3f} -> {sc['e_final']:.3f}, "
                   f"sigma_v max {sc['sigma_v_max'] / 1e3:.3g} kPa, W_ext {sc['W_ext']:.4g} J, E_rupt "
-                  f"{sc['E_rupt_ledger']:.3g} J, dS {sc['dS'] * 1e4:.3g} cm^2, I max {sc['inertial_number_max']}, "
+                  f"{sc['E_rupt_ledger']:.3g} J, dS {sc['dS'] * 1e4:.3g} cm^2, I max {sc['inertial_number_max']} "
+                  f"(I > 1e-3 up to sigma_v {sc['quasi_static_above']:.3g} Pa), "
                   f"{sc['steps']} steps, {sc['wall_s']:.1f} s")
         if out is not None:
             print(f"results: {out}; figures {out.with_suffix('')}_*.png")

@@ -218,3 +218,13 @@ def test_gamma_summary_reports_the_noise_of_unbroken_runs():
     assert g["noise_gamma"] == pytest.approx(g["noise_E"] / 0.003)
     assert g["gamma_fit"] == pytest.approx((0.03 * 0.002 + 0.05 * 0.004) / (0.002 ** 2 + 0.004 ** 2))
     assert gamma_summary(rows[:2])["noise_E"] is None
+
+
+def test_quasi_static_above_is_the_largest_stress_with_a_large_inertial_number():
+    from lcpgrain.scenes.oedometer import _quasi_static_above
+
+    c = {"sigma_v": np.array([0.0, 10.0, 200.0, 5e3, 2e4, 1e6, 3e3]),
+         "inertial_number": np.array([np.nan, 0.05, 4e-3, 1.1e-3, 9e-4, 1e-6, 2e-3])}
+    assert _quasi_static_above(c) == 5e3          # the unloading record (3 kPa, I 2e-3) lies below it
+    c["inertial_number"] = np.full(7, 1e-4)
+    assert _quasi_static_above(c) == 0.0

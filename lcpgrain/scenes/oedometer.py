@@ -283,7 +283,7 @@ class OedometerResult:
                 "E_rupt_ledger": float(c["E_rupt"][-1]) if len(c["E_rupt"]) else 0.0,
                 "dS": float(c["dS"][-1]) if len(c["dS"]) else 0.0,
                 "bonds_broken": int(c["bonds_broken"][-1]) if len(c["bonds_broken"]) else 0,
-                "inertial_number_max": _imax(c),
+                "inertial_number_max": _imax(c), "quasi_static_above": _quasi_static_above(c),
                 **self.summary}
 
 
@@ -294,6 +294,22 @@ def _imax(c) -> float:
         return float("nan")
     ok = np.isfinite(I) & (sig >= 0.01 * sig.max())
     return float(I[ok].max()) if ok.any() else float("nan")
+
+
+#: the inertial number below which a test is quasi-static (GDR MiDi 2004)
+I_QUASI_STATIC = 1e-3
+
+
+def _quasi_static_above(c) -> float:
+    """The largest sigma_v (Pa) of a record with I > :data:`I_QUASI_STATIC` (0 when there is none).
+
+    Above it the test is quasi-static. I = strain rate d sqrt(rho / sigma_v) is large
+    where the loose packing carries almost no stress (before it jams), whatever the
+    drive speed: I scales as v / sqrt(sigma_v), so halving v divides this stress by 4.
+    """
+    sig, I = np.asarray(c["sigma_v"]), np.asarray(c["inertial_number"])
+    big = np.isfinite(I) & (I > I_QUASI_STATIC)
+    return float(sig[big].max()) if big.any() else 0.0
 
 
 def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
@@ -349,7 +365,12 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     strain : float
         Final vertical strain (plate travel / initial height).
     velocity : float, m/s
-        Drive speed (strain control).
+        Drive speed (strain control). At the default 0.01 m/s the inertial number
+        exceeds 1e-3 only while the loose packing carries little stress: measured on
+        40 grains (box 12.1 cm, H0 9.5 cm, strain 1.2 and 3 %), I > 1e-3 up to
+        sigma_v = 17.6 kPa (the jam, at 0.63 % strain), and I is 1e-7 to 1e-4 beyond it
+        (result scalar ``quasi_static_above``). I scales as v / H0, so the 26 cm
+        full-size sample is 2.7x lower at the same speed.
     dt : float, s
     tol : float
         Solver tolerance (Siconos error). Default 1e-6, from
