@@ -367,7 +367,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     velocity : float, m/s
         Drive speed (strain control). At the default 0.01 m/s the inertial number
         exceeds 1e-3 only while the loose packing carries little stress: measured on
-        40 grains (box 12.1 cm, H0 9.5 cm, strain 1.2 and 3 %), I > 1e-3 up to
+        40 grains (box 10.8 cm, H0 9.5 cm, strain 1.2 and 3 %), I > 1e-3 up to
         sigma_v = 17.6 kPa (the jam, at 0.63 % strain), and I is 1e-7 to 1e-4 beyond it
         (result scalar ``quasi_static_above``). I scales as v / H0, so the 26 cm
         full-size sample is 2.7x lower at the same speed.
