@@ -1,7 +1,7 @@
 """Per-step cost of the oedometer at full size (850 grains), breakable and unbreakable.
 
     python benchmarks/oedometer.py [--grains 850] [--steps 20] [--settle 0.01] [--tol 1e-4] [--cache on|off|both]
-                                   [--cache-rtol 1e-13]
+                                   [--cache-rtol 1e-13] [--loaded SIGMA [--max-warmup K]]
 
 Builds (or reuses, ``benchmarks/out/oedometer_sample_<N>.h5``) the sample,
 then runs ``--steps`` loading steps of each form from the same state and
@@ -23,6 +23,12 @@ tangent-frame rotations) and misses (factorised). ``--cache-rtol``: the cache's
 reuse tolerance (:class:`lcpgrain.solvers.condensed.CondensationCache`, default
 its own, 1e-13, which reproduces the run without the cache; a negative value
 stands for None, min(1e-8, 1e-4 tol)).
+
+``--loaded SIGMA`` (Pa): time the steps of the loaded packing instead: each run first
+steps, untimed, until the plate's stress sigma_v reaches SIGMA (at most ``--max-warmup``
+steps; the number taken and the stress are printed), then times ``--steps`` steps.
+Without it the timed steps are the first of the loading, before the plate reaches the
+sample (a lower bound of the cost).
 """
 from __future__ import annotations
 
@@ -54,6 +60,8 @@ def main(argv=None) -> int:
     p.add_argument("--cache", choices=("on", "off", "both"), default="on",
                    help="the condensation cache between steps (both: a run without, then one with)")
     p.add_argument("--cache-rtol", type=float, default=None, help="the cache's reuse tolerance (default: its own)")
+    p.add_argument("--loaded", type=float, default=None, help="warm up (untimed) until sigma_v >= this, Pa")
+    p.add_argument("--max-warmup", type=int, default=5000, help="most untimed warm-up steps of --loaded")
     a = p.parse_args(argv)
     import lcpgrain.solvers.condensed as condensed_mod
 
@@ -86,12 +94,22 @@ def main(argv=None) -> int:
     for form, use_cache in runs:
         flags = form == "breakable"
         # oedometer()'s loading model and defaults, driven step by step here to time each stage
-        model, _, _ = oed.loading_model(smp, flags, velocity=a.velocity, dt=a.dt, tol=a.tol, solver=a.method,
+        model, _, kp = oed.loading_model(smp, flags, velocity=a.velocity, dt=a.dt, tol=a.tol, solver=a.method,
                                         C_n=1e6, mu=0.4, mu_wall=0.0, stress=None, machine_stiffness=1e7,
                                         plate_mass=1.0)
         sim = Simulation(model, keep_history=False, condensation_cache=use_cache)
         if use_cache and a.cache_rtol is not None:
             sim.solver_cache = condensed_mod.CondensationCache(rtol=None if a.cache_rtol < 0 else a.cache_rtol)
+        if a.loaded is not None:
+            A = smp.box[0] * smp.box[1]
+            t1, sig, k = time.perf_counter(), 0.0, 0
+            while sig < a.loaded and k < a.max_warmup:
+                rep = sim.step()
+                sig = float(rep.wall_impulse[kp, 2] / a.dt) / A
+                k += 1
+            print(f"{form}: {k} warm-up steps in {time.perf_counter() - t1:.0f} s to sigma_v = {sig:.3g} Pa "
+                  f"(strain {(smp.height - float(sim.state.wall_point[kp, 2])) / smp.height:.4f})")
+            sim.times.update(dict.fromkeys(sim.times, 0.0))
         infos.clear()
         its, errs, contacts = [], [], []
         t1 = time.perf_counter()
@@ -119,8 +137,11 @@ def main(argv=None) -> int:
                 line += f"; cache hits {tot['hits']} rotated {tot['rotated']} misses {tot['misses']}"
             print(line)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"\npeak memory {peak:.0f} MiB; the first {a.steps} steps of the loading (the plate has not reached the "
-          "sample yet: gravity-settled contacts only)")
+    if a.loaded is None:
+        print(f"\npeak memory {peak:.0f} MiB; the first {a.steps} steps of the loading (the plate has not reached "
+              "the sample yet: gravity-settled contacts only)")
+    else:
+        print(f"\npeak memory {peak:.0f} MiB; {a.steps} steps of the loaded packing (after the warm-up above)")
     return 0
 
 
