@@ -125,6 +125,7 @@ def test_gamma_paired_control(sample):
     assert ctl.summary["bond_points_broken"] == 0 and ctl.curves["dS"][-1] == 0.0
     assert run.summary["bond_points_broken"] > 0
     assert (row["strain_paired"], row["E_rupt_paired"]) == _differential(run.curves, ctl.curves)
+    assert row["strain_end_control"] == ctl.curves["strain"][-1]
     assert res["paired_runs"] == 1 and res["gamma_paired_mean"] == row["E_rupt_paired"] / row["dS"]
     plain = gamma(s, runs=1, seed=0, strain=0.2, max_steps=10, reference=ref, C_n=100.0, paired=False)
     assert "E_rupt_paired" not in plain["runs"][0] and plain["paired_runs"] == 0

@@ -585,8 +585,10 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, pai
     Returns the run's values (grain, E_rupt, E_rupt_ledger, dS, gamma, gamma_ledger,
     bonds_broken, strain = eps_c, strain_end, sigma_v: the run's stress at eps_c, Pa;
     with ``paired``: E_rupt_paired, dS_paired, gamma_paired, strain_paired,
-    control_wall_s, control_scale_max, the largest factor the control put on a held
-    point's cohesion) and its OedometerResult.
+    strain_end_control (the control's final strain: with the same drive, the run
+    compresses further when its grain breaks), control_wall_s, control_scale_max,
+    the largest factor the control put on a held point's cohesion) and its
+    OedometerResult.
     """
     flags = np.zeros(sample.n_grains, dtype=bool)
     flags[grain] = True
@@ -602,14 +604,16 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, pai
            "strain_end": eps_end, "sigma_v": float(_at_strain(c, "sigma_v", eps))}
     if paired:
         if res.summary["bond_points_broken"] == 0:
-            eps_p, E_p, wall, scale = eps_end, 0.0, 0.0, 1.0
+            eps_p, E_p, wall, scale, eps_ctl = eps_end, 0.0, 0.0, 1.0, eps_end
         else:
             ctl = oedometer(sample, flags, hold=flags, **kw)
             eps_p, E_p = _differential(c, ctl.curves)
             wall, scale = ctl.summary["wall_s"], ctl.summary["hold_scale_max"]
+            eps_ctl = float(ctl.curves["strain"][-1])
         dS_p = float(_at_strain(c, "dS", eps_p))
         row.update({"E_rupt_paired": E_p, "dS_paired": dS_p, "gamma_paired": E_p / dS_p if dS_p > 0 else None,
-                    "strain_paired": eps_p, "control_wall_s": wall, "control_scale_max": scale})
+                    "strain_paired": eps_p, "strain_end_control": eps_ctl, "control_wall_s": wall,
+                    "control_scale_max": scale})
     return row, res
 
 
