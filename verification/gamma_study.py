@@ -66,12 +66,13 @@ def main(argv=None) -> int:
         return "-" if x is None else format(x, fmt)
 
     lines = ["| grain | faces broken | dS (cm^2) | strain compared | strain reached | E_rupt diff (J) | E_rupt ledger (J) "
-             "| Gamma diff (N/m) | Gamma ledger (N/m) | strain paired | E_rupt paired (J) | Gamma paired (N/m) |",
-             "|" + "---|" * 12]
+             "| Gamma diff (N/m) | Gamma ledger (N/m) | strain paired | control's strain reached | E_rupt paired (J) "
+             "| Gamma paired (N/m) |", "|" + "---|" * 13]
     for r in rows:
         lines.append(f"| {r['grain']} | {r['bonds_broken']} | {r['dS'] * 1e4:.3g} | {r['strain']:.4g} | "
                      f"{f(r.get('strain_end'), '.4g')} | {r['E_rupt']:.3g} | {r['E_rupt_ledger']:.3g} | "
                      f"{f(r['gamma'], '.3g')} | {f(r['gamma_ledger'], '.3g')} | {f(r.get('strain_paired'), '.4g')} | "
+                     f"{f(r.get('strain_end_control'), '.4g')} | "
                      f"{f(r.get('E_rupt_paired'), '.3g')} | {f(r.get('gamma_paired'), '.3g')} |")
     summary = (f"{len(rows)} runs, {g['broken_runs']} broke. Gamma (differential) {g['gamma_mean']:.3g} +- "
                f"{g['gamma_std']:.3g} N/m (mean of the ratios), {g['gamma_fit']:.3g} +- {g['gamma_fit_se']:.3g} N/m "
