@@ -324,7 +324,8 @@ def _gamma_cmd(args) -> int:
     kw = _oed_kwargs(args)
     try:
         smp, _ = _sample_for(args)
-        res = gamma(smp, runs=args.runs, seed=args.seed, progress=not args.json, paired=not args.no_control, **kw)
+        res = gamma(smp, runs=args.runs, seed=args.seed, progress=not args.json, paired=not args.no_control,
+                    paired_noise=args.control_noise and not args.no_control, **kw)
     except OedometerError as exc:
         raise CliError(str(exc)) from None
     res = _nan_to_none(res)
@@ -344,7 +345,9 @@ def _gamma_cmd(args) -> int:
         if not args.no_control:
             print(f"Gamma against the paired control (the same grain held unbreakable, {res['paired_runs']} runs): "
                   f"{res['gamma_paired_mean']} +- {res['gamma_paired_std']} N/m, slope fit "
-                  f"{res['gamma_paired_fit']} +- {res['gamma_paired_fit_se']} N/m")
+                  f"{res['gamma_paired_fit']} +- {res['gamma_paired_fit_se']} N/m"
+                  + (f"; its noise (two controls): {res['noise_E_paired']} J, {res['noise_gamma_paired']} N/m"
+                     if args.control_noise else ""))
     return 0
 
 
@@ -441,6 +444,9 @@ def build_parser() -> argparse.ArgumentParser:
             o.add_argument("--no-control", action="store_true",
                            help="leave out the paired control (the same grain held unbreakable; up to twice the "
                                 "cost): only the study's differential against the all-unbreakable sample")
+            o.add_argument("--control-noise", action="store_true",
+                           help="a second control per broken run (another cohesion factor on the held bonds): "
+                                "the noise of the paired method")
         o.set_defaults(fn=fn)
     from lcpgrain.ensemble import add_sweep_parser  # `lcpgrain sweep` (issue 8)
 

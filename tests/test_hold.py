@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lcpgrain.dynamics.bonds import HOLD_FACTOR
+from lcpgrain.dynamics.bonds import HOLD_FACTOR, BondError
 from lcpgrain.dynamics.model import initial_state
 from lcpgrain.dynamics.model import ModelError
 from lcpgrain.dynamics.simulation import Simulation
@@ -65,6 +65,8 @@ def test_hold_needs_a_breakable_grain_and_a_valid_scale():
         grain_model(g, [True, False], hold=[False, True])
     model, _ = grain_model(g, [True, False], hold=[True, False])
     assert model.bonds.hold is not None and model.bonds.hold.all()
+    with pytest.raises(BondError, match="hold factor"):
+        grain_model(g, True, hold=[False, True], hold_factor=1.0)
     model, _ = grain_model(g, True, hold=[False, True])
     assert model.bonds.hold.any() and not model.bonds.hold.all()
     st = initial_state(model)

@@ -127,6 +127,12 @@ def test_gamma_paired_control(sample):
     assert (row["strain_paired"], row["E_rupt_paired"]) == _differential(run.curves, ctl.curves)
     assert row["strain_end_control"] == ctl.curves["strain"][-1]
     assert res["paired_runs"] == 1 and res["gamma_paired_mean"] == row["E_rupt_paired"] / row["dS"]
+    noisy = gamma(s, runs=1, seed=0, strain=0.2, max_steps=10, reference=ref, C_n=100.0, paired_noise=True)
+    ctl2 = oedometer(s, flags, hold=flags, hold_factor=1000.0, strain=0.2, max_steps=10, C_n=100.0)
+    assert ctl2.summary["hold_scale_max"] >= 1000.0 and ctl2.summary["bond_points_broken"] == 0
+    assert noisy["runs"][0]["E_noise_paired"] == _differential(ctl2.curves, ctl.curves)[1]
+    assert noisy["noise_E_paired"] == abs(noisy["runs"][0]["E_noise_paired"])
+    assert res["noise_E_paired"] is None
     plain = gamma(s, runs=1, seed=0, strain=0.2, max_steps=10, reference=ref, C_n=100.0, paired=False)
     assert "E_rupt_paired" not in plain["runs"][0] and plain["paired_runs"] == 0
     assert plain["runs"][0]["E_rupt"] == row["E_rupt"]

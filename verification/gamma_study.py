@@ -83,6 +83,9 @@ def main(argv=None) -> int:
         summary += (f" Against the paired control (the same grain held unbreakable, {g['paired_runs']} runs): "
                     f"{g['gamma_paired_mean']:.3g} +- {g['gamma_paired_std']:.3g} N/m (mean of the ratios), "
                     f"{g['gamma_paired_fit']:.3g} +- {g['gamma_paired_fit_se']:.3g} N/m (slope).")
+        if g["noise_E_paired"] is not None:
+            summary += (f" Its noise (two controls per run, cohesion factors 10 and 1000 on the held bonds): "
+                        f"{g['noise_E_paired']:.3g} J RMS, {g['noise_gamma_paired']:.3g} N/m at the median dS.")
     text = f"Gamma protocol, {a.sweep}\n\n" + "\n".join(lines) + "\n\n" + summary + "\n"
     a.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.out.with_name(f".{a.out.name}.md.tmp")
@@ -113,6 +116,8 @@ def main(argv=None) -> int:
     ax.plot(x, 10.0 * x * 1e-4, "k:", lw=1, label="10 N/m (the study)")
     if g["noise_E"] is not None:
         ax.axhspan(-g["noise_E"], g["noise_E"], color="0.8", alpha=0.5, label="noise floor (unbroken runs)")
+    if g.get("noise_E_paired") is not None:
+        ax.axhspan(-g["noise_E_paired"], g["noise_E_paired"], color="C2", alpha=0.15, label="paired noise (two controls)")
     ax.set_xlabel("crack area dS, cm^2")
     ax.set_ylabel("E_rupt, J")
     ax.legend(fontsize=7)

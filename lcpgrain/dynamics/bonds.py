@@ -64,7 +64,7 @@ __all__ = ["BondTable", "BondState", "BondError", "DetectionPlan", "build_bonds"
 #: relative margin of "strictly inside the shifted cone"
 DELTA = 1e-6
 
-#: factor on a held point's cohesion each time the solve reaches its cone's boundary
+#: default factor on a held point's cohesion each time the solve reaches its cone's boundary
 HOLD_FACTOR = 10.0
 
 EPS = float(np.finfo(np.float64).eps)
@@ -91,7 +91,7 @@ class BondState:
         Multiplier of each point's cohesion (None: 1 everywhere). Only the held points
         of a table (:attr:`BondTable.hold`) get one > 1: each time the solve puts a held
         point on its shifted cone's boundary, the engine multiplies its cohesion by
-        :data:`HOLD_FACTOR` and solves the step again (:func:`lcpgrain.dynamics.step.step`).
+        :attr:`BondTable.hold_factor` and solves the step again (:func:`lcpgrain.dynamics.step.step`).
     """
 
     intact: np.ndarray
@@ -174,6 +174,10 @@ class BondTable:
         cohesion (:attr:`BondState.scale`) and solves the step again, so the grain
         stays rigid. It is the control of the Gamma protocol
         (:func:`lcpgrain.scenes.oedometer.gamma`): the same grain, unbreakable.
+    hold_factor : float
+        The factor (> 1) on a held point's cohesion at each raise (default
+        :data:`HOLD_FACTOR`). Two controls with different factors are both rigid and
+        part at the first raise: their difference is the noise of the paired method.
     """
 
     keys: np.ndarray
@@ -194,6 +198,7 @@ class BondTable:
     face_ref: np.ndarray | None = None
     face_inc: np.ndarray | None = None
     hold: np.ndarray | None = None
+    hold_factor: float = HOLD_FACTOR
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __len__(self) -> int:
@@ -321,11 +326,16 @@ class BondTable:
         idx = self._lookup(contacts.key[a])
         return a[self.hold[idx]]
 
-    def with_hold(self, grains) -> "BondTable":
-        """This table with the points of ``grains`` (grain indices) held: they never break (:attr:`hold`)."""
+    def with_hold(self, grains, factor: float = HOLD_FACTOR) -> "BondTable":
+        """This table with the points of ``grains`` (grain indices) held: they never break (:attr:`hold`).
+
+        ``factor``: :attr:`hold_factor`, > 1 and finite.
+        """
+        if not (np.isfinite(factor) and factor > 1.0):
+            raise BondError(f"hold factor must be finite and > 1, got {factor!r}")
         g = np.asarray(grains, dtype=np.int64).reshape(-1)
         hold = np.isin(self.face_grain[self.face], g)
-        return dataclasses.replace(self, hold=hold if hold.any() else None, _cache={})
+        return dataclasses.replace(self, hold=hold if hold.any() else None, hold_factor=float(factor), _cache={})
 
     # ---------------------------------------------------------- diagnostics
     def broken_faces(self, bstate: BondState) -> np.ndarray:

@@ -109,7 +109,7 @@ def _with_compliance(problem, eps: np.ndarray):
     return P
 
 
-#: most re-solves of a step for held bond points (each multiplies their cohesion by HOLD_FACTOR)
+#: most re-solves of a step for held bond points (each multiplies their cohesion by the table's hold_factor)
 HOLD_ROUNDS = 12
 
 
@@ -117,14 +117,12 @@ def _hold(model: Model, state: State, act, bonded, problem, res, opts):
     """Keep the held bond points (:attr:`lcpgrain.dynamics.bonds.BondTable.hold`) inside their cones.
 
     While the solution puts a held point on its shifted cone's boundary (where it would
-    break), that point's cohesion is multiplied by ``HOLD_FACTOR`` and the step is solved
+    break), that point's cohesion is multiplied by the table's ``hold_factor`` and the step is solved
     again, warm-started from the last reactions (at most :data:`HOLD_ROUNDS` times).
     Returns (result, problem, cohesion (m,), scale) with scale the new
     :attr:`BondState.scale` (nbp,), or None when nothing was raised (then the step is
     exactly the one without held points).
     """
-    from lcpgrain.dynamics.bonds import HOLD_FACTOR
-
     B = model.bonds
     cohesion = problem.cohesion
     scale = None
@@ -136,9 +134,9 @@ def _hold(model: Model, state: State, act, bonded, problem, res, opts):
             base = state.bond_state.scale
             scale = np.ones(len(B)) if base is None else base.copy()
         j = B._lookup(act.key[k])
-        scale[j] *= HOLD_FACTOR
+        scale[j] *= B.hold_factor
         cohesion = cohesion.copy()
-        cohesion[k] *= HOLD_FACTOR
+        cohesion[k] *= B.hold_factor
         problem = _with_cohesion(problem, cohesion)
         res = lcpgrain.solve(problem, method=model.solver, tol=model.tol, max_iter=model.max_iter, r0=res.r,
                              history=False, **opts)

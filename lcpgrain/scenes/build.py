@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lcpgrain.dynamics.bonds import build_bonds
+from lcpgrain.dynamics.bonds import HOLD_FACTOR, build_bonds
 from lcpgrain.dynamics.model import make_model
 from lcpgrain.dynamics.shapes import ShapeTable
 
@@ -42,7 +42,7 @@ class GrainBodies:
 
 def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float = 0.4, mu_wall: float | None = None,
                 dt: float = 1e-5, alert: float | None = None, density: float | None = None,
-                bond_modulus: float = float("inf"), hold=None, **model_kw):
+                bond_modulus: float = float("inf"), hold=None, hold_factor: float = HOLD_FACTOR, **model_kw):
     """A Model of ``grains`` (list of :class:`lcpgrain.geometry.grains.Grain`) and its GrainBodies.
 
     Parameters
@@ -68,6 +68,8 @@ def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float
         Per grain: its bonds never break (:attr:`lcpgrain.dynamics.bonds.BondTable.hold`);
         only for breakable grains. The same tetrahedra and bonds, unbreakable: the
         control of the Gamma protocol.
+    hold_factor : float
+        :attr:`lcpgrain.dynamics.bonds.BondTable.hold_factor`.
     **model_kw
         Passed to :func:`lcpgrain.dynamics.model.make_model` (gravity, solver, tol, ...).
     """
@@ -111,7 +113,7 @@ def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float
                     g = int(np.flatnonzero(held & ~flags)[0])
                     raise ValueError(f"hold: grain {g} is not breakable (only the bonds of a breakable grain "
                                      "can be held)")
-                bonds = bonds.with_hold(np.flatnonzero(held))
+                bonds = bonds.with_hold(np.flatnonzero(held), hold_factor)
     model = make_model(shapes, density=np.array(rho), walls=walls, mu=mu, mu_wall=mu_wall, dt=dt, alert=alert,
                        bonds=bonds, **model_kw)
     info = GrainBodies(np.array(body_grain, dtype=np.int64), flags, int(sum(len(gr.tets) for gr, f in

@@ -326,7 +326,7 @@ def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
 
 def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float, tol: float, solver: str,
                   C_n: float, mu: float, mu_wall: float, stress: float | None, machine_stiffness: float,
-                  plate_mass: float, bond_modulus: float | None = None, hold=None):
+                  plate_mass: float, bond_modulus: float | None = None, hold=None, hold_factor: float = 10.0):
     """(model, grain bodies, index of the top plate) of the loading (see :func:`oedometer`).
 
     The box's floor and sides, and the top plate at the sample's height: driven
@@ -345,7 +345,7 @@ def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float,
     model, info = grain_model(sample.grains, flags, walls=walls, C_n=C_n, mu=mu, mu_wall=mu_wall, dt=dt,
                               solver=solver, tol=tol,
                               bond_modulus=float("inf") if bond_modulus is None else float(bond_modulus),
-                              hold=hold)
+                              hold=hold, hold_factor=hold_factor)
     return model, info, len(walls) - 1
 
 
@@ -354,7 +354,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
               mu_wall: float = 0.0, stress: float | None = None, machine_stiffness: float = 1e7,
               plate_mass: float = 1.0, record_every: int = 10, max_steps: int | None = None,
               progress: bool = False, checkpoint=None, checkpoint_every: int = 1000,
-              resume: bool = False, bond_modulus: float | None = None, hold=None) -> OedometerResult:
+              resume: bool = False, bond_modulus: float | None = None, hold=None,
+              hold_factor: float = 10.0) -> OedometerResult:
     """Compress the sample to ``strain`` (see the module docstring).
 
     Parameters
@@ -406,6 +407,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     hold : bool or (n,) bool, optional
         Per breakable grain: its bonds never break (the paired control of the Gamma
         protocol, :func:`gamma`; :attr:`lcpgrain.dynamics.bonds.BondTable.hold`).
+    hold_factor : float
+        The factor on a held point's cohesion at each raise
+        (:attr:`lcpgrain.dynamics.bonds.BondTable.hold_factor`).
     """
     if not (0 < strain < 1):
         raise OedometerError(f"strain must be in (0, 1), got {strain!r}")
@@ -426,7 +430,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         raise OedometerError(f"stress must be finite and > 0, got {stress!r}")
     model, info, kp = loading_model(sample, flags, velocity=velocity, dt=dt, tol=tol, solver=solver, C_n=C_n, mu=mu,
                                     mu_wall=mu_wall, stress=stress, machine_stiffness=machine_stiffness,
-                                    plate_mass=plate_mass, bond_modulus=bond_modulus, hold=hold)
+                                    plate_mass=plate_mass, bond_modulus=bond_modulus, hold=hold,
+                                    hold_factor=hold_factor)
     keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "E_bond", "dK", "dS",
             "bonds_broken", "inertial_number", "contacts")
     rec = {k: [] for k in keys}
@@ -563,7 +568,7 @@ def _differential(run: dict, reference: dict) -> tuple[float, float]:
 
 
 def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, paired: bool = True,
-                   **kw) -> tuple[dict, OedometerResult]:
+                   paired_noise: bool = False, **kw) -> tuple[dict, OedometerResult]:
     """One Gamma run: only ``grain`` breakable; E_rupt by the differential method, two ways.
 
     Against the all-unbreakable reference ``ref_curves`` (the study's method): both
@@ -581,6 +586,12 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, pai
     the breakage (the reference's rigid grain is another body, detected on its hull:
     that run leaves the others' path from the first step). A run where no bond point
     broke IS its control (E_rupt_paired = 0, not run again).
+
+    The paired method's own noise (``paired_noise``): a second control, held with a
+    cohesion factor of 1000 per raise instead of 10. Both controls are rigid and the
+    same run until the step where the first held point is raised; from there they
+    differ by the round-off and the solver's tolerance only, amplified by the packing.
+    E_noise_paired = W_ext,control2 - W_ext,control at their common strain.
 
     Returns the run's values (grain, E_rupt, E_rupt_ledger, dS, gamma, gamma_ledger,
     bonds_broken, strain = eps_c, strain_end, sigma_v: the run's stress at eps_c, Pa;
@@ -610,6 +621,13 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, pai
             eps_p, E_p = _differential(c, ctl.curves)
             wall, scale = ctl.summary["wall_s"], ctl.summary["hold_scale_max"]
             eps_ctl = float(ctl.curves["strain"][-1])
+        if paired_noise:
+            E_n = 0.0
+            if res.summary["bond_points_broken"] > 0:
+                ctl2 = oedometer(sample, flags, hold=flags, hold_factor=1000.0, **kw)
+                E_n = _differential(ctl2.curves, ctl.curves)[1]
+                wall += ctl2.summary["wall_s"]
+            row["E_noise_paired"] = E_n
         dS_p = float(_at_strain(c, "dS", eps_p))
         row.update({"E_rupt_paired": E_p, "dS_paired": dS_p, "gamma_paired": E_p / dS_p if dS_p > 0 else None,
                     "strain_paired": eps_p, "strain_end_control": eps_ctl, "control_wall_s": wall,
@@ -623,7 +641,7 @@ def default_box_side(n_grains: int) -> float:
 
 
 def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: OedometerResult | None = None,
-          progress: bool = False, paired: bool = True, **kw) -> dict:
+          progress: bool = False, paired: bool = True, paired_noise: bool = False, **kw) -> dict:
     """The Gamma protocol (module docstring): ``runs`` runs with one breakable grain each.
 
     With ``paired`` (default) each run whose grain broke also gets its paired
@@ -644,7 +662,8 @@ def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: 
     ref = reference if reference is not None else oedometer(sample, False, progress=progress, **kw)
     rows = []
     for g in chosen:
-        row, res = _one_grain_run(sample, int(g), ref.curves, paired=paired, progress=progress, **kw)
+        row, res = _one_grain_run(sample, int(g), ref.curves, paired=paired, paired_noise=paired_noise,
+                                  progress=progress, **kw)
         rows.append({**row, "wall_s": res.summary["wall_s"]})
     return {**gamma_summary(rows), "reference": ref.scalars()}
 
@@ -676,7 +695,9 @@ def gamma_summary(rows: list) -> dict:
         With the paired control (rows with ``E_rupt_paired``): gamma_paired_mean,
         gamma_paired_std (over the runs that broke), gamma_paired_fit and
         gamma_paired_fit_se (the same slope on E_rupt_paired against dS_paired);
-        NaN without such rows.
+        NaN without such rows. noise_E_paired (J), noise_gamma_paired (N/m): the RMS of
+        the rows' E_noise_paired (two controls, :func:`_one_grain_run`) and that over the
+        median dS_paired; None without them.
     """
     def slope(E, S):
         fit = se = float("nan")
@@ -699,7 +720,12 @@ def gamma_summary(rows: list) -> dict:
     gp = np.array([r["E_rupt_paired"] / r["dS_paired"] for r in pr], dtype=float)
     pfit, pse = slope(np.array([r["E_rupt_paired"] for r in pr], dtype=float),
                       np.array([r["dS_paired"] for r in pr], dtype=float))
-    paired = {"gamma_paired_mean": float(gp.mean()) if gp.size else nan,
+    En = np.array([r["E_noise_paired"] for r in pr if r.get("E_noise_paired") is not None], dtype=float)
+    noise_p = float(np.sqrt(np.mean(En ** 2))) if En.size else None
+    paired = {"noise_E_paired": noise_p,
+              "noise_gamma_paired": (noise_p / float(np.median([r["dS_paired"] for r in pr])))
+              if noise_p is not None else None,
+              "gamma_paired_mean": float(gp.mean()) if gp.size else nan,
               "gamma_paired_std": float(gp.std(ddof=1)) if gp.size > 1 else nan,
               "gamma_paired_fit": pfit, "gamma_paired_fit_se": pse, "paired_runs": len(pr)}
     return {**paired, "gamma_mean": float(gs.mean()) if gs.size else nan, "gamma_fit": fit, "gamma_fit_se": se,
@@ -875,7 +901,7 @@ def _cached_sample(grains: int, sample_seed: int, box, folder: Path, settle_time
 
 def gamma_run(seed: int = 0, *, grains: int = 60, sample_seed: int = 0, box: float | None = None,
               strain: float = 0.2, folder: str = "out/oedometer", settle_time: float = 0.2, paired: bool = True,
-              **kw) -> GammaRun:
+              paired_noise: bool = False, **kw) -> GammaRun:
     """Run k = ``seed`` of the Gamma protocol, for ``lcpgrain sweep gamma`` (scene "gamma_run").
 
     The breakable grain of run k is the k-th of a fixed random permutation of the
@@ -904,6 +930,7 @@ def gamma_run(seed: int = 0, *, grains: int = 60, sample_seed: int = 0, box: flo
         ref = oedometer(smp, False, strain=strain, **kw)
         save_result({"unbreakable": ref}, ref_path, params={"strain": strain, **kw})
         ref_curves = ref.curves
-    vals, res = _one_grain_run(smp, g, ref_curves, paired=bool(paired), strain=strain, **kw)
+    vals, res = _one_grain_run(smp, g, ref_curves, paired=bool(paired), paired_noise=bool(paired_noise),
+                               strain=strain, **kw)
     vals["steps"] = int(res.summary["steps"])
     return GammaRun(vals, {k: res.curves[k] for k in ("strain", "W_ext", "E_rupt", "dS")})
