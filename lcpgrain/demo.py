@@ -10,10 +10,12 @@ solves it with every registered method, checks each answer by certificates
 * ``summary.txt``: the table printed on screen, and the energy ledger of a
   short engine run (a spinning tetrahedron dropped on a plane);
 * ``crush.h5``, ``crush.png``: one 2 cm grain crushed between two plates;
-* ``oedometer.h5`` and ``oedometer_*.png``: a reduced oedometric test (40 grains,
-  breakable and unbreakable, to 0.5 % strain: e-log sigma, work, breakage, grain
-  sizes) and the Gamma protocol on 2 grains, with ``oedometer_split.png`` (E_rupt split
-  into surface and redistribution energy at that Gamma).
+* ``oedometer.h5`` and ``oedometer_*.png``: a reduced oedometric test (40 grains in a
+  dense 10.8 cm box, breakable and unbreakable, to 0.3 % strain: e-log sigma, work,
+  breakage, grain sizes) and the Gamma protocol on 3 grains, with ``oedometer_split.png``
+  (E_rupt split into surface and redistribution energy at that Gamma); settings in
+  :data:`OEDOMETER_SETTINGS`. The summary says what broke (faces, dS, sigma_v max,
+  Gamma with its spread and the noise floor of the runs that did not break).
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "OEDOMETER_SETTINGS"]
 
 
 def _plot(results: dict, path: Path, title: str) -> None:
@@ -50,12 +52,78 @@ def _plot(results: dict, path: Path, title: str) -> None:
     tmp.replace(path)
 
 
-def _study_demo(out_dir: Path, say, grains: int = 40, strain: float = 0.005) -> None:
-    """The study in small: one crushing test, a reduced oedometer (both forms) and Gamma on 2 grains."""
+OEDOMETER_SETTINGS = {"grains": 40, "box": 0.108, "settle_time": 0.2, "strain": 0.003, "tol": 1e-4, "dt": 2e-4,
+                      "velocity": 0.01, "C_n": 1e6, "mu": 0.4, "record_every": 5, "gamma_runs": 3,
+                      "gamma_solver": "condensed"}
+"""The demo's reduced oedometer (see ``benchmarks/oedometer_profile.py`` for the figures behind them).
+
+40 grains in the study's box scaled to 40 grains (:func:`lcpgrain.scenes.oedometer.default_box_side`:
+10.8 cm, e0 0.92 after 0.2 s of settling) jam: the rigid sample stops near 0.18 % strain while
+sigma_v keeps rising through the machine spring, and the breakable sample starts breaking near
+0.2 % strain (sigma_v ~ 40 kPa); 0.3 % strain gives about 70 steps past that (about 220 steps in all). tol 1e-4 is
+the breakable form's measured recommendation (its steps cost 1-3 s each under load at 1e-4 once
+the sample is loaded, several times more at 1e-6); the reference and the Gamma runs use the same
+tol so that the differential works compare like with like. The Gamma runs (one breakable grain
+among rigid ones, 200-300 contacts) use the rigid-fragment condensation ("condensed"): ``auto``
+leaves bonded problems under 1000 contacts to NSGS on the bonds, which stalls there. The
+material law is the study's (C_n = 1 MPa, mu = 0.4).
+"""
+
+
+def _oedometer_lines(res: dict, g: dict | None, runs: int) -> list[str]:
+    """What broke in the demo's oedometer: the breakable run's faces, dS, sigma_v max, E_rupt, and Gamma.
+
+    ``res``: {"unbreakable": OedometerResult, "breakable": OedometerResult}; ``g``: the dict of
+    :func:`lcpgrain.scenes.oedometer.gamma` (None: not run). The differential E_rupt of the
+    breakable run is given at the common strain (the smaller of the two runs' largest strains:
+    a jammed rigid reference stops short, and beyond its largest strain the difference means nothing).
+    """
+    from lcpgrain.scenes.oedometer import _differential
+
+    rb, ru = res["breakable"], res["unbreakable"]
+    sb = rb.scalars()
+    lines = []
+    if sb["bonds_broken"] > 0:
+        eps, E = _differential(rb.curves, ru.curves)
+        lines.append(f"  breakage: {sb['bonds_broken']} bond faces broken, dS {sb['dS'] * 1e4:.3g} cm^2, sigma_v max "
+                     f"{sb['sigma_v_max'] / 1e3:.3g} kPa (unbreakable {ru.scalars()['sigma_v_max'] / 1e3:.3g} kPa), "
+                     f"E_rupt (ledger, cohesion work) {sb['E_rupt_ledger']:.3g} J; differential E_rupt "
+                     f"{E:.3g} J at the common strain {eps * 100:.3g} %")
+    else:
+        lines.append(f"  breakage: NONE (0 bond faces broken, sigma_v max {sb['sigma_v_max'] / 1e3:.3g} kPa)")
+    if g is None:
+        return lines
+    nb = g["broken_runs"]
+    if nb:
+        std = g["gamma_std"]
+        sd = f" +- {std:.3g}" if np.isfinite(std) else " (one run: no spread)"
+        fit = (f"; fit through the origin {g['gamma_fit']:.3g}" + (f" +- {g['gamma_fit_se']:.3g}"
+               if np.isfinite(g["gamma_fit_se"]) else "") + " N/m") if np.isfinite(g["gamma_fit"]) else ""
+        lines.append(f"  Gamma ({nb} of {runs} runs broke): {g['gamma_mean']:.3g}{sd} N/m (differential, mean +- std "
+                     f"over the runs that broke){fit}; ledger {g['gamma_ledger_mean']:.3g} N/m")
+    else:
+        lines.append(f"  Gamma: none of the {runs} runs broke (no Gamma)")
+    if g.get("noise_E") is not None:
+        ng = g.get("noise_gamma")
+        lines.append(f"  noise floor: {g['unbroken_runs']} run(s) did not break: RMS differential E_rupt "
+                     f"{g['noise_E']:.3g} J" + (f", {ng:.3g} N/m at the median dS of the broken runs"
+                                               if ng is not None else ""))
+    else:
+        lines.append("  noise floor: every run broke (no control run, the noise floor is not measured)")
+    for r in g["runs"]:
+        lines.append(f"    grain {r['grain']}: {r['bonds_broken']} faces, dS {r['dS'] * 1e4:.3g} cm^2, E_rupt "
+                     f"{r['E_rupt']:.3g} J at strain {r['strain'] * 100:.3g} %, sigma_v {r['sigma_v'] / 1e3:.3g} kPa, "
+                     f"{r.get('wall_s', float('nan')):.0f} s")
+    return lines
+
+
+def _study_demo(out_dir: Path, say, settings: dict | None = None) -> None:
+    """The study in small: one crushing test, a reduced oedometer (both forms) and Gamma on a few grains."""
     from lcpgrain.scenes.crushing import crush, plot_force_displacement, save_results
     from lcpgrain.scenes.oedometer import (energy_split, gamma, make_sample, oedometer, plot_energy_split,
                                            plot_oedometer, save_result)
 
+    st = {**OEDOMETER_SETTINGS, **(settings or {})}
     t0 = time.perf_counter()
     c = crush(size=0.04, seed=0)
     save_results([c], out_dir / "crush.h5")
@@ -64,29 +132,39 @@ def _study_demo(out_dir: Path, say, grains: int = 40, strain: float = 0.005) -> 
     say(f"crushing: a {c.d * 100:.0f} cm grain ({c.n_tetra} tetrahedra, {c.n_bonds} bond faces): F_R {c.F_R:.4g} N "
         f"({c.failure_mode}), sigma_R {c.sigma_R / 1e6:.3g} MPa, {c.bonds_broken} faces broken, dS "
         f"{c.dS * 1e4:.3g} cm^2, {c.steps} steps, {c.wall_s:.1f} s")
-    smp = make_sample(grains, seed=0, box=(0.12, 0.12), progress=True)
-    say(f"oedometer sample: {grains} grains in 12 x 12 cm, H {smp.height * 100:.1f} cm, e0 {smp.e0:.3f} "
-        f"({smp.info['wall_s']:.1f} s to pack and settle)")
+    grains, box, strain = st["grains"], st["box"], st["strain"]
+    smp = make_sample(grains, seed=0, box=(box, box), settle_time=st["settle_time"], progress=True)
+    say(f"oedometer sample: {grains} grains in {box * 100:.3g} x {box * 100:.3g} cm, H {smp.height * 100:.1f} cm, "
+        f"e0 {smp.e0:.3f} ({smp.info['wall_s']:.1f} s to pack and settle {st['settle_time']:g} s)")
+    say(f"  loading: to {strain * 100:.3g} % strain at {st['velocity']:g} m/s, dt {st['dt']:g} s, tol {st['tol']:g}, "
+        f"the study's law (C_n {st['C_n'] / 1e6:g} MPa, mu {st['mu']:g})")
+    kw = {k: st[k] for k in ("strain", "tol", "dt", "velocity", "C_n", "mu", "record_every")}
     res = {}
     for name, flag in (("unbreakable", False), ("breakable", True)):
-        r = oedometer(smp, flag, strain=strain, progress=True)
+        r = oedometer(smp, flag, progress=True, **kw)
         res[name] = r
         sc = r.scalars()
-        say(f"  {name:11s}: {r.n_bodies} bodies, e {sc['e0']:.3f} -> {sc['e_final']:.3f}, sigma_v max "
-            f"{sc['sigma_v_max'] / 1e3:.3g} kPa, W_ext {sc['W_ext']:.4g} J, E_rupt (ledger) {sc['E_rupt_ledger']:.3g} J, "
-            f"dS {sc['dS'] * 1e4:.3g} cm^2, I max {sc['inertial_number_max']:.2g}, closure {sc['ledger_closure']:.1e}, "
-            f"{sc['steps']} steps, {sc['wall_s']:.1f} s")
-    save_result(res, out_dir / "oedometer.h5", params={"grains": grains, "strain": strain})
+        say(f"  {name:11s}: {r.n_bodies} bodies, e {sc['e0']:.3f} -> {sc['e_final']:.3f}, strain "
+            f"{r.curves['strain'][-1] * 100:.3g} %, sigma_v max {sc['sigma_v_max'] / 1e3:.3g} kPa, W_ext "
+            f"{sc['W_ext']:.4g} J, E_rupt (ledger) {sc['E_rupt_ledger']:.3g} J, dS {sc['dS'] * 1e4:.3g} cm^2, "
+            f"{sc['bonds_broken']} faces broken, I max {sc['inertial_number_max']:.2g}, closure "
+            f"{sc['ledger_closure']:.1e}, {sc['steps']} steps ({sc['steps_not_converged']} not converged), "
+            f"{sc['wall_s']:.1f} s")
+    save_result(res, out_dir / "oedometer.h5", params=st)
     figs = plot_oedometer(res, out_dir / "oedometer")
-    g = gamma(smp, runs=2, seed=0, reference=res["unbreakable"], strain=strain, progress=True)
-    say(f"  Gamma on 2 grains: {g['gamma_mean']:.3g} N/m (differential; {g['broken_runs']} of 2 broke), ledger "
-        f"{g['gamma_ledger_mean']:.3g} N/m")
+    runs = st["gamma_runs"]
+    g = gamma(smp, runs=runs, seed=0, reference=res["unbreakable"], progress=True, solver=st["gamma_solver"], **kw)
+    for line in _oedometer_lines(res, g, runs):
+        say(line)
     if np.isfinite(g["gamma_mean"]):
         sp = energy_split(res["breakable"], res["unbreakable"], g["gamma_mean"],
                           g["gamma_std"] if np.isfinite(g["gamma_std"]) else 0.0)
         figs.append(plot_energy_split(sp, out_dir / "oedometer_split.png"))
-        say(f"  split at this Gamma, end of loading: E_rupt {sp['E_rupt'][-1]:.3g} J = E_surf {sp['E_surf'][-1]:.3g} J "
-            f"+ E_redist {sp['E_redist'][-1]:.3g} J")
+        # the last record within the reference's strains (beyond them the differential is meaningless)
+        on = np.flatnonzero(sp["strain"] <= float(np.max(res["unbreakable"].curves["strain"])))
+        k = int(on[-1]) if on.size else -1
+        say(f"  split at this Gamma, strain {sp['strain'][k] * 100:.3g} %: E_rupt {sp['E_rupt'][k]:.3g} J = E_surf "
+            f"{sp['E_surf'][k]:.3g} J + E_redist {sp['E_redist'][k]:.3g} J")
     say(f"  wrote {out_dir / 'oedometer.h5'}, " + ", ".join(str(f.name) for f in figs))
     say(f"study demo: {time.perf_counter() - t0:.0f} s")
 
