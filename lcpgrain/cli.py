@@ -311,8 +311,11 @@ def _oedometer_cmd(args) -> int:
             plot_energy_split(sp, out.with_name(f"{out.stem}_split.png"))
         if not args.json:
             fs, fr = sp["fit_surf"], sp["fit_redist"]
-            print(f"split at Gamma {gam[0]:.4g} +- {gam[1]:.3g} N/m: E_rupt {sp['E_rupt'][-1]:.4g} J, E_surf "
-                  f"{sp['E_surf'][-1]:.4g} J, E_redist {sp['E_redist'][-1]:.4g} J; slopes (J per unit strain) "
+            on = np.flatnonzero(sp["in_reference"])  # the differential needs the unbreakable run at that strain
+            k = int(on[-1]) if on.size else -1
+            print(f"split at Gamma {gam[0]:.4g} +- {gam[1]:.3g} N/m, strain {sp['strain'][k]:.4g}: E_rupt "
+                  f"{sp['E_rupt'][k]:.4g} J, E_surf "
+                  f"{sp['E_surf'][k]:.4g} J, E_redist {sp['E_redist'][k]:.4g} J; slopes (J per unit strain) "
                   f"E_surf {'-' if fs is None else f'{fs[0]:.4g}'}, E_redist {'-' if fr is None else f'{fr[0]:.4g}'}")
     return 0 if all(r.summary["reached_strain"] for r in results.values()) else 2
 

@@ -106,8 +106,8 @@ def _oedometer_lines(res: dict, g: dict | None, runs: int) -> list[str]:
     if g.get("noise_E") is not None:
         ng = g.get("noise_gamma")
         lines.append(f"  noise floor: {g['unbroken_runs']} run(s) did not break: RMS differential E_rupt "
-                     f"{g['noise_E']:.3g} J" + (f", {ng:.3g} N/m at the median dS of the broken runs"
-                                               if ng is not None else ""))
+                     f"{g['noise_E']:.3g} J" + (f", {ng:.3g} N/m at the median dS of the broken runs (Gamma / noise "
+                                               f"floor = {g['gamma_mean'] / ng:.2g})" if ng else ""))
     else:
         lines.append("  noise floor: every run broke (no control run, the noise floor is not measured)")
     for r in g["runs"]:
@@ -161,10 +161,13 @@ def _study_demo(out_dir: Path, say, settings: dict | None = None) -> None:
                           g["gamma_std"] if np.isfinite(g["gamma_std"]) else 0.0)
         figs.append(plot_energy_split(sp, out_dir / "oedometer_split.png"))
         # the last record within the reference's strains (beyond them the differential is meaningless)
-        on = np.flatnonzero(sp["strain"] <= float(np.max(res["unbreakable"].curves["strain"])))
-        k = int(on[-1]) if on.size else -1
-        say(f"  split at this Gamma, strain {sp['strain'][k] * 100:.3g} %: E_rupt {sp['E_rupt'][k]:.3g} J = E_surf "
-            f"{sp['E_surf'][k]:.3g} J + E_redist {sp['E_redist'][k]:.3g} J")
+        on = np.flatnonzero(sp["in_reference"])
+        if on.size:
+            k = int(on[-1])
+            say(f"  split at this Gamma, strain {sp['strain'][k] * 100:.3g} % (the unbreakable run's largest): "
+                f"E_rupt {sp['E_rupt'][k]:.3g} J = E_surf {sp['E_surf'][k]:.3g} J + E_redist {sp['E_redist'][k]:.3g} J"
+                + (" (E_surf > E_rupt: this Gamma does not fit the sample's differential E_rupt)"
+                   if sp["E_redist"][k] < 0 else ""))
     say(f"  wrote {out_dir / 'oedometer.h5'}, " + ", ".join(str(f.name) for f in figs))
     say(f"study demo: {time.perf_counter() - t0:.0f} s")
 

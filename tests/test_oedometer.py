@@ -196,3 +196,27 @@ def test_gamma_summary_reports_the_noise_of_unbroken_runs():
     assert g["noise_gamma"] == pytest.approx(g["noise_E"] / 0.003)
     assert g["gamma_fit"] == pytest.approx((0.03 * 0.002 + 0.05 * 0.004) / (0.002 ** 2 + 0.004 ** 2))
     assert gamma_summary(rows[:2])["noise_E"] is None
+
+
+def test_differential_stops_at_the_reference_largest_strain(tmp_path):
+    """A jammed rigid reference stops short: beyond its largest strain there is no differential E_rupt."""
+    from lcpgrain.scenes.oedometer import _differential_curve, energy_split, plot_energy_split
+
+    eps = np.linspace(0.0, 0.1, 11)
+    dS = np.clip(eps - 0.03, 0.0, None) * 1e-2
+    W_u = 100.0 * eps
+    E_true = 2.0 * dS * 10.0 + 30.0 * np.clip(eps - 0.03, 0.0, None)
+    brk = _result(eps, W_u - E_true, dS)
+    short = _result(eps[:8], W_u[:8], np.zeros(8))        # the reference ends at 7 % strain
+    e, E = _differential_curve(brk.curves, short.curves)
+    np.testing.assert_allclose(e, eps[:8])
+    np.testing.assert_allclose(E, E_true[:8], atol=1e-12)
+    sp = energy_split(brk, short, 20.0, 5.0)
+    np.testing.assert_array_equal(sp["in_reference"], eps <= 0.07 + 1e-15)
+    assert sp["n_fit"] == 4                               # 4, 5, 6, 7 % (dS > 0 and within the reference)
+    assert sp["fit_redist"][0] == pytest.approx(30.0, rel=1e-9)
+    assert sp["share_surf"] == pytest.approx(20.0 * dS[7] / E_true[7])
+    # held at its last value, the reference would give a falling E_rupt past 7 %: not in the fits
+    assert sp["E_rupt"][-1] < E_true[-1]
+    png = plot_energy_split(sp, tmp_path / "split.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

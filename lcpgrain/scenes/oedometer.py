@@ -524,6 +524,20 @@ def _differential(run: dict, reference: dict) -> tuple[float, float]:
     return eps, float(_at_strain(reference, "W_ext", eps)) - float(_at_strain(run, "W_ext", eps))
 
 
+def _differential_curve(run: dict, reference: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(strain, E_rupt) of ``run`` by the differential method, over its records within the reference's strains.
+
+    E_rupt = W_ext,reference(eps) - W_ext,run(eps) at each record of ``run`` whose strain eps
+    is at most the largest strain of ``reference``: beyond it :func:`_at_strain` holds the
+    reference's last value and the difference is not a breakage energy (a jammed rigid
+    reference stops short of the breakable run's strains).
+    """
+    eps = np.asarray(run["strain"], dtype=float)
+    on = eps <= float(np.max(reference["strain"])) if np.size(reference["strain"]) else np.zeros(eps.size, bool)
+    E = np.asarray(_at_strain(reference, "W_ext", eps[on])) - np.asarray(run["W_ext"], dtype=float)[on]
+    return eps[on], E
+
+
 def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, **kw) -> tuple[dict, OedometerResult]:
     """One Gamma run: only ``grain`` breakable; E_rupt by the differential method against ``ref_curves``.
 
@@ -636,7 +650,10 @@ def energy_split(breakable: OedometerResult, unbreakable: OedometerResult, gamma
     and the redistribution energy E_redist = E_rupt - E_surf (DESIGN.md section 8).
     Over the records with dS > 0, each of E_surf and E_redist gets a least-squares
     line in eps; the +-1 standard deviation band of E_surf is (Gamma +- std) dS, and
-    E_redist's band the complement (E_rupt - (Gamma -+ std) dS).
+    E_redist's band the complement (E_rupt - (Gamma -+ std) dS). Only the records within
+    the unbreakable run's strains (``in_reference``) have a differential E_rupt: beyond its
+    largest strain (a jammed rigid sample stops short) W_ext,unbreakable is held at its
+    last value; the fits, ``share_surf`` and the figure keep to those records.
 
     Parameters
     ----------
@@ -650,9 +667,10 @@ def energy_split(breakable: OedometerResult, unbreakable: OedometerResult, gamma
     dict
         strain, E_rupt, E_surf, E_redist, dS (arrays, J and m^2, the breakable run's
         records); band_surf, band_redist ((2, n) J: low, high); fit_surf, fit_redist
-        (slope J per unit strain, intercept J, over the records with dS > 0, None when
-        fewer than 3); share_surf (E_surf / E_rupt at the last record, None when
-        E_rupt <= 0); n_fit (records in the fit).
+        (slope J per unit strain, intercept J, over the records with dS > 0 within the
+        reference's strains, None when fewer than 3); share_surf (E_surf / E_rupt at the last
+        record within them, None when E_rupt <= 0 there or none is); n_fit (records in the
+        fit); in_reference ((n,) bool: the records within the unbreakable run's strains).
     """
     if not (np.isfinite(gamma_mean) and np.isfinite(gamma_std) and gamma_std >= 0):
         raise OedometerError(f"gamma must be finite (and its std >= 0), got {gamma_mean!r} +- {gamma_std!r}")
@@ -663,7 +681,9 @@ def energy_split(breakable: OedometerResult, unbreakable: OedometerResult, gamma
     Es = gamma_mean * dS
     Er = E - Es
     lo, hi = (gamma_mean - gamma_std) * dS, (gamma_mean + gamma_std) * dS
-    on = dS > 0
+    inside = eps <= float(np.max(unbreakable.curves["strain"]))
+    on = (dS > 0) & inside
+    last = int(np.flatnonzero(inside)[-1]) if inside.any() else None
 
     def fit(y):
         if on.sum() < 3 or np.ptp(eps[on]) == 0:
@@ -673,8 +693,8 @@ def energy_split(breakable: OedometerResult, unbreakable: OedometerResult, gamma
 
     return {"strain": eps, "E_rupt": E, "E_surf": Es, "E_redist": Er, "dS": dS,
             "band_surf": np.vstack([lo, hi]), "band_redist": np.vstack([E - hi, E - lo]),
-            "fit_surf": fit(Es), "fit_redist": fit(Er), "n_fit": int(on.sum()),
-            "share_surf": float(Es[-1] / E[-1]) if E.size and E[-1] > 0 else None}
+            "fit_surf": fit(Es), "fit_redist": fit(Er), "n_fit": int(on.sum()), "in_reference": inside,
+            "share_surf": float(Es[last] / E[last]) if last is not None and E[last] > 0 else None}
 
 
 def plot_energy_split(split: dict, path) -> Path:
@@ -684,6 +704,10 @@ def plot_energy_split(split: dict, path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    inside = split.get("in_reference")
+    inside = np.ones(len(split["strain"]), bool) if inside is None else np.asarray(inside, bool)
+    split = {**split, **{k: np.asarray(split[k])[inside] for k in ("strain", "E_rupt", "E_surf", "E_redist", "dS")},
+             **{k: np.asarray(split[k])[:, inside] for k in ("band_surf", "band_redist")}}
     eps = split["strain"]
     fig, ax = plt.subplots(figsize=(6, 4.2))
     ax.plot(eps, split["E_rupt"], "k-", lw=1, label="E_rupt (differential)")
@@ -743,9 +767,8 @@ def plot_oedometer(results: dict, prefix) -> list[Path]:
         fig, ax = plt.subplots(1, 2, figsize=(10, 4))
         ax[0].plot(rb.curves["strain"], rb.curves["E_rupt"], label="ledger (cohesion work)")
         if "unbreakable" in results:
-            ru = results["unbreakable"]
-            W_u = _at_strain(ru.curves, "W_ext", rb.curves["strain"])
-            ax[0].plot(rb.curves["strain"], W_u - rb.curves["W_ext"], label="differential (W_unb - W_brk)")
+            eps, E = _differential_curve(rb.curves, results["unbreakable"].curves)
+            ax[0].plot(eps, E, label="differential (W_unb - W_brk), to the unbreakable run's largest strain")
         ax[0].set_xlabel("vertical strain")
         ax[0].set_ylabel("E_rupt, J")
         ax[0].legend()
