@@ -12,7 +12,7 @@ solves it with every registered method, checks each answer by certificates
 * ``crush.h5``, ``crush.png``: one 2 cm grain crushed between two plates;
 * ``oedometer.h5`` and ``oedometer_*.png``: a reduced oedometric test (40 grains in a
   dense 10.8 cm box, breakable and unbreakable, to 0.3 % strain: e-log sigma, work,
-  breakage, grain sizes) and the Gamma protocol on 3 grains, with ``oedometer_split.png``
+  breakage, grain sizes) and the Gamma protocol on 6 grains, with ``oedometer_split.png``
   (E_rupt split into surface and redistribution energy at that Gamma); settings in
   :data:`OEDOMETER_SETTINGS`. The summary says what broke (faces, dS, sigma_v max,
   Gamma with its spread and the noise floor of the runs that did not break).
@@ -53,20 +53,23 @@ def _plot(results: dict, path: Path, title: str) -> None:
 
 
 OEDOMETER_SETTINGS = {"grains": 40, "box": 0.108, "settle_time": 0.2, "strain": 0.003, "tol": 1e-4, "dt": 2e-4,
-                      "velocity": 0.01, "C_n": 1e6, "mu": 0.4, "record_every": 5, "gamma_runs": 3,
+                      "velocity": 0.01, "C_n": 1e6, "mu": 0.4, "record_every": 5, "gamma_runs": 6,
                       "gamma_solver": "condensed"}
-"""The demo's reduced oedometer (see ``benchmarks/oedometer_profile.py`` for the figures behind them).
+"""The demo's reduced oedometer (``benchmarks/oedometer_profile.py`` gives the figures behind it).
 
 40 grains in the study's box scaled to 40 grains (:func:`lcpgrain.scenes.oedometer.default_box_side`:
-10.8 cm, e0 0.92 after 0.2 s of settling) jam: the rigid sample stops near 0.18 % strain while
-sigma_v keeps rising through the machine spring, and the breakable sample starts breaking near
-0.2 % strain (sigma_v ~ 40 kPa); 0.3 % strain gives about 70 steps past that (about 220 steps in all). tol 1e-4 is
-the breakable form's measured recommendation (its steps cost 1-3 s each under load at 1e-4 once
-the sample is loaded, several times more at 1e-6); the reference and the Gamma runs use the same
-tol so that the differential works compare like with like. The Gamma runs (one breakable grain
-among rigid ones, 200-300 contacts) use the rigid-fragment condensation ("condensed"): ``auto``
-leaves bonded problems under 1000 contacts to NSGS on the bonds, which stalls there. The
-material law is the study's (C_n = 1 MPa, mu = 0.4).
+10.8 cm, e0 0.916 after 0.2 s of settling) jam: the rigid sample stops at 0.165 % strain while
+sigma_v rises through the machine spring (254 kPa after the 224 steps of a 0.3 % drive), and the
+breakable sample starts breaking at 0.16 % strain (sigma_v ~ 40-80 kPa) and collapses there (31
+faces by 0.3 % strain, 155 steps). tol 1e-4 is the breakable form's measured recommendation; the
+reference and the Gamma runs use the same tol, so that the differential works compare like with
+like. Measured (2 cores, shared): the breakable run is 97-99 % solve, all on the rigid-fragment
+condensation, 88-94 % of it in the coarse solve (about 670 coarse contacts against the rigid
+sample's 156, 2-4 k sweeps a step once loaded, 8-11 k during the collapse with fragments released);
+1-3 s a step once loaded, 23x the rigid run's step at the same load. The Gamma runs (one breakable
+grain among rigid ones, 200-300 contacts) use the condensation ("condensed", 7-18 s a run): ``auto``
+leaves bonded problems under 1000 contacts to NSGS on the whole problem, where one run took more
+than 5 minutes. The material law is the study's (C_n = 1 MPa, mu = 0.4).
 """
 
 

@@ -768,10 +768,11 @@ def plot_oedometer(results: dict, prefix) -> list[Path]:
         ax[0].plot(rb.curves["strain"], rb.curves["E_rupt"], label="ledger (cohesion work)")
         if "unbreakable" in results:
             eps, E = _differential_curve(rb.curves, results["unbreakable"].curves)
-            ax[0].plot(eps, E, label="differential (W_unb - W_brk), to the unbreakable run's largest strain")
+            ax[0].plot(eps, E, label="differential (W_unb - W_brk)")
+            ax[0].set_title("differential: up to the unbreakable run's largest strain", fontsize=8)
         ax[0].set_xlabel("vertical strain")
         ax[0].set_ylabel("E_rupt, J")
-        ax[0].legend()
+        ax[0].legend(fontsize=8)
         ax[1].plot(rb.curves["strain"], rb.curves["dS"] * 1e4, label="dS (cm^2)")
         ax2 = ax[1].twinx()
         ax2.plot(rb.curves["strain"], rb.curves["bonds_broken"], "r--", label="broken faces")
