@@ -110,7 +110,9 @@ def _oedometer_lines(res: dict, g: dict | None, runs: int) -> list[str]:
         ng = g.get("noise_gamma")
         lines.append(f"  noise floor: {g['unbroken_runs']} run(s) did not break: RMS differential E_rupt "
                      f"{g['noise_E']:.3g} J" + (f", {ng:.3g} N/m at the median dS of the broken runs (Gamma / noise "
-                                               f"floor = {g['gamma_mean'] / ng:.2g})" if ng else ""))
+                                               f"floor = {g['gamma_mean'] / ng:.2g}"
+                                               + (": below 2, Gamma is not resolved at this size)"
+                                                  if g["gamma_mean"] < 2 * ng else ")") if ng else ""))
     else:
         lines.append("  noise floor: every run broke (no control run, the noise floor is not measured)")
     for r in g["runs"]:

@@ -44,7 +44,11 @@ def test_lines_say_what_broke_with_gamma_spread_and_noise_floor():
     assert "differential E_rupt 0.01 J at the common strain 0.2 %" in text
     assert f"Gamma (2 of 3 runs broke): 13.8 +- {np.std([15, 12.5], ddof=1):.3g} N/m" in text
     assert "noise floor: 1 run(s) did not break: RMS differential E_rupt 0.004 J, 1.33 N/m at the median dS of the broken runs (Gamma / noise floor = 10)" in text
-    assert "grain 9: 0 faces" in text
+    assert "grain 9: 0 faces" in text and "not resolved" not in text
+    # a noisier control: Gamma under twice the noise floor is said to be unresolved
+    rows[2]["E_rupt"] = -0.03
+    text = "\n".join(_oedometer_lines(_pair(), gamma_summary(rows), 3))
+    assert "(Gamma / noise floor = 1.4: below 2, Gamma is not resolved at this size)" in text
 
 
 def test_lines_say_when_nothing_broke():
