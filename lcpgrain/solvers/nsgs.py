@@ -105,6 +105,20 @@ class Options:
         spheres-in-a-box.
     remedy_sweeps : int
         Sweeps the remedy gets to halve the error (and its stagnation window).
+    anderson : int
+        Anderson acceleration of the sweep's fixed point (0: off): the memory, the
+        number of past residual differences kept. NSGS is a fixed-point iteration
+        r <- G(r), G = ``anderson_every`` sweeps; after each application the
+        iterate becomes G(x) - dG gamma, gamma the least-squares fit of the last
+        ``anderson`` differences of the residuals f = G(x) - x (dF) to f, projected
+        on the cones. Safeguard: the differences are dropped (restart; the iterate
+        stays G(x)) whenever ||f|| grew since the previous application. The stall
+        remedy, if it starts, sweeps without it. On jammed packings of rigid grains
+        the plain sweep converges at a slow linear rate and this extrapolation cuts
+        the sweeps 4-12x (figures in :mod:`lcpgrain.solvers.auto`, command
+        ``python benchmarks/jammed.py``).
+    anderson_every : int
+        Sweeps per fixed-point application (>= 1).
     """
 
     omega: float = 1.0
@@ -114,6 +128,8 @@ class Options:
     order: str = "natural"
     remedy_omega: float = 0.8
     remedy_sweeps: int = 100
+    anderson: int = 0
+    anderson_every: int = 1
 
 
 @dataclass
@@ -477,18 +493,132 @@ def _sweep(indptr, indices, data, P, q, mu, c, r, omega, reverse, stats):
 
 
 @njit(error_model="numpy")
+def _anderson(r, mu, c, xa, gp, fp, dF, dG, gram, gam, aa):
+    """One Anderson step at the end of a map application (see :class:`Options`).
+
+    On entry r = G(xa), the result of ``anderson_every`` sweeps from xa. aa holds
+    (columns in use, next slot, previous residual norm, 1 if gp/fp hold the
+    previous pair). Keeps the last len(dF) differences of the residuals f = G(x) - x
+    (dF) and of the images (dG), and their Gram matrix; r <- G(x) - dG gamma with
+    gamma = argmin ||f - dF gamma|| (Tikhonov 1e-10 trace), projected per contact
+    on its cone (shifted by the cohesion). Restarts (drops the differences, r stays
+    G(x)) when ||f|| grew since the previous application or the small system is
+    singular. Returns 1 if r was extrapolated, 0 if not, -1 on a restart."""
+    n = r.shape[0]
+    mem = dF.shape[0]
+    fn2 = 0.0
+    for i in range(n):
+        f = r[i] - xa[i]
+        fn2 += f * f
+    fn = math.sqrt(fn2)
+    na = int(aa[0])
+    slot = int(aa[1])
+    restarted = False
+    if aa[3] != 0.0 and fn > aa[2]:
+        na = 0
+        slot = 0
+        restarted = True
+    elif aa[3] != 0.0:
+        # new difference column at ``slot``
+        for i in range(n):
+            f = r[i] - xa[i]
+            dF[slot, i] = f - fp[i]
+            dG[slot, i] = r[i] - gp[i]
+        if na < mem:
+            na += 1
+        for j in range(na):
+            acc = 0.0
+            for i in range(n):
+                acc += dF[slot, i] * dF[j, i]
+            gram[slot, j] = acc
+            gram[j, slot] = acc
+        slot = (slot + 1) % mem
+    aa[2] = fn
+    aa[3] = 1.0
+    for i in range(n):
+        gp[i] = r[i]
+        fp[i] = r[i] - xa[i]
+    aa[0] = na
+    aa[1] = slot
+    if restarted:
+        return -1
+    if na == 0:
+        return 0
+    # normal equations (gram + reg I) gamma = dF^T f, Gaussian elimination with partial pivoting
+    k = na
+    A = np.empty((k, k + 1))
+    tr = 0.0
+    for j in range(k):
+        tr += gram[j, j]
+    reg = 1e-10 * tr
+    for j in range(k):
+        for l in range(k):
+            A[j, l] = gram[j, l]
+        A[j, j] += reg
+        acc = 0.0
+        for i in range(n):
+            acc += dF[j, i] * fp[i]
+        A[j, k] = acc
+    for col in range(k):
+        piv = col
+        big = abs(A[col, col])
+        for row in range(col + 1, k):
+            if abs(A[row, col]) > big:
+                big = abs(A[row, col])
+                piv = row
+        if not big > 1e-300:
+            aa[0] = 0
+            aa[1] = 0
+            return -1
+        if piv != col:
+            for l in range(k + 1):
+                t = A[col, l]
+                A[col, l] = A[piv, l]
+                A[piv, l] = t
+        for row in range(col + 1, k):
+            fac = A[row, col] / A[col, col]
+            for l in range(col, k + 1):
+                A[row, l] -= fac * A[col, l]
+    for col in range(k - 1, -1, -1):
+        acc = A[col, k]
+        for l in range(col + 1, k):
+            acc -= A[col, l] * gam[l]
+        gam[col] = acc / A[col, col]
+    for j in range(k):
+        gj = gam[j]
+        for i in range(n):
+            r[i] -= gj * dG[j, i]
+    m = mu.shape[0]
+    for a in range(m):
+        o = 3 * a
+        ca = c[a]
+        y0, y1, y2 = _proj_cone(r[o] + ca, r[o + 1], r[o + 2], mu[a])
+        r[o] = y0 - ca
+        r[o + 1] = y1
+        r[o + 2] = y2
+    return 1
+
+
+@njit(error_model="numpy")
 def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, order,
                tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps,
-               t0, time_limit, ht, he, hs, rbest, stats):
+               t0, time_limit, ht, he, hs, rbest, stats, aa_every, xa, gp, fp, dF, dG, gram, gam, aa):
     """Sweeps with checkpoints; returns (sweeps, n_hist, status, error, error_q).
 
     On return, u = (W + sigma I) r + q for the returned r (the best iterate met
     when not converged). ``r_zero``: r is 0 on entry, hence u = q. stats[6] is the
-    sweep where the stall remedy started (-1: not used).
+    sweep where the stall remedy started (-1: not used); stats[7], stats[8] count
+    the Anderson extrapolations and restarts. ``aa_every`` > 0: an Anderson step
+    (:func:`_anderson`, memory dF.shape[0]) after every ``aa_every`` sweeps, until
+    the stall remedy starts (the remedy's sweeps are plain).
     """
     for i in range(stats.shape[0]):
         stats[i] = 0
     stats[6] = -1
+    aa_on = aa_every > 0
+    aa_count = 0
+    for i in range(aa.shape[0]):
+        aa[i] = 0.0
     remedy_at = -1
     p0 = 0      # sweep and history row from which the rate prediction is made
     h0 = 0
@@ -518,9 +648,20 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
     halve_ref = err
     last_err = err
     while sweeps < max_sweeps:
+        if aa_on and aa_count == 0:
+            xa[:] = r
         reverse = order == 1 or (order == 2 and (sweeps % 2 == 1))
         _sweep(indptr, indices, data, P, q, mu, c, r, omega, reverse, stats)
         sweeps += 1
+        if aa_on:
+            aa_count += 1
+            if aa_count == aa_every:
+                aa_count = 0
+                kind = _anderson(r, mu, c, xa, gp, fp, dF, dG, gram, gam, aa)
+                if kind > 0:
+                    stats[7] += 1
+                elif kind < 0:
+                    stats[8] += 1
         if sweeps < next_check and sweeps < max_sweeps:
             continue
         _velocity(indptr, indices, data, P, q, r, u)
@@ -564,6 +705,7 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
             # it gets remedy_sweeps sweeps to halve the error (see Options)
             remedy_at = sweeps
             stats[6] = sweeps
+            aa_on = False
             omega = remedy_omega
             order = 2
             r[:] = rbest
@@ -609,7 +751,7 @@ class _Work:
     """What NSGS needs of a problem besides q and r, built once per problem object."""
 
     __slots__ = ("indptr", "indices", "data", "dblocks", "has_diag", "zeros", "P", "sigma_P", "sigma", "rbest",
-                 "ht", "he", "hs", "stats")
+                 "ht", "he", "hs", "stats", "aa_vec", "aa_mem")
 
     def __init__(self, problem):
         indptr, indices, data, dblocks, has_diag = problem.split_blocks
@@ -629,7 +771,19 @@ class _Work:
         self.ht = np.empty(_NH)
         self.he = np.empty(_NH)
         self.hs = np.empty(_NH, dtype=np.int64)
-        self.stats = np.zeros(7, dtype=np.int64)
+        self.stats = np.zeros(9, dtype=np.int64)
+        self.aa_vec = None
+        self.aa_mem = None
+
+    def anderson(self, mem):
+        """The Anderson work arrays (xa, gp, fp, dF, dG, gram, gam, aa) for memory ``mem`` (0: dummies)."""
+        if self.aa_mem != mem:
+            n = 3 * (self.indptr.shape[0] - 1) if mem else 1
+            k = max(mem, 1)
+            self.aa_vec = (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((k, n)), np.zeros((k, n)),
+                           np.zeros((k, k)), np.zeros(k), np.zeros(4))
+            self.aa_mem = mem
+        return self.aa_vec
 
     def __reduce__(self):
         # work arrays are not part of a problem's state: a pickled or deep-copied
@@ -664,8 +818,14 @@ def _check(opts):
     if not 0.0 <= opts.remedy_omega < 2.0:
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option remedy_omega must be 0 (off) or in (0, 2), got {opts.remedy_omega}")
+    for name, lo, hi in (("anderson", 0, 100), ("anderson_every", 1, 10 ** 6)):
+        v = getattr(opts, name)
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+            from lcpgrain.solvers import SolverOptionError
+            raise SolverOptionError(f"option {name} must be an int in [{lo}, {hi}], got {v!r}")
     return (float(opts.omega), _ORDERS[opts.order], int(opts.max_check), int(opts.stall_sweeps),
-            int(opts.predict_sweeps), float(opts.remedy_omega), int(opts.remedy_sweeps))
+            int(opts.predict_sweeps), float(opts.remedy_omega), int(opts.remedy_sweeps), int(opts.anderson),
+            int(opts.anderson_every))
 
 
 _DEFAULTS = _check(Options())
@@ -691,7 +851,8 @@ def _params(options):
 
 def _run(problem, *, tol, max_sweeps, r, params, t0, time_limit, sigma=0.0, rk=None, r_zero=False,
          history=True):
-    """One kernel call: (sweeps, history, status, local counts, u, (error, error_q)); r in/out.
+    """One kernel call: (sweeps, history, status, local counts, u, (error, error_q), remedy sweep,
+    Anderson counts or None); r in/out.
 
     ``params`` = :func:`_check` of the options.
     """
@@ -702,19 +863,22 @@ def _run(problem, *, tol, max_sweeps, r, params, t0, time_limit, sigma=0.0, rk=N
     u = np.empty(r.shape[0])
     # the proximal subproblem: (W + sigma I) r + (q - sigma r_k)
     q = problem.q if rk is None else problem.q - sigma * rk
-    omega, order, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps = params
+    omega, order, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps, mem, every = params
     c = problem.cohesion
     has_c = c is not None
+    xa, gp, fp, dF, dG, gram, gam, aa = ws.anderson(mem)
     sweeps, nh, status, err, errq = _nsgs_loop(
         ws.indptr, ws.indices, ws.data, ws.rows(sigma), q, problem.mu, c if has_c else ws.zeros, has_c, r, u, r_zero,
         omega, order, tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps, t0,
-        0.0 if time_limit is None else float(time_limit), ws.ht, ws.he, ws.hs, ws.rbest, ws.stats)
+        0.0 if time_limit is None else float(time_limit), ws.ht, ws.he, ws.hs, ws.rbest, ws.stats,
+        every if mem > 0 else 0, xa, gp, fp, dF, dG, gram, gam, aa)
     hist = list(zip(ws.ht[:nh].tolist(), ws.he[:nh].tolist())) if history else []
     n = ws.stats.tolist()
     local = {"take_off": n[0], "stick": n[1], "slide_newton": n[2], "slide_bracket": n[3], "projection": n[4],
              "frictionless": n[5]}
+    anderson = {"steps": n[7], "restarts": n[8]} if mem > 0 else None
     cache[_WORK_KEY] = ws
-    return sweeps, hist, _STATUS[status], local, u, (err, errq), (None if n[6] < 0 else n[6])
+    return sweeps, hist, _STATUS[status], local, u, (err, errq), (None if n[6] < 0 else n[6]), anderson
 
 
 def solve_nsgs(problem, *, tol, max_iter, r0, time_limit, history, **options):
@@ -733,16 +897,19 @@ def solve_nsgs(problem, *, tol, max_iter, r0, time_limit, history, **options):
     SolveResult
         ``iterations`` = sweeps; ``info["updates"]`` = contact updates done;
         ``info["local"]`` = how the local problems were solved (counts per branch);
-        ``info["remedy_at"]`` = the sweep where the stall remedy started, or None.
+        ``info["remedy_at"]`` = the sweep where the stall remedy started, or None;
+        ``info["anderson"]`` = {"steps": extrapolations, "restarts": safeguard restarts},
+        or None when the option ``anderson`` is 0.
     """
     t0 = time.perf_counter()
     params = _params(options)
     r = np.zeros(3 * problem.m) if r0 is None else np.array(r0, dtype=np.float64)
-    sweeps, hist, status, local, u, errors, remedy_at = _run(
+    sweeps, hist, status, local, u, errors, remedy_at, anderson = _run(
         problem, tol=float(tol), max_sweeps=10000 if max_iter is None else int(max_iter), r=r, params=params,
         t0=t0, time_limit=time_limit, r_zero=r0 is None, history=history)
     return finish(problem, r, tol=tol, iterations=sweeps, status=status, t0=t0, history=hist, method="nsgs",
-                  info={"updates": sweeps * problem.m, "local": local, "remedy_at": remedy_at}, u=u, errors=errors)
+                  info={"updates": sweeps * problem.m, "local": local, "remedy_at": remedy_at, "anderson": anderson},
+                  u=u, errors=errors)
 
 
 def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
@@ -777,7 +944,7 @@ def solve_prox(problem, *, tol, max_iter, r0, time_limit, history, **options):
         rk = r.copy()
         # the inner problem's own error is not the outer one; stop it on a fraction
         sub_tol = max(opts.inner_factor * err, 0.1 * tol)
-        sw, _, inner_status, _, _, _, _ = _run(problem, tol=float(sub_tol), max_sweeps=int(opts.max_inner), r=r,
+        sw, _, inner_status, _, _, _, _, _ = _run(problem, tol=float(sub_tol), max_sweeps=int(opts.max_inner), r=r,
                                             params=inner, t0=t0, time_limit=None, sigma=float(sigma), rk=rk,
                                             history=False)
         sweeps_total += sw
