@@ -1,7 +1,7 @@
 """Dump loaded steps of the rigid-grain oedometer (the jammed NSGS problems) to FCLIB.
 
     python benchmarks/jammed_dump.py [--grains 200] [--settle 0.2] [--steps 400] [--every 50]
-                                     [--tol 1e-4] [--out benchmarks/out/jammed]
+                                     [--failed 8] [--tol 1e-4] [--out benchmarks/out/jammed]
 
 Builds (or reuses ``<out>/sample_<N>.h5``) a settled sample (``make_sample``,
 ``default_box_side``), then runs the unbreakable loading (``loading_model`` with
@@ -9,6 +9,7 @@ the defaults of :func:`lcpgrain.scenes.oedometer.oedometer`: drive 0.01 m/s,
 dt 2e-4 s, machine spring 1e7 N/m) through the engine's ``step`` and writes,
 every ``--every`` steps once the plate carries load (stress > 0), the step's
 contact problem with its solution and the engine's warm start as guess 1
+(also the first ``--failed`` loaded steps whose solve did not converge)
 (``<out>/oed<N>_step_<k>.hdf5``; the contact points and bodies beside it,
 ``.npz``, for the orderings of benchmarks/jammed.py). It prints, per step, the contacts, the plate
 stress and what the engine's solve (``auto``, warm-started) cost: sweeps, status,
@@ -39,9 +40,22 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=400)
     p.add_argument("--every", type=int, default=50)
     p.add_argument("--tol", type=float, default=1e-4)
+    p.add_argument("--failed", type=int, default=8, help="also dump the first FAILED loaded steps whose solve failed")
     p.add_argument("--sample", default=None, help="an existing sample file (load_sample)")
     p.add_argument("--out", default=str(HERE / "out" / "jammed"))
+    p.add_argument("--solver-options", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="options of the engine's auto solve (int, float or str values), e.g. anderson=0")
+    p.add_argument("--no-dump", action="store_true", help="only run and print the per-step solve costs")
     a = p.parse_args(argv)
+    sopts = {}
+    for kv in a.solver_options:
+        k, v = kv.split("=", 1)
+        for conv in (int, float, str):
+            try:
+                sopts[k] = conv(v)
+                break
+            except ValueError:
+                pass
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     path = Path(a.sample) if a.sample else out / f"sample_{a.grains}.h5"
@@ -61,14 +75,18 @@ def main(argv=None) -> int:
     state = Simulation(model, keep_history=False).state
     area = smp.box[0] * smp.box[1]
     loaded = 0
+    n_failed = 0
+    tot = {"solve": 0.0, "failed": 0}
     for k in range(a.steps):
-        new, rep = step(model, state, keep_problem=True)
+        new, rep = step(model, state, keep_problem=not a.no_dump, solver_options=sopts)
         sig = float(rep.wall_impulse[kp, 2] / model.dt) / area
         s = rep.solver or {}
         dumped = ""
-        if sig > 0:
+        if sig > 0 and not a.no_dump:
             loaded += 1
-            if loaded % a.every == 1 or a.every == 1:
+            failed = bool(s) and not s["converged"] and n_failed < a.failed
+            n_failed += failed
+            if loaded % a.every == 1 or a.every == 1 or failed:
                 r0 = _warm_start(state, rep.contacts.key)
                 f = out / f"oed{n}_step_{new.step:05d}.hdf5"
                 g = [] if r0 is None else [{"r": r0}]
@@ -82,7 +100,10 @@ def main(argv=None) -> int:
         print(f"step {new.step:5d} m {rep.n_active:5d} sigma_v {sig:10.4g} Pa  solve {s.get('status', '-'):9s} "
               f"it {s.get('iterations', 0):6d} err {s.get('error', 0):.2e} {s.get('wall_s', 0):6.2f} s{dumped}",
               flush=True)
+        tot["solve"] += s.get("wall_s", 0.0)
+        tot["failed"] += bool(s) and not s["converged"]
         state = new
+    print(f"total solve {tot['solve']:.1f} s over {a.steps} steps, {tot['failed']} not converged", flush=True)
     return 0
 
 

@@ -1,11 +1,12 @@
-"""``method="auto"``: NSGS first, a global method when NSGS is predicted too slow.
+"""``method="auto"``: NSGS first, a global method when NSGS stalls.
 
 NSGS (:mod:`lcpgrain.solvers.nsgs`) is the fastest method on most NSCD steps but
 can stall on rank-deficient or badly coupled problems (NOTES.md: spheres in a
-box, Capsules). ``auto`` runs NSGS with a short stagnation window and a sweep
-prediction (its observed convergence rate); when NSGS does not converge, the
-robust method ("newton" when available, else "prox") takes over. The history is
-one curve on one clock.
+box, Capsules). ``auto`` runs NSGS, with Anderson acceleration, under a
+stagnation window (and optionally a sweep prediction from its observed
+convergence rate, off by default: see :class:`Options`); when NSGS does not
+converge, the robust method ("newton" when available, else "prox") takes over.
+The history is one curve on one clock.
 
 NSGS has its own stall remedy (relaxed, alternating sweeps from its best
 iterate, :class:`lcpgrain.solvers.nsgs.Options`), tried before giving up.
@@ -49,7 +50,8 @@ class Options:
     stall_sweeps : int
         NSGS stagnation window (sweeps without halving the error) before switching.
     predict_sweeps : int
-        Switch as soon as NSGS's observed rate predicts more sweeps than this to reach tol.
+        Switch as soon as NSGS's observed rate predicts more sweeps than this to reach
+        tol (0: never; the default, see the Notes).
     fallback : str
         Method used after NSGS: "newton" or "prox" ("newton" falls back to "prox"
         when its module is absent).
@@ -74,31 +76,47 @@ class Options:
     cache : lcpgrain.solvers.condensed.CondensationCache or None
         Passed to the condensation (its fragment factorisations kept between calls);
         unused when the problem is not condensed.
+    anderson, anderson_every : int
+        NSGS's Anderson acceleration (:class:`lcpgrain.solvers.nsgs.Options`; 0: off)
+        in the first phase. See the Notes for the figures behind the default.
 
     Notes
     -----
-    The NSGS window (``stall_sweeps`` 3000, ``predict_sweeps`` 15000, ``nsgs_sweeps``
-    20000) is set from oedometer steps of rigid grains, where NSGS converges at a
-    slow linear rate and Newton, non-smooth and degenerate there (hyperstatic
-    face-face contacts), is far slower per unit of error; a Newton step costs
-    200-250 sweeps at these sizes. Measured (auto from r = 0, tol 1e-4, load 3 on
-    2 cores): settling steps of the 850-grain sample (2.5k-2.7k contacts) took
-    9-11 s with the former window (300 / 1000 / 2000 sweeps: NSGS handed over to
-    Newton at 1.8e-4) and 0.2-0.5 s with NSGS alone (800-1900 sweeps); loading
-    steps of the 200-grain sample under the plate (700-730 contacts) took 4.7-5.7 s
-    (one ended at Newton's cap, 4.4e-4) and 1.0-1.1 s with this window (5900-6400
-    sweeps). At tol 1e-6 both fail on the 850-grain settling steps: NSGS stalls
-    near 1e-5, Newton ends at its cap near 1e-5.
+    The first phase (NSGS with Anderson acceleration, memory 5; ``stall_sweeps`` 5000,
+    no rate prediction, ``nsgs_sweeps`` 20000) is set from loading steps of rigid
+    grains in the oedometer, where NSGS converges at a slow linear rate and Newton,
+    non-smooth and degenerate there (hyperstatic face-face contacts), fails.
+    Measured (``python benchmarks/jammed.py`` and ``benchmarks/out/proto`` style runs on
+    steps dumped by ``benchmarks/jammed_dump.py``: 200 grains, 700-730 contacts, plate
+    stress 5-25 kPa, tol 1e-4, 2 shared cores): Anderson cuts the sweeps 4-12x where
+    the plain sweep converges (step 481: 2605 -> 238 sweeps from the engine's warm
+    start, 4735 -> 487 from r = 0; at tol 1e-6, 11761 -> 861 and 13764 -> 951), 2-4x on
+    the hardest steps (9.3k-14.5k -> 2.2k-7.1k). Above about 13 kPa the former window
+    (3000 / 15000, no Anderson) handed 77 of 200 engine steps to Newton, which ended
+    at its 200-step cap at 1.1e-4 to 4e-4 every time (5-20 s a step) while NSGS alone
+    converges there given the sweeps. With Anderson the error curve has plateaus of
+    up to about 3000 sweeps (restarts) before it falls again, so a rate prediction
+    hands runs that would converge to Newton (step 803 from the warm start: at 376
+    sweeps, then Newton's cap, 15 s, where NSGS converges in 3034 sweeps, 1.3 s); a
+    3000-sweep window did so on 2 of 6 such steps, 5000 on 1 of 6. The cost on a
+    genuine stall (FCLIB spheres-in-a-box, 256 contacts) is a later handover: 5000-7000
+    sweeps instead of 200-400, 0.5-0.9 s instead of 0.14-0.16 s at tol 1e-6 and 1e-8
+    (at 1e-4 it no longer stalls: 123 sweeps against 756). Former measurements with
+    the plain sweep: settling steps of the 850-grain sample (2.5k-2.7k contacts)
+    took 9-11 s with the window 300 / 1000 / 2000 and 0.2-0.5 s with NSGS alone (800-1900
+    sweeps); at tol 1e-6 NSGS stalls near 1e-5 there, Newton ends at its cap near 1e-5.
     """
 
     nsgs_sweeps: int = 20000
-    stall_sweeps: int = 3000
-    predict_sweeps: int = 15000
+    stall_sweeps: int = 5000
+    predict_sweeps: int = 0
     fallback: str = "newton"
     fallback_start: str = "zero"
     bonded: str = "size"
     condense_above: int = 1000
     cache: "object | None" = None
+    anderson: int = 5
+    anderson_every: int = 1
 
 
 _DEFAULTS = Options()
@@ -130,7 +148,8 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     t0 = time.perf_counter()
     first = solve_nsgs(problem, tol=tol, max_iter=min(opts.nsgs_sweeps, max_iter or opts.nsgs_sweeps), r0=r0,
                        time_limit=time_limit, history=history, stall_sweeps=opts.stall_sweeps,
-                       predict_sweeps=opts.predict_sweeps)
+                       predict_sweeps=opts.predict_sweeps, anderson=opts.anderson,
+                       anderson_every=opts.anderson_every)
     if first.converged or first.status == "time_limit":
         first.method = "auto"
         first.info["phases"] = [("nsgs", first.status, first.iterations, first.error)]
