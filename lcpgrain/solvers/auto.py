@@ -93,8 +93,13 @@ class Options:
     start, 4735 -> 487 from r = 0; at tol 1e-6, 11761 -> 861 and 13764 -> 951), 2-4x on
     the hardest steps (9.3k-14.5k -> 2.2k-7.1k). Above about 13 kPa the former window
     (3000 / 15000, no Anderson) handed 77 of 200 engine steps to Newton, which ended
-    at its 200-step cap at 1.1e-4 to 4e-4 every time (5-20 s a step) while NSGS alone
-    converges there given the sweeps. With Anderson the error curve has plateaus of
+    at its 200-step cap at 1.1e-4 to 4e-4 every time (2.9 s a step on average, 5-20 s
+    under heavier load) while NSGS alone converges there given the sweeps. The whole
+    engine run (``python benchmarks/jammed_dump.py --grains 200 --steps 1000 --no-dump``,
+    the former window through ``--solver-options anderson=0 stall_sweeps=3000
+    predict_sweeps=15000``, the two runs side by side): 0 steps of 1000 not converged
+    against 77, 118 s of solves against 538 s; mean iterations per step 144 / 268 / 1272
+    against 793 / 1880 / 4703 over steps 1-400 / 401-800 / 801-1000. With Anderson the error curve has plateaus of
     up to about 3000 sweeps (restarts) before it falls again, so a rate prediction
     hands runs that would converge to Newton (step 803 from the warm start: at 376
     sweeps, then Newton's cap, 15 s, where NSGS converges in 3034 sweeps, 1.3 s); a
