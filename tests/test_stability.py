@@ -24,10 +24,9 @@ SCENE_METHODS = ("auto", "nsgs", "newton")
 METHODS = [m for m in list(S.METHODS) + ["cvxpy"] if m in lcpgrain.methods()]
 
 #: case -> why auto does not converge on the kept problem although another method does
-AUTO_KNOWN = {
-    "impact-100": "NSGS stalls at 1.6e-8 and Newton, auto's fallback, stops at its 200-step cap at 5e-7, "
-                  "while prox (73 steps) and clarabel converge",
-}
+#: (impact-100, where NSGS stalled at 1.6e-8 and Newton stopped at its cap, converges since
+#: auto's NSGS has Anderson acceleration)
+AUTO_KNOWN = {}
 #: case -> why the ledger does not close on it
 _C = ("the error is normalised by ||r + c e_n|| (lcpgrain.residual), so with a large cohesion impulse c the "
       "velocity residual left at the bonds is tol ||c||, and E_rupt = sum c (u_n + mu |u_t|) multiplies it by c again")
