@@ -1157,9 +1157,13 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     budget = opt.rounds * opt.coarse_iter if max_iter is None else int(max_iter)
     coarse_fn = _load(opt.coarse)
     # the condensed problem's auto: NSGS gets the whole sweep budget (no early switch on
-    # a predicted rate: Newton on a condensed 10k-contact problem costs 0.1-0.3 s a step)
-    coarse_kw = ({"bonded": "nsgs", "nsgs_sweeps": opt.coarse_iter, "stall_sweeps": 2000, "predict_sweeps": 0}
-                 if opt.coarse == "auto" else {})
+    # a predicted rate: Newton on a condensed 10k-contact problem costs 0.1-0.3 s a step),
+    # with the plain sweep: Anderson acceleration is not measured on condensed problems,
+    # and its restarts (a comparison of residual norms) let rounding-level changes of W
+    # move the reactions of a hyperstatic condensed problem (tests/test_condensation_cache.py:
+    # with and without the cache, 25 % at a plate contact, against 1e-6 with the plain sweep)
+    coarse_kw = ({"bonded": "nsgs", "nsgs_sweeps": opt.coarse_iter, "stall_sweeps": 2000, "predict_sweeps": 0,
+                  "anderson": 0} if opt.coarse == "auto" else {})
 
     def left():
         return None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
