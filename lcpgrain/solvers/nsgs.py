@@ -115,8 +115,11 @@ class Options:
         stays G(x)) whenever ||f|| grew since the previous application. The stall
         remedy, if it starts, sweeps without it. On jammed packings of rigid grains
         the plain sweep converges at a slow linear rate and this extrapolation cuts
-        the sweeps 4-12x (figures in :mod:`lcpgrain.solvers.auto`, command
-        ``python benchmarks/jammed.py``).
+        the sweeps 4-12x, 2-4x on the hardest steps, for 5-20 % more time per sweep
+        at memory 5 (700-770 contacts; figures in :mod:`lcpgrain.solvers.auto`, command
+        ``python benchmarks/jammed.py``). The iterate it returns differs from the
+        plain sweep's where r is not unique (hyperstatic contacts), and the restart
+        test can branch on rounding-level changes of the problem.
     anderson_every : int
         Sweeps per fixed-point application (>= 1).
     """
