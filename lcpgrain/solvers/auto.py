@@ -86,9 +86,9 @@ class Options:
     no rate prediction, ``nsgs_sweeps`` 20000) is set from loading steps of rigid
     grains in the oedometer, where NSGS converges at a slow linear rate and Newton,
     non-smooth and degenerate there (hyperstatic face-face contacts), fails.
-    Measured (``python benchmarks/jammed.py`` and ``benchmarks/out/proto`` style runs on
-    steps dumped by ``benchmarks/jammed_dump.py``: 200 grains, 700-730 contacts, plate
-    stress 5-25 kPa, tol 1e-4, 2 shared cores): Anderson cuts the sweeps 4-12x where
+    Measured (``python benchmarks/jammed.py``, and ``solve(method="auto", ...)`` with the
+    window options varied by hand, on steps dumped by ``benchmarks/jammed_dump.py``:
+    200 grains, 700-730 contacts, plate stress 5-25 kPa, tol 1e-4, 2 shared cores): Anderson cuts the sweeps 4-12x where
     the plain sweep converges (step 481: 2605 -> 238 sweeps from the engine's warm
     start, 4735 -> 487 from r = 0; at tol 1e-6, 11761 -> 861 and 13764 -> 951), 2-4x on
     the hardest steps (9.3k-14.5k -> 2.2k-7.1k). Above about 13 kPa the former window
