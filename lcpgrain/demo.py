@@ -115,10 +115,17 @@ def _oedometer_lines(res: dict, g: dict | None, runs: int) -> list[str]:
                                                   if g["gamma_mean"] < 2 * ng else ")") if ng else ""))
     else:
         lines.append("  noise floor: every run broke (no control run, the noise floor is not measured)")
+    if g.get("paired_runs"):
+        sd = g["gamma_paired_std"]
+        lines.append(f"  Gamma against the paired control (each broken grain held unbreakable, the same run until its "
+                     f"first break; {g['paired_runs']} runs): {g['gamma_paired_mean']:.3g}"
+                     + (f" +- {sd:.3g}" if np.isfinite(sd) else "") + f" N/m, slope {g['gamma_paired_fit']:.3g} N/m")
     for r in g["runs"]:
+        paired = (f"; paired {r['E_rupt_paired']:.3g} J at {r['strain_paired'] * 100:.3g} %"
+                  if r.get("E_rupt_paired") is not None and r["dS"] > 0 else "")
         lines.append(f"    grain {r['grain']}: {r['bonds_broken']} faces, dS {r['dS'] * 1e4:.3g} cm^2, E_rupt "
-                     f"{r['E_rupt']:.3g} J at strain {r['strain'] * 100:.3g} %, sigma_v {r['sigma_v'] / 1e3:.3g} kPa, "
-                     f"{r.get('wall_s', float('nan')):.0f} s")
+                     f"{r['E_rupt']:.3g} J at strain {r['strain'] * 100:.3g} %, sigma_v {r['sigma_v'] / 1e3:.3g} kPa"
+                     f"{paired}, {r.get('wall_s', float('nan')):.0f} s")
     return lines
 
 

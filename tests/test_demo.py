@@ -49,6 +49,15 @@ def test_lines_say_what_broke_with_gamma_spread_and_noise_floor():
     rows[2]["E_rupt"] = -0.03
     text = "\n".join(_oedometer_lines(_pair(), gamma_summary(rows), 3))
     assert "(Gamma / noise floor = 1.4: below 2, Gamma is not resolved at this size)" in text
+    assert "paired control" not in text
+    # with the paired control (each broken run's grain held unbreakable)
+    rows[0].update(E_rupt_paired=0.02, dS_paired=0.002, strain_paired=0.0017)
+    rows[1].update(E_rupt_paired=0.06, dS_paired=0.004, strain_paired=0.0016)
+    rows[2].update(E_rupt_paired=0.0, dS_paired=0.0, strain_paired=0.0018)
+    text = "\n".join(_oedometer_lines(_pair(), gamma_summary(rows), 3))
+    assert f"2 runs): 12.5 +- {np.std([10, 15], ddof=1):.3g} N/m, slope 14 N/m" in text
+    assert "grain 3: 4 faces, dS 20 cm^2, E_rupt 0.03 J at strain 0.18 %, sigma_v 200 kPa; paired 0.02 J at 0.17 %" in text
+    assert "grain 9: 0 faces, dS 0 cm^2, E_rupt -0.03 J at strain 0.18 %, sigma_v 200 kPa, 30 s" in text
 
 
 def test_lines_say_when_nothing_broke():
