@@ -312,8 +312,8 @@ def _oedometer_cmd(args) -> int:
             plot_energy_split(sp, out.with_name(f"{out.stem}_split.png"))
         if not args.json:
             fs, fr = sp["fit_surf"], sp["fit_redist"]
-            on = np.flatnonzero(sp["in_reference"])  # the differential needs the unbreakable run at that strain
-            k = int(on[-1]) if on.size else -1
+            # the differential needs the unbreakable run at that strain
+            k = -1 if sp["last_in_reference"] is None else sp["last_in_reference"]
             print(f"split at Gamma {gam[0]:.4g} +- {gam[1]:.3g} N/m, strain {sp['strain'][k]:.4g}: E_rupt "
                   f"{sp['E_rupt'][k]:.4g} J, E_surf "
                   f"{sp['E_surf'][k]:.4g} J, E_redist {sp['E_redist'][k]:.4g} J; slopes (J per unit strain) "

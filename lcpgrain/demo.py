@@ -173,9 +173,8 @@ def _study_demo(out_dir: Path, say, settings: dict | None = None) -> None:
                           g["gamma_std"] if np.isfinite(g["gamma_std"]) else 0.0)
         figs.append(plot_energy_split(sp, out_dir / "oedometer_split.png"))
         # the last record within the reference's strains (beyond them the differential is meaningless)
-        on = np.flatnonzero(sp["in_reference"])
-        if on.size:
-            k = int(on[-1])
+        k = sp["last_in_reference"]
+        if k is not None:
             say(f"  split at this Gamma, strain {sp['strain'][k] * 100:.3g} % (the unbreakable run's largest): "
                 f"E_rupt {sp['E_rupt'][k]:.3g} J = E_surf {sp['E_surf'][k]:.3g} J + E_redist {sp['E_redist'][k]:.3g} J"
                 + (" (E_surf > E_rupt: this Gamma does not fit the sample's differential E_rupt)"

@@ -252,6 +252,7 @@ def test_differential_stops_at_the_reference_largest_strain(tmp_path):
     np.testing.assert_allclose(E, E_true[:8], atol=1e-12)
     sp = energy_split(brk, short, 20.0, 5.0)
     np.testing.assert_array_equal(sp["in_reference"], eps <= 0.07 + 1e-15)
+    assert sp["last_in_reference"] == 7
     assert sp["n_fit"] == 4                               # 4, 5, 6, 7 % (dS > 0 and within the reference)
     assert sp["fit_redist"][0] == pytest.approx(30.0, rel=1e-9)
     assert sp["share_surf"] == pytest.approx(20.0 * dS[7] / E_true[7])

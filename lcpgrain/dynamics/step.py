@@ -119,28 +119,26 @@ def _hold(model: Model, state: State, act, bonded, problem, res, opts):
     While the solution puts a held point on its shifted cone's boundary (where it would
     break), that point's cohesion is multiplied by the table's ``hold_factor`` and the step is solved
     again, warm-started from the last reactions (at most :data:`HOLD_ROUNDS` times).
-    Returns (result, problem, cohesion (m,), scale) with scale the new
-    :attr:`BondState.scale` (nbp,), or None when nothing was raised (then the step is
-    exactly the one without held points).
+    Returns (result, problem, scale): the problem solved last (its cohesion raised)
+    and scale the new :attr:`BondState.scale` (nbp,), or None when nothing was raised
+    (then the step is exactly the one without held points).
     """
     B = model.bonds
-    cohesion = problem.cohesion
     scale = None
     for _ in range(HOLD_ROUNDS):
-        k = B.held_at_limit(act, res.r.reshape(-1, 3), cohesion, bonded, problem.mu)
+        k = B.held_at_limit(act, res.r.reshape(-1, 3), problem.cohesion, bonded, problem.mu)
         if k.size == 0:
             break
         if scale is None:
             base = state.bond_state.scale
             scale = np.ones(len(B)) if base is None else base.copy()
-        j = B._lookup(act.key[k])
-        scale[j] *= B.hold_factor
-        cohesion = cohesion.copy()
+        scale[B._lookup(act.key[k])] *= B.hold_factor
+        cohesion = problem.cohesion.copy()
         cohesion[k] *= B.hold_factor
         problem = _with_cohesion(problem, cohesion)
         res = lcpgrain.solve(problem, method=model.solver, tol=model.tol, max_iter=model.max_iter, r0=res.r,
                              history=False, **opts)
-    return res, problem, cohesion, scale
+    return res, problem, scale
 
 
 def _with_cohesion(problem, cohesion: np.ndarray):
@@ -291,10 +289,9 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
         res = lcpgrain.solve(problem, method=model.solver, tol=model.tol, max_iter=model.max_iter, r0=r0,
                              history=False, **opts)
         if model.bonds is not None and model.bonds.hold is not None and cohesion is not None:
-            res, problem, cohesion, scale = _hold(model, state, act, bonded[idx], problem, res, opts)
-            if scale is not None:
-                asm.cohesion = cohesion
-                hold_scale = scale
+            res, problem, hold_scale = _hold(model, state, act, bonded[idx], problem, res, opts)
+            if hold_scale is not None:
+                cohesion = asm.cohesion = problem.cohesion
         r = res.r
         solver = res.scalars()
         v_plus = asm.velocity(r)

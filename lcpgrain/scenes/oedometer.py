@@ -59,6 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lcpgrain.dynamics.bonds import HOLD_FACTOR
 from lcpgrain.dynamics.model import Wall, spring_step_limit
 from lcpgrain.dynamics.simulation import Simulation
 from lcpgrain.geometry.grains import random_grain
@@ -296,6 +297,9 @@ def _imax(c) -> float:
     return float(I[ok].max()) if ok.any() else float("nan")
 
 
+#: the held bonds' cohesion factor of the paired method's second control (its noise; the first uses HOLD_FACTOR)
+NOISE_HOLD_FACTOR = 1000.0
+
 #: the inertial number below which a test is quasi-static (GDR MiDi 2004)
 I_QUASI_STATIC = 1e-3
 
@@ -326,7 +330,7 @@ def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
 
 def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float, tol: float, solver: str,
                   C_n: float, mu: float, mu_wall: float, stress: float | None, machine_stiffness: float,
-                  plate_mass: float, bond_modulus: float | None = None, hold=None, hold_factor: float = 10.0):
+                  plate_mass: float, bond_modulus: float | None = None, hold=None, hold_factor: float = HOLD_FACTOR):
     """(model, grain bodies, index of the top plate) of the loading (see :func:`oedometer`).
 
     The box's floor and sides, and the top plate at the sample's height: driven
@@ -355,7 +359,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
               plate_mass: float = 1.0, record_every: int = 10, max_steps: int | None = None,
               progress: bool = False, checkpoint=None, checkpoint_every: int = 1000,
               resume: bool = False, bond_modulus: float | None = None, hold=None,
-              hold_factor: float = 10.0) -> OedometerResult:
+              hold_factor: float = HOLD_FACTOR) -> OedometerResult:
     """Compress the sample to ``strain`` (see the module docstring).
 
     Parameters
@@ -602,7 +606,8 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, pai
     broke IS its control (E_rupt_paired = 0, not run again).
 
     The paired method's own noise (``paired_noise``): a second control, held with a
-    cohesion factor of 1000 per raise instead of 10. Both controls are rigid and the
+    cohesion factor of :data:`NOISE_HOLD_FACTOR` (1000) per raise instead of
+    :data:`lcpgrain.dynamics.bonds.HOLD_FACTOR` (10). Both controls are rigid and the
     same run until the step where the first held point is raised; from there they
     differ by the round-off and the solver's tolerance only, amplified by the packing.
     E_noise_paired = W_ext,control2 - W_ext,control at their common strain.
@@ -638,7 +643,7 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, pai
         if paired_noise:
             E_n = 0.0
             if res.summary["bond_points_broken"] > 0:
-                ctl2 = oedometer(sample, flags, hold=flags, hold_factor=1000.0, **kw)
+                ctl2 = oedometer(sample, flags, hold=flags, hold_factor=NOISE_HOLD_FACTOR, **kw)
                 E_n = _differential(ctl2.curves, ctl.curves)[1]
                 wall += ctl2.summary["wall_s"]
             row["E_noise_paired"] = E_n
@@ -780,7 +785,8 @@ def energy_split(breakable: OedometerResult, unbreakable: OedometerResult, gamma
         (slope J per unit strain, intercept J, over the records with dS > 0 within the
         reference's strains, None when fewer than 3); share_surf (E_surf / E_rupt at the last
         record within them, None when E_rupt <= 0 there or none is); n_fit (records in the
-        fit); in_reference ((n,) bool: the records within the unbreakable run's strains).
+        fit); in_reference ((n,) bool: the records within the unbreakable run's strains);
+        last_in_reference (index of the last of them, None when there is none).
     """
     if not (np.isfinite(gamma_mean) and np.isfinite(gamma_std) and gamma_std >= 0):
         raise OedometerError(f"gamma must be finite (and its std >= 0), got {gamma_mean!r} +- {gamma_std!r}")
@@ -804,6 +810,7 @@ def energy_split(breakable: OedometerResult, unbreakable: OedometerResult, gamma
     return {"strain": eps, "E_rupt": E, "E_surf": Es, "E_redist": Er, "dS": dS,
             "band_surf": np.vstack([lo, hi]), "band_redist": np.vstack([E - hi, E - lo]),
             "fit_surf": fit(Es), "fit_redist": fit(Er), "n_fit": int(on.sum()), "in_reference": inside,
+            "last_in_reference": last,
             "share_surf": float(Es[last] / E[last]) if last is not None and E[last] > 0 else None}
 
 
