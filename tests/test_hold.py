@@ -61,8 +61,10 @@ def test_held_reactions_stay_inside_the_raised_cones(runs):
 
 def test_hold_needs_a_breakable_grain_and_a_valid_scale():
     g = [random_grain(1, d=0.02), random_grain(2, d=0.02).transformed(translation=(0.05, 0, 0))]
-    with pytest.raises(ValueError, match="grain 1 is not breakable"):
+    with pytest.raises(BondError, match="grain 1 is not breakable"):
         grain_model(g, [True, False], hold=[False, True])
+    with pytest.raises(BondError, match="grain 0 is not breakable"):   # also when no grain has bonds
+        grain_model(g, False, hold=[True, False])
     model, _ = grain_model(g, [True, False], hold=[True, False])
     assert model.bonds.hold is not None and model.bonds.hold.all()
     with pytest.raises(BondError, match="hold factor"):

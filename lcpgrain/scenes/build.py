@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lcpgrain.dynamics.bonds import HOLD_FACTOR, build_bonds
+from lcpgrain.dynamics.bonds import HOLD_FACTOR, BondError, build_bonds
 from lcpgrain.dynamics.model import make_model
 from lcpgrain.dynamics.shapes import ShapeTable
 
@@ -77,6 +77,12 @@ def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float
     if not grains:
         raise ValueError("grains is empty")
     flags = np.broadcast_to(np.asarray(breakable, dtype=bool), (len(grains),)).copy()
+    held = None
+    if hold is not None:
+        held = np.broadcast_to(np.asarray(hold, dtype=bool), (len(grains),))
+        if (held & ~flags).any():
+            g = int(np.flatnonzero(held & ~flags)[0])
+            raise BondError(f"hold: grain {g} is not breakable (only the bonds of a breakable grain can be held)")
     polys, body_grain, rho = [], [], []
     faces_bodies, faces_vertices, faces_area, faces_grain = [], [], [], []
     for g, (grain, brk) in enumerate(zip(grains, flags)):
@@ -107,12 +113,7 @@ def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float
             bonds = build_bonds(shapes, shapes.centroid, shapes.rotation, fb, np.concatenate(faces_vertices),
                                 np.concatenate(faces_area), np.concatenate(faces_grain), C_n=C_n, dt=dt, alert=alert,
                                 modulus=bond_modulus)
-            if hold is not None:
-                held = np.broadcast_to(np.asarray(hold, dtype=bool), (len(grains),))
-                if (held & ~flags).any():
-                    g = int(np.flatnonzero(held & ~flags)[0])
-                    raise ValueError(f"hold: grain {g} is not breakable (only the bonds of a breakable grain "
-                                     "can be held)")
+            if held is not None:
                 bonds = bonds.with_hold(np.flatnonzero(held), hold_factor)
     model = make_model(shapes, density=np.array(rho), walls=walls, mu=mu, mu_wall=mu_wall, dt=dt, alert=alert,
                        bonds=bonds, **model_kw)
