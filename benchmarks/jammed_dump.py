@@ -1,17 +1,18 @@
 """Dump loaded steps of the rigid-grain oedometer (the jammed NSGS problems) to FCLIB.
 
     python benchmarks/jammed_dump.py [--grains 200] [--settle 0.2] [--steps 400] [--every 50]
-                                     [--failed 8] [--tol 1e-4] [--out benchmarks/out/jammed]
+                                     [--failed 8] [--tol 1e-4] [--out benchmarks/out/jammed] [--breakable]
 
 Builds (or reuses ``<out>/sample_<N>.h5``) a settled sample (``make_sample``,
-``default_box_side``), then runs the unbreakable loading (``loading_model`` with
+``default_box_side``), then runs the unbreakable (or, ``--breakable``, the breakable) loading (``loading_model`` with
 the defaults of :func:`lcpgrain.scenes.oedometer.oedometer`: drive 0.01 m/s,
 dt 2e-4 s, machine spring 1e7 N/m) through the engine's ``step`` and writes,
 every ``--every`` steps once the plate carries load (stress > 0), the step's
 contact problem with its solution and the engine's warm start as guess 1
 (also the first ``--failed`` loaded steps whose solve did not converge)
 (``<out>/oed<N>_step_<k>.hdf5``; the contact points and bodies beside it,
-``.npz``, for the orderings of benchmarks/jammed.py). It prints, per step, the contacts, the plate
+``.npz``, for the orderings of benchmarks/jammed.py; ``oed<N>b_step_<k>`` with
+``--breakable``: the breakable form, whose problems carry the bonds). It prints, per step, the contacts, the plate
 stress and what the engine's solve (``auto``, warm-started) cost: sweeps, status,
 error, wall time.
 """
@@ -46,6 +47,8 @@ def main(argv=None) -> int:
     p.add_argument("--solver-options", nargs="*", default=[], metavar="KEY=VALUE",
                    help="options of the engine's auto solve (int, float or str values), e.g. anderson=0")
     p.add_argument("--no-dump", action="store_true", help="only run and print the per-step solve costs")
+    p.add_argument("--breakable", action="store_true",
+                   help="the breakable form (every grain bonded tetrahedra: the condensed problems) instead")
     a = p.parse_args(argv)
     sopts = {}
     for kv in a.solver_options:
@@ -69,7 +72,7 @@ def main(argv=None) -> int:
         print(f"sample made in {time.perf_counter() - t0:.0f} s", flush=True)
     n = smp.n_grains
     print(f"sample {path}: {n} grains, e0 {smp.e0:.3f}, H {smp.height * 100:.2f} cm", flush=True)
-    model, _, kp = oed.loading_model(smp, np.zeros(n, dtype=bool), velocity=0.01, dt=2e-4, tol=a.tol,
+    model, _, kp = oed.loading_model(smp, np.full(n, a.breakable), velocity=0.01, dt=2e-4, tol=a.tol,
                                      solver="auto", C_n=1e6, mu=0.4, mu_wall=0.0, stress=None,
                                      machine_stiffness=1e7, plate_mass=1.0)
     state = Simulation(model, keep_history=False).state
@@ -88,7 +91,7 @@ def main(argv=None) -> int:
             n_failed += failed
             if loaded % a.every == 1 or a.every == 1 or failed:
                 r0 = _warm_start(state, rep.contacts.key)
-                f = out / f"oed{n}_step_{new.step:05d}.hdf5"
+                f = out / f"oed{n}{'b' if a.breakable else ''}_step_{new.step:05d}.hdf5"
                 g = [] if r0 is None else [{"r": r0}]
                 write_problem(f, rep.problem, solution={"r": rep.r.reshape(-1), "u": rep.u.reshape(-1)},
                               guesses=g, attrs={"method": s["method"], "error": s["error"],

@@ -1,9 +1,9 @@
 """Per-step cost of the oedometer at full size (850 grains), breakable and unbreakable.
 
     python benchmarks/oedometer.py [--grains 850] [--steps 20] [--settle 0.01] [--tol 1e-4] [--cache on|off|both]
-                                   [--cache-rtol 1e-13] [--loaded SIGMA [--max-warmup K]]
+                                   [--cache-rtol 1e-13] [--loaded SIGMA [--max-warmup K]] [--preload SIGMA]
 
-Builds (or reuses, ``benchmarks/out/oedometer_sample_<N>.h5``) the sample,
+Builds (or reuses, ``benchmarks/out/oedometer_sample_<N>_settle<T>.h5``) the sample,
 then runs ``--steps`` loading steps of each form from the same state and
 prints, per form: contacts, solver iterations, the time per step broken down
 into detection, assembly, solve, update and ledger, the peak memory of the
@@ -29,6 +29,13 @@ steps, untimed, until the plate's stress sigma_v reaches SIGMA (at most ``--max-
 steps; the number taken and the stress are printed), then times ``--steps`` steps.
 Without it the timed steps are the first of the loading, before the plate reaches the
 sample (a lower bound of the cost).
+
+``--preload SIGMA`` (Pa): both forms start from the packing the unbreakable loading
+reaches at sigma_v = SIGMA (:func:`lcpgrain.scenes.oedometer.sample_at`; made once, then
+kept as ``<sample>_preload<SIGMA>.h5``). The breakable form then starts loaded, with every
+bond intact and no contact force: with ``--loaded`` its warm-up only winds the machine
+spring up again (about SIGMA A / 1e7 N/m of plate travel), instead of hundreds of
+breakable steps to bring the plate to the jam.
 """
 from __future__ import annotations
 
@@ -47,6 +54,33 @@ from lcpgrain.dynamics.simulation import Simulation  # noqa: E402
 from lcpgrain.scenes import oedometer as oed  # noqa: E402
 
 
+def _preloaded(smp, path, a):
+    """The sample where the unbreakable loading leaves it at sigma_v >= a.preload (made once, kept at path)."""
+    if path.exists():
+        pre = oed.load_sample(path)
+        print(f"preloaded sample {path.name}: H {pre.height * 100:.2f} cm, e {pre.e0:.3f}, "
+              f"sigma_v {pre.info.get('preload_sigma_v', float('nan')):.3g} Pa")
+        return pre
+    model, _, kp = oed.loading_model(smp, np.zeros(smp.n_grains, dtype=bool), velocity=a.velocity, dt=a.dt,
+                                     tol=a.tol, solver=a.method, C_n=1e6, mu=0.4, mu_wall=0.0, stress=None,
+                                     machine_stiffness=1e7, plate_mass=1.0)
+    sim = Simulation(model, keep_history=False)
+    A = smp.box[0] * smp.box[1]
+    t1, sig, k = time.perf_counter(), 0.0, 0
+    while sig < a.preload and k < a.max_warmup:
+        rep = sim.step()
+        sig = float(rep.wall_impulse[kp, 2] / a.dt) / A
+        k += 1
+        if k % 250 == 0:
+            print(f"  preload: step {k}, sigma_v {sig:.3g} Pa, {time.perf_counter() - t1:.0f} s", flush=True)
+    strain = (smp.height - float(sim.state.wall_point[kp, 2])) / smp.height
+    pre = oed.sample_at(smp, model, sim.state, preload_sigma_v=sig, preload_steps=k, preload_strain=strain)
+    pre.save(path)
+    print(f"preloaded (unbreakable) in {k} steps, {time.perf_counter() - t1:.0f} s: sigma_v {sig:.3g} Pa, strain "
+          f"{strain:.4f}, H {pre.height * 100:.2f} cm -> {path.name}", flush=True)
+    return pre
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--grains", type=int, default=850)
@@ -62,6 +96,9 @@ def main(argv=None) -> int:
     p.add_argument("--cache-rtol", type=float, default=None, help="the cache's reuse tolerance (default: its own)")
     p.add_argument("--loaded", type=float, default=None, help="warm up (untimed) until sigma_v >= this, Pa")
     p.add_argument("--max-warmup", type=int, default=5000, help="most untimed warm-up steps of --loaded")
+    p.add_argument("--preload", type=float, default=None,
+                   help="start both forms from the unbreakable packing loaded to this sigma_v, Pa (kept beside "
+                        "the sample)")
     a = p.parse_args(argv)
     import lcpgrain.solvers.condensed as condensed_mod
 
@@ -74,7 +111,7 @@ def main(argv=None) -> int:
         return res
 
     condensed_mod.solve_condensed = recording
-    path = HERE / "out" / f"oedometer_sample_{a.grains}.h5"
+    path = HERE / "out" / f"oedometer_sample_{a.grains}_settle{a.settle:g}.h5"
     t0 = time.perf_counter()
     if path.exists():
         smp = oed.load_sample(path)
@@ -86,6 +123,8 @@ def main(argv=None) -> int:
         smp.save(path)
         print(f"sample made: {smp.n_grains} grains, e0 {smp.e0:.3f}, H {smp.height * 100:.1f} cm, "
               f"{smp.info.get('wall_s', 0):.1f} s (packing {smp.info['packing_s']:.1f} s)")
+    if a.preload is not None:
+        smp = _preloaded(smp, path.with_name(f"{path.stem}_preload{a.preload:g}.h5"), a)
     steps_full = int(np.ceil(0.2 * smp.height / (a.velocity * a.dt)))
     print(f"a full run to 20 % strain: {steps_full} steps at v = {a.velocity} m/s, dt = {a.dt} s\n")
     print(f"{'form':12s} {'bodies':>7s} {'contacts':>9s} {'iters':>6s} {'err max':>8s} {'detect':>8s} {'assemble':>8s} "

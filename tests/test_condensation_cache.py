@@ -15,6 +15,10 @@ from _column_scene import column_model
 from lcpgrain.solvers.condensed import CondensationCache, fragments
 
 TOL = 1e-8
+# the cache's tests compare reactions: they run the coarse solve's plain sweep, which
+# reproduces them; with Anderson (the default) the hyperstatic column's reactions are
+# not reproduced, its outcome is (test_engine_steps_with_and_without_the_cache_agree)
+PLAIN = {"coarse_anderson": 0}
 
 
 def _column_model(solver="condensed"):
@@ -26,7 +30,7 @@ def column():
     model = _column_model()
     state = initial_state(model)
     for _ in range(2):
-        state, rep = step(model, state, keep_problem=True)
+        state, rep = step(model, state, keep_problem=True, solver_options=PLAIN)
     return rep.problem
 
 
@@ -50,17 +54,27 @@ def _agree(a, b, p):
     assert abs(a.error - b.error) <= TOL
 
 
-def test_engine_steps_with_and_without_the_cache_agree():
-    # the same states solved with a kept cache and without: same statuses, same reactions
+@pytest.mark.parametrize("coarse_anderson", [0, None])
+def test_engine_steps_with_and_without_the_cache_agree(coarse_anderson):
+    # the same states solved with a kept cache and without: same statuses, same outcome.
+    # The plain coarse sweep (coarse_anderson=0) gives the same reactions. The column's
+    # condensed problem is hyperstatic (rigid fragments on the plate): its reactions are
+    # not unique, and Anderson's restarts (comparisons of residual norms) let the cache's
+    # rounding-level changes of W pick another solution (25 % at a plate contact at
+    # step 2), which moves the bodies the same way: the velocities after the step agree
     model = _column_model()
     state = initial_state(model)
     cache = CondensationCache()
+    opts = {} if coarse_anderson is None else {"coarse_anderson": coarse_anderson}
     reused = 0
     for k in range(4):
-        new_c, rc = step(model, state, solver_cache=cache)
-        new_u, ru = step(model, state)
+        new_c, rc = step(model, state, solver_cache=cache, solver_options=opts)
+        new_u, ru = step(model, state, solver_options=opts)
         assert rc.solver["status"] == ru.solver["status"] == "converged"
-        assert np.abs(rc.r - ru.r).max() <= 1e-6 * np.abs(ru.r).max()
+        if coarse_anderson == 0:
+            assert np.abs(rc.r - ru.r).max() <= 1e-6 * np.abs(ru.r).max()
+        assert np.abs(new_c.v - new_u.v).max() <= 1e-6 * np.abs(new_u.v).max()
+        assert np.abs(new_c.x - new_u.x).max() <= 1e-12
         assert rc.solver["error"] <= TOL and ru.solver["error"] <= TOL
         if k:
             reused += cache.last["hits"] + cache.last["rotated"]
@@ -74,10 +88,10 @@ def test_a_bond_broken_in_the_engine_refactorises_that_grain_only():
     model = _column_model()
     state = initial_state(model)
     cache = CondensationCache()
-    state, _ = step(model, state, solver_cache=cache)
+    state, _ = step(model, state, solver_cache=cache, solver_options=PLAIN)
     state.bond_state.intact[:3] = False           # the 3 points of one bond face of the first grain
-    new_c, rc = step(model, state, solver_cache=cache)
-    new_u, ru = step(model, state)
+    new_c, rc = step(model, state, solver_cache=cache, solver_options=PLAIN)
+    new_u, ru = step(model, state, solver_options=PLAIN)
     # one fragment with new contacts (a key not in the cache); the others found theirs
     assert cache.last["fragments"] == 3 and cache.last["misses"] - cache.last["changed"] == 1
     assert cache.last["hits"] + cache.last["rotated"] + cache.last["changed"] == 2 and len(cache) == 3
@@ -99,30 +113,30 @@ def test_simulation_keeps_a_cache_unless_told_not_to():
 def test_tangent_frames_turned_reuse_the_factors_and_give_the_turned_solution(column):
     p = column
     cache = CondensationCache()
-    a = lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
+    a = lcpgrain.solve(p, method="condensed", tol=TOL, **PLAIN, cache=cache)
     assert cache.last == {"fragments": 3, "hits": 0, "rotated": 0, "misses": 3, "changed": 0}
     Q = _tangent_rotation(p.m, 1)
     pq = ContactProblem((Q.T @ p.W @ Q).tocsr(), Q.T @ p.q, p.mu, p.cohesion, ids=p.ids)
-    b = lcpgrain.solve(pq, method="condensed", tol=TOL, cache=cache)
+    b = lcpgrain.solve(pq, method="condensed", tol=TOL, **PLAIN, cache=cache)
     assert cache.last["rotated"] == 3 and cache.last["misses"] == 0
-    fresh = lcpgrain.solve(pq, method="condensed", tol=TOL)
+    fresh = lcpgrain.solve(pq, method="condensed", tol=TOL, **PLAIN)
     _agree(b, fresh, pq)
     assert a.converged
     # same problem again: plain hits, a result identical to a solve without the cache
-    c = lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
+    c = lcpgrain.solve(p, method="condensed", tol=TOL, **PLAIN, cache=cache)
     assert cache.last["misses"] == 0
-    _agree(c, lcpgrain.solve(p, method="condensed", tol=TOL), p)
+    _agree(c, lcpgrain.solve(p, method="condensed", tol=TOL, **PLAIN), p)
 
 
 def test_changed_W_FF_is_factorised_again(column):
     p = column
     cache = CondensationCache()
-    lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
+    lcpgrain.solve(p, method="condensed", tol=TOL, **PLAIN, cache=cache)
     # W off by 1e-11 relative: above the reuse tolerance (1e-13)
     p2 = ContactProblem(p.W * (1 + 1e-11), p.q, p.mu, p.cohesion, ids=p.ids)
-    res = lcpgrain.solve(p2, method="condensed", tol=TOL, cache=cache)
+    res = lcpgrain.solve(p2, method="condensed", tol=TOL, **PLAIN, cache=cache)
     assert cache.last["misses"] == 3 and cache.last["changed"] == 3
-    _agree(res, lcpgrain.solve(p2, method="condensed", tol=TOL), p2)
+    _agree(res, lcpgrain.solve(p2, method="condensed", tol=TOL, **PLAIN), p2)
     # the new factors are the matrix's: the condensed problem is the one without the cache
     from lcpgrain.solvers.condensed import _coarse_problem, _condense
     frs_c, on_c = _condense(p2, fragments(p2), 1e-10, None, cache)
@@ -134,40 +148,40 @@ def test_changed_W_FF_is_factorised_again(column):
     # a looser reuse tolerance takes a 1e-11 change as it is (None: min(1e-8, 1e-4 tol) = 1e-12 here: not)
     for rtol, hits in ((1e-9, 3), (None, 0)):
         c = CondensationCache(rtol=rtol)
-        lcpgrain.solve(p, method="condensed", tol=TOL, cache=c)
-        lcpgrain.solve(p2, method="condensed", tol=TOL, cache=c)
+        lcpgrain.solve(p, method="condensed", tol=TOL, **PLAIN, cache=c)
+        lcpgrain.solve(p2, method="condensed", tol=TOL, **PLAIN, cache=c)
         assert c.last["hits"] == hits
     loose = CondensationCache(rtol=1e-9)
-    lcpgrain.solve(p, method="condensed", tol=TOL, cache=loose)
-    lcpgrain.solve(p2, method="condensed", tol=TOL, cache=loose)
+    lcpgrain.solve(p, method="condensed", tol=TOL, **PLAIN, cache=loose)
+    lcpgrain.solve(p2, method="condensed", tol=TOL, **PLAIN, cache=loose)
     assert loose.last["hits"] == 3
 
 
 def test_a_changed_bond_set_or_missing_ids_are_not_reused(column):
     p = column
     cache = CondensationCache()
-    lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
+    lcpgrain.solve(p, method="condensed", tol=TOL, **PLAIN, cache=cache)
     # one bond of the first grain lost (its cohesion 0): that fragment has new contacts, a new key
     first = fragments(p)[0]
     c = p.c.copy()
     c[first[0]] = 0.0
     p2 = ContactProblem(p.W, p.q, p.mu, c, ids=p.ids)
-    res = lcpgrain.solve(p2, method="condensed", tol=TOL, cache=cache)
+    res = lcpgrain.solve(p2, method="condensed", tol=TOL, **PLAIN, cache=cache)
     assert cache.last["misses"] == 1 and cache.last["hits"] == 2 and cache.last["changed"] == 0
-    _agree(res, lcpgrain.solve(p2, method="condensed", tol=TOL), p2)
+    _agree(res, lcpgrain.solve(p2, method="condensed", tol=TOL, **PLAIN), p2)
     assert len(cache) == 3    # the old entry of that grain was dropped
     # contacts reordered: keys are ids, the factors still serve
     perm = np.random.default_rng(2).permutation(p.m)
     d = (3 * perm[:, None] + np.arange(3)).ravel()
     pp = ContactProblem(p.W[d][:, d], p.q[d], p.mu[perm], p.cohesion[perm], ids=p.ids[perm])
-    lcpgrain.solve(p, method="condensed", tol=TOL, cache=cache)
-    res = lcpgrain.solve(pp, method="condensed", tol=TOL, cache=cache)
+    lcpgrain.solve(p, method="condensed", tol=TOL, **PLAIN, cache=cache)
+    res = lcpgrain.solve(pp, method="condensed", tol=TOL, **PLAIN, cache=cache)
     assert cache.last["misses"] == 0
-    _agree(res, lcpgrain.solve(pp, method="condensed", tol=TOL), pp)
+    _agree(res, lcpgrain.solve(pp, method="condensed", tol=TOL, **PLAIN), pp)
     # no ids, or repeated ids: the cache is not used
     for ids in (None, np.zeros(p.m, dtype=np.int64)):
         q = ContactProblem(p.W, p.q, p.mu, p.cohesion, ids=ids)
-        res = lcpgrain.solve(q, method="condensed", tol=TOL, cache=cache)
+        res = lcpgrain.solve(q, method="condensed", tol=TOL, **PLAIN, cache=cache)
         assert cache.last is None and "cache" not in res.info and res.converged
 
 
@@ -176,7 +190,7 @@ def test_auto_passes_the_cache_and_bad_caches_raise(column):
     lcpgrain.solve(column, method="auto", tol=TOL, bonded="condensed", cache=cache)
     assert cache.stats["solves"] == 1
     with pytest.raises(SolverOptionError):
-        lcpgrain.solve(column, method="condensed", tol=TOL, cache={})
+        lcpgrain.solve(column, method="condensed", tol=TOL, **PLAIN, cache={})
     with pytest.raises(SolverOptionError):
         CondensationCache(rtol=1e-3)
 

@@ -260,3 +260,29 @@ def test_differential_stops_at_the_reference_largest_strain(tmp_path):
     assert sp["E_rupt"][-1] < E_true[-1]
     png = plot_energy_split(sp, tmp_path / "split.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_sample_at_a_state_puts_the_grains_where_the_bodies_are(sample, tmp_path):
+    from lcpgrain.dynamics.simulation import Simulation
+    from lcpgrain.scenes.oedometer import loading_model, sample_at
+
+    s, _ = sample
+    kw = dict(velocity=0.05, dt=2e-4, tol=1e-4, solver="auto", C_n=1e6, mu=0.4, mu_wall=0.0, stress=None,
+              machine_stiffness=1e7, plate_mass=1.0)
+    model, _, kp = loading_model(s, np.zeros(s.n_grains, dtype=bool), **kw)
+    sim = Simulation(model, keep_history=False)
+    sim.run(40)
+    st = sim.state
+    moved = sample_at(s, model, st, preload_steps=40)
+    assert moved.info["preload_steps"] == 40 and moved.n_grains == s.n_grains
+    for k, g in enumerate(moved.grains):   # each grain's centroid and frame are its body's
+        np.testing.assert_allclose(g.hull.centroid, st.x[k], atol=1e-12)
+    assert moved.height < s.height and moved.e0 < s.e0      # the plate pushed the top down
+    assert moved.height == pytest.approx(max(g.hull.vertices[:, 2].max() for g in moved.grains), rel=1e-15)
+    # saved and read back (the grains fitted to their seeds again), then both forms build on it
+    back = load_sample(moved.save(tmp_path / "moved.h5"))
+    assert back.e0 == pytest.approx(moved.e0, rel=1e-12)
+    mb, _, _ = loading_model(back, np.ones(s.n_grains, dtype=bool), **kw)
+    assert mb.bonds is not None and mb.n > s.n_grains
+    with pytest.raises(OedometerError, match="not the sample's grains"):
+        sample_at(s, mb, st)

@@ -67,7 +67,7 @@ from lcpgrain.geometry.packing import pack_grains
 from lcpgrain.output import save_figure
 from lcpgrain.scenes.build import grain_model
 
-__all__ = ["gamma_summary", "energy_split", "plot_energy_split", "loading_model", "default_box_side", "gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "oedometer", "gamma",
+__all__ = ["gamma_summary", "energy_split", "plot_energy_split", "loading_model", "default_box_side", "gamma_run", "GammaRun", "plot_oedometer", "OedometerError", "OedometerSample", "OedometerResult", "make_sample", "load_sample", "sample_at", "oedometer", "gamma",
            "SAMPLE_SCHEMA", "RESULT_SCHEMA", "save_result"]
 
 SAMPLE_SCHEMA = "lcpgrain.oedometer-sample/1"
@@ -205,6 +205,53 @@ def _box_walls(box) -> list:
             Wall((0.0, ly, 0.0), (0.0, -1.0, 0.0), name="wall y=Ly")]
 
 
+def _moved(grains, model, state) -> list:
+    """The grains moved as the rigid bodies 0..n-1 of an unbreakable ``model`` are in ``state``."""
+    moved = []
+    for k, g in enumerate(grains):
+        Rd = state.R[k] @ model.shapes.rotation[k].T
+        td = state.x[k] - Rd @ model.shapes.centroid[k]
+        moved.append(g.transformed(rotation=Rd, translation=td))
+    return moved
+
+
+def sample_at(sample: OedometerSample, model, state, **info) -> OedometerSample:
+    """The sample with its grains where an unbreakable run has put them.
+
+    For example a loaded packing of :func:`loading_model` (``flags`` all False) as a
+    new starting sample: the breakable form of it starts from the same places with
+    every bond intact and no contact force (the benchmark of the loaded breakable
+    steps, ``benchmarks/oedometer.py --preload``).
+
+    Parameters
+    ----------
+    sample : OedometerSample
+        The sample the model was built from.
+    model : Model
+        Built from ``sample.grains`` with every grain unbreakable (one rigid body per
+        grain, bodies 0..n-1 in the sample's order).
+    state : State
+        A state of that model.
+    **info
+        Added to the new sample's ``info``.
+
+    Raises
+    ------
+    OedometerError
+        When the model's first bodies are not the sample's grains as rigid bodies.
+    """
+    n = sample.n_grains
+    if model.n < n or model.bonds is not None or not np.allclose(
+            model.mass[:n], [g.hull.mass for g in sample.grains], rtol=1e-9):
+        raise OedometerError(f"sample_at: the model's first {n} bodies are not the sample's grains as rigid bodies "
+                             f"(model of {model.n} bodies)")
+    grains = _moved(sample.grains, model, state)
+    H = float(max(g.hull.vertices[:, 2].max() for g in grains))
+    vs = sample.solid_volume
+    return OedometerSample(grains, sample.box, sample.seeds.copy(), sample.d.copy(), dict(sample.grain_kw), vs,
+                           sample.box[0] * sample.box[1] * H / vs - 1.0, H, {**sample.info, **info})
+
+
 def make_sample(n_grains: int = 850, seed: int = 0, box=(0.3, 0.3), d=0.046, *, settle_time: float = 0.2,
                 dt: float = 2e-4, tol: float = 1e-4, mu: float = 0.4, progress: bool = False,
                 **grain_kw) -> OedometerSample:
@@ -241,13 +288,7 @@ def make_sample(n_grains: int = 850, seed: int = 0, box=(0.3, 0.3), d=0.046, *, 
         sim = Simulation(model, keep_history=False)
         sim.run(int(round(settle_time / dt)), progress=progress, desc="settling")
         st = sim.state
-        moved = []
-        for k, g in enumerate(grains):
-            R0 = model.shapes.rotation[k]
-            Rd = st.R[k] @ R0.T
-            td = st.x[k] - Rd @ model.shapes.centroid[k]
-            moved.append(g.transformed(rotation=Rd, translation=td))
-        grains = moved
+        grains = _moved(grains, model, st)
         K = 0.5 * float(np.sum(model.mass * np.einsum("ij,ij->i", st.v, st.v)))
         info.update(settle_s=time.perf_counter() - t1, settle_steps=sim.state.step, settle_kinetic=K)
     vs = float(sum(g.volume for g in grains))

@@ -78,7 +78,9 @@ class Options:
         unused when the problem is not condensed.
     anderson, anderson_every : int
         NSGS's Anderson acceleration (:class:`lcpgrain.solvers.nsgs.Options`; 0: off)
-        in the first phase. See the Notes for the figures behind the default.
+        in the first phase, and ``anderson`` also in the condensed problem's NSGS
+        (``coarse_anderson`` of :class:`lcpgrain.solvers.condensed.Options`) when the
+        problem is condensed. See the Notes for the figures behind the default.
 
     Notes
     -----
@@ -146,7 +148,8 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
         from lcpgrain.solvers.condensed import solve_condensed
 
         res = solve_condensed(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
-                              coarse="auto", **({} if opts.cache is None else {"cache": opts.cache}))
+                              coarse="auto", coarse_anderson=opts.anderson,
+                              **({} if opts.cache is None else {"cache": opts.cache}))
         res.info["phases"] = [("condensed", res.status, res.iterations, res.error)]
         res.method = "auto"
         return res

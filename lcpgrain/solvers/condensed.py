@@ -156,6 +156,26 @@ class Options:
         Merge the duplicate contacts of the condensed problem (see
         :func:`_merge_duplicates`; their free velocities may differ by
         min(1e-8, 0.01 tol) ||q_c|| at most).
+    coarse_anderson : int
+        Anderson memory of the coarse NSGS when ``coarse`` is "auto" (0: the plain
+        sweep; see :func:`lcpgrain.solvers.nsgs.solve_nsgs`'s ``anderson``). Measured
+        on loaded steps of the 60-grain breakable oedometer (4.2k contacts, about
+        1k in the condensed problem, tol 1e-4, from the engine's warm start;
+        ``benchmarks/jammed_dump.py --breakable``): memory 5 is 1.1-25x faster on
+        13 of 14 dumped steps (0.7x on one of 0.1 s), and converges on the 4 where
+        the plain sweep stalls at 1.1e-4 to 4.8e-4 (plate stress 31-62 kPa). The engine run of 420 steps:
+        66 s of solves against 111 s, 163 sweeps a step against 2196 over steps
+        201-340 (the jam, up to 50 kPa). At tol 1e-6 both end near 2e-6 on most
+        loaded steps (the coarse NSGS stalls, its Newton ends at its cap).
+        With Anderson, the reactions of a hyperstatic condensed problem are not
+        reproduced by rounding-level changes of W (the cache's); the velocities are.
+    coarse_stall : int
+        Stagnation window (sweeps) of the coarse NSGS when ``coarse`` is "auto",
+        before its Newton. With Anderson the error has plateaus of up to about 3000
+        sweeps (as in :mod:`lcpgrain.solvers.auto`). On the 7 loaded steps of that
+        run at 56-70 kPa where memory 5 with a 2000-sweep window stalled (1.3e-4 to
+        4.4e-4): 5000 sweeps converge 2 of them, 10000 3, the plain sweep with 10000
+        2; still stalled at 1.1e-4 to 2.6e-4. 5000, as ``auto``'s first phase.
     cache : CondensationCache or None
         Fragment factorisations kept between calls (the engine keeps one per
         :class:`lcpgrain.dynamics.simulation.Simulation`); None: every fragment is
@@ -171,6 +191,8 @@ class Options:
     polish_sweeps: int = 0
     max_fragment: int = 400
     merge: bool = True
+    coarse_anderson: int = 5
+    coarse_stall: int = 5000
     cache: "CondensationCache | None" = None
 
     def __post_init__(self):
@@ -179,13 +201,14 @@ class Options:
                                     f"got {type(self.cache).__name__}")
         if self.coarse not in _COARSE:
             raise SolverOptionError(f"condensed option 'coarse' must be one of {_COARSE}, got {self.coarse!r}")
-        for name in ("coarse_iter", "rounds", "fragment_sweeps", "max_fragment"):
+        for name in ("coarse_iter", "rounds", "fragment_sweeps", "max_fragment", "coarse_stall"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise SolverOptionError(f"condensed option '{name}' must be an integer >= 1, got {v!r}")
-        v = self.polish_sweeps
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-            raise SolverOptionError(f"condensed option 'polish_sweeps' must be an integer >= 0, got {v!r}")
+        for name in ("polish_sweeps", "coarse_anderson"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise SolverOptionError(f"condensed option '{name}' must be an integer >= 0, got {v!r}")
         if not (isinstance(self.rank_tol, float) and 0.0 < self.rank_tol < 1e-2):
             raise SolverOptionError(f"condensed option 'rank_tol' must be a float in (0, 1e-2), got {self.rank_tol!r}")
         if not isinstance(self.merge, bool):
@@ -1158,12 +1181,12 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     coarse_fn = _load(opt.coarse)
     # the condensed problem's auto: NSGS gets the whole sweep budget (no early switch on
     # a predicted rate: Newton on a condensed 10k-contact problem costs 0.1-0.3 s a step),
-    # with the plain sweep: Anderson acceleration is not measured on condensed problems,
-    # and its restarts (a comparison of residual norms) let rounding-level changes of W
-    # move the reactions of a hyperstatic condensed problem (tests/test_condensation_cache.py:
-    # with and without the cache, 25 % at a plate contact, against 1e-6 with the plain sweep)
-    coarse_kw = ({"bonded": "nsgs", "nsgs_sweeps": opt.coarse_iter, "stall_sweeps": 2000, "predict_sweeps": 0,
-                  "anderson": 0} if opt.coarse == "auto" else {})
+    # with Anderson memory coarse_anderson (see Options). Its restarts (comparisons of
+    # residual norms) let rounding-level changes of W, such as the cache's, pick another
+    # solution of a hyperstatic condensed problem: the reactions differ (25 % at a plate
+    # contact of tests/test_condensation_cache.py's column), the velocities do not (1e-10)
+    coarse_kw = ({"bonded": "nsgs", "nsgs_sweeps": opt.coarse_iter, "stall_sweeps": opt.coarse_stall, "predict_sweeps": 0,
+                  "anderson": int(opt.coarse_anderson)} if opt.coarse == "auto" else {})
 
     def left():
         return None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
