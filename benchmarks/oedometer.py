@@ -2,6 +2,7 @@
 
     python benchmarks/oedometer.py [--grains 850] [--steps 20] [--settle 0.01] [--tol 1e-4] [--cache on|off|both]
                                    [--cache-rtol 1e-13] [--loaded SIGMA [--max-warmup K]] [--preload SIGMA]
+                                   [--solver-options KEY=VALUE ...]
 
 Builds (or reuses, ``benchmarks/out/oedometer_sample_<N>_settle<T>.h5``) the sample,
 then runs ``--steps`` loading steps of each form from the same state and
@@ -96,10 +97,21 @@ def main(argv=None) -> int:
     p.add_argument("--cache-rtol", type=float, default=None, help="the cache's reuse tolerance (default: its own)")
     p.add_argument("--loaded", type=float, default=None, help="warm up (untimed) until sigma_v >= this, Pa")
     p.add_argument("--max-warmup", type=int, default=5000, help="most untimed warm-up steps of --loaded")
+    p.add_argument("--solver-options", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="options of the solver method (int, float or str values), e.g. anderson=0")
     p.add_argument("--preload", type=float, default=None,
                    help="start both forms from the unbreakable packing loaded to this sigma_v, Pa (kept beside "
                         "the sample)")
     a = p.parse_args(argv)
+    sopts = {}
+    for kv in a.solver_options:
+        k, _, v = kv.partition("=")
+        for conv in (int, float, str):
+            try:
+                sopts[k] = conv(v)
+                break
+            except ValueError:
+                pass
     import lcpgrain.solvers.condensed as condensed_mod
 
     solve_condensed = condensed_mod.solve_condensed
@@ -136,7 +148,7 @@ def main(argv=None) -> int:
         model, _, kp = oed.loading_model(smp, flags, velocity=a.velocity, dt=a.dt, tol=a.tol, solver=a.method,
                                         C_n=1e6, mu=0.4, mu_wall=0.0, stress=None, machine_stiffness=1e7,
                                         plate_mass=1.0)
-        sim = Simulation(model, keep_history=False, condensation_cache=use_cache)
+        sim = Simulation(model, keep_history=False, condensation_cache=use_cache, solver_options=sopts)
         if use_cache and a.cache_rtol is not None:
             sim.solver_cache = condensed_mod.CondensationCache(rtol=None if a.cache_rtol < 0 else a.cache_rtol)
         if a.loaded is not None:

@@ -110,6 +110,23 @@ def test_simulation_keeps_a_cache_unless_told_not_to():
     assert np.allclose(off.state.x, sim.state.x, rtol=0, atol=1e-12)
 
 
+def test_simulation_passes_its_solver_options_to_every_step():
+    from lcpgrain.dynamics.simulation import SimulationError
+
+    plain = Simulation(_column_model(), keep_history=False, condensation_cache=False, solver_options=PLAIN)
+    default = Simulation(_column_model(), keep_history=False, condensation_cache=False)
+    plain.run(2)
+    default.run(2)
+    new_u, ru = step(plain.model, initial_state(plain.model), solver_options=PLAIN)
+    new_u, ru = step(plain.model, new_u, solver_options=PLAIN)
+    assert plain.last.solver["iterations"] == ru.solver["iterations"] != default.last.solver["iterations"]
+    assert np.array_equal(plain.last.r, ru.r)
+    with pytest.raises(SolverOptionError, match="coarse_anderson"):
+        Simulation(_column_model(), keep_history=False, solver_options={"coarse_anderson": -1}).run(1)
+    with pytest.raises(SimulationError, match="solver_options"):
+        Simulation(_column_model(), keep_history=False, solver_options=[("anderson", 0)])
+
+
 def test_tangent_frames_turned_reuse_the_factors_and_give_the_turned_solution(column):
     p = column
     cache = CondensationCache()

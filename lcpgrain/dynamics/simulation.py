@@ -228,6 +228,10 @@ class Simulation:
         bonded steps (solvers "auto" and "condensed"): a fragment's factorisation is
         reused while its W_FF does not change. False: every step factorises afresh.
         Not saved in checkpoints (a resumed run refactorises on its first step).
+    solver_options : dict, optional
+        Options of the model's solver method, passed to every step's solve (for
+        example ``{"anderson": 0}`` for ``auto``); checked by the solver on the first
+        step with contacts. Not saved in checkpoints.
 
     Attributes
     ----------
@@ -248,7 +252,7 @@ class Simulation:
 
     def __init__(self, model: Model, state: State | None = None, *, keep_history: bool = True,
                  dump_dir=None, dump_every: int = 1, check_overlap: float | None = 0.01,
-                 condensation_cache: bool = True):
+                 condensation_cache: bool = True, solver_options: dict | None = None):
         if not isinstance(model, Model):
             raise ModelError(f"model must be a Model, got {type(model).__name__}")
         self.model = model
@@ -272,6 +276,10 @@ class Simulation:
         self._fingerprint = None
         if not isinstance(condensation_cache, bool):
             raise SimulationError(f"condensation_cache must be a bool, got {condensation_cache!r}")
+        if solver_options is not None and not (isinstance(solver_options, dict)
+                                               and all(isinstance(k, str) for k in solver_options)):
+            raise SimulationError(f"solver_options must be a dict of option names, got {solver_options!r}")
+        self.solver_options = dict(solver_options or {})
         self.solver_cache = None
         if condensation_cache:
             from lcpgrain.solvers.condensed import CondensationCache
@@ -283,7 +291,8 @@ class Simulation:
     def step(self) -> StepReport:
         """One step; updates state, ledger and timings; returns the report."""
         dump = self.dump_dir is not None and (self.state.step % self.dump_every == 0)
-        new, rep = step(self.model, self.state, keep_problem=dump, solver_cache=self.solver_cache)
+        new, rep = step(self.model, self.state, keep_problem=dump, solver_cache=self.solver_cache,
+                        solver_options=self.solver_options or None)
         for k, v in rep.times.items():
             self.times[k] = self.times.get(k, 0.0) + v
         if rep.solver is not None:
