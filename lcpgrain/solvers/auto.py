@@ -34,6 +34,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from lcpgrain.solvers import finish, make_options
 
 __all__ = ["Options", "solve_auto"]
@@ -55,6 +57,23 @@ class Options:
     fallback : str
         Method used after NSGS: "newton" or "prox" ("newton" falls back to "prox"
         when its module is absent).
+    fallback_iter : int
+        Iteration cap of the fallback method (Newton steps; default 200, Newton's own).
+    fallback_check : int
+        A Newton fallback that has not got below NSGS's error after this many steps
+        is stopped there (Newton's ``check_at`` / ``check_above``; 0: never), and
+        NSGS's iterate is returned. Where Newton rescues a stalled NSGS it is below
+        NSGS's error well before 50 steps and converges in 13-17 steps (FCLIB
+        spheres-in-a-box, 256 contacts, tol 1e-6 and 1e-8, from r = 0) or 54-88
+        (verification/stability.py's impact-100, 43-80 contacts, tol 1e-8: at step
+        50 it is at 4.4e-8 against NSGS's 4.4e-7 and 5.2e-8, so a plain cap of 50
+        failed both). On jammed rigid packings it never converged in 200 steps (the
+        200-grain oedometer above; the 850-grain sample at tol 1e-6, steps 302, 306
+        and 314 of ``benchmarks/jammed_dump.py --sample ... --tol 1e-6``: NSGS
+        stalled at 2.2e-6 to 8.2e-6 after 5.7k-7.4k sweeps in about 2 s, then
+        Newton's 200 steps took 23-29 s and ended at 1e-5 to 4e-5, above NSGS; at
+        step 50 it was at 7e-4 to 2e-3). With the check those steps cost 7-11 s, with
+        the same answer.
     fallback_start : str
         Start of the fallback method: "zero" (r = 0), "r0" (the caller's r0, zero if
         none) or "nsgs" (NSGS's best iterate); see the module docstring.
@@ -118,6 +137,8 @@ class Options:
     stall_sweeps: int = 5000
     predict_sweeps: int = 0
     fallback: str = "newton"
+    fallback_iter: int = 200
+    fallback_check: int = 50
     fallback_start: str = "zero"
     bonded: str = "size"
     condense_above: int = 1000
@@ -137,6 +158,11 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     if opts.fallback_start not in ("zero", "r0", "nsgs"):
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option fallback_start must be 'zero', 'r0' or 'nsgs', got {opts.fallback_start!r}")
+    for name, low in (("fallback_iter", 1), ("fallback_check", 0)):
+        v = getattr(opts, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            from lcpgrain.solvers import SolverOptionError
+            raise SolverOptionError(f"option {name} must be an integer >= {low}, got {v!r}")
     if opts.bonded not in ("size", "condensed", "nsgs"):
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option bonded must be 'size', 'condensed' or 'nsgs', got {opts.bonded!r}")
@@ -167,7 +193,9 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     left = None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
     fn = _load(fallback)
     start = {"zero": None, "r0": r0, "nsgs": first.r}[opts.fallback_start]
-    second = fn(problem, tol=tol, max_iter=None, r0=start, time_limit=left, history=history)
+    check = ({"check_at": int(opts.fallback_check), "check_above": float(first.error)}
+             if fallback == "newton" and opts.fallback_check > 0 and np.isfinite(first.error) else {})
+    second = fn(problem, tol=tol, max_iter=opts.fallback_iter, r0=start, time_limit=left, history=history, **check)
     offset = first.wall_s
     hist = list(first.history) + [(t + offset, e) for t, e in second.history] if history else []
     best = second if second.error <= first.error else first

@@ -166,6 +166,12 @@ class Options:
         In (0, 1]; the default 1 stops only when the best error has not improved
         at all over the window (on hard problems the error wanders for hundreds of
         steps before the end game, so a stricter factor gives up too early).
+    check_at, check_above : int, float
+        Status "stalled" when, after ``check_at`` steps, the best error met is still
+        above ``check_above`` (0 / inf: no check). ``auto`` sets them, as a fallback,
+        to its ``fallback_check`` and to NSGS's error: a Newton that has not beaten
+        the stalled NSGS by then is not let run to its cap (see
+        :class:`lcpgrain.solvers.auto.Options`).
     permc_spec : str
         SuperLU column ordering: "MMD_AT_PLUS_A" (default), "COLAMD", "MMD_ATA", "NATURAL".
     pivot_threshold : float
@@ -188,6 +194,8 @@ class Options:
     max_backtracks: int = 30
     stall_window: int = 100
     stall_factor: float = 1.0
+    check_at: int = 0
+    check_above: float = math.inf
     permc_spec: str = "MMD_AT_PLUS_A"
     pivot_threshold: float = 0.1
 
@@ -210,6 +218,10 @@ class Options:
         if isinstance(self.stall_factor, bool) or not isinstance(self.stall_factor, (int, float)) \
                 or not 0 < self.stall_factor <= 1:
             raise SolverOptionError(f"newton option 'stall_factor' must be in (0, 1], got {self.stall_factor!r}")
+        _count("check_at", self.check_at, 0)
+        if isinstance(self.check_above, bool) or not isinstance(self.check_above, (int, float)) \
+                or math.isnan(self.check_above) or self.check_above <= 0:
+            raise SolverOptionError(f"newton option 'check_above' must be a number > 0, got {self.check_above!r}")
         if self.permc_spec not in _PERMC:
             raise SolverOptionError(f"newton option 'permc_spec' must be one of {_PERMC}, got {self.permc_spec!r}")
         if isinstance(self.pivot_threshold, bool) or not isinstance(self.pivot_threshold, (int, float)) \
@@ -548,6 +560,9 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
             break
         if time_limit is not None and time.perf_counter() - t0 > time_limit:
             status = "time_limit"
+            break
+        if k == opt.check_at and k > 0 and best_err > opt.check_above:
+            status = "stalled"
             break
         if k - window_k >= opt.stall_window:
             if best_err > opt.stall_factor * window_err:
