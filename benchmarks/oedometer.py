@@ -158,6 +158,9 @@ def main(argv=None) -> int:
                 rep = sim.step()
                 sig = float(rep.wall_impulse[kp, 2] / a.dt) / A
                 k += 1
+                if k % 50 == 0:
+                    print(f"  {form} warm-up: step {k}, sigma_v {sig:.3g} Pa, {time.perf_counter() - t1:.0f} s",
+                          flush=True)
             print(f"{form}: {k} warm-up steps in {time.perf_counter() - t1:.0f} s to sigma_v = {sig:.3g} Pa "
                   f"(strain {(smp.height - float(sim.state.wall_point[kp, 2])) / smp.height:.4f})")
             sim.times.update(dict.fromkeys(sim.times, 0.0))
