@@ -52,7 +52,21 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from lcpgrain.dynamics.simulation import Simulation  # noqa: E402
+from lcpgrain.ensemble import _parse_set  # noqa: E402
 from lcpgrain.scenes import oedometer as oed  # noqa: E402
+
+
+def _load_to(sim, kp, smp, sigma, max_steps, label, every):
+    """Step until the plate's stress reaches sigma (Pa) or max_steps; prints progress every ``every`` steps."""
+    A = smp.box[0] * smp.box[1]
+    t1, sig, k = time.perf_counter(), 0.0, 0
+    while sig < sigma and k < max_steps:
+        rep = sim.step()
+        sig = float(rep.wall_impulse[kp, 2] / sim.model.dt) / A
+        k += 1
+        if k % every == 0:
+            print(f"  {label}: step {k}, sigma_v {sig:.3g} Pa, {time.perf_counter() - t1:.0f} s", flush=True)
+    return k, sig
 
 
 def _preloaded(smp, path, a):
@@ -66,14 +80,8 @@ def _preloaded(smp, path, a):
                                      tol=a.tol, solver=a.method, C_n=1e6, mu=0.4, mu_wall=0.0, stress=None,
                                      machine_stiffness=1e7, plate_mass=1.0)
     sim = Simulation(model, keep_history=False)
-    A = smp.box[0] * smp.box[1]
-    t1, sig, k = time.perf_counter(), 0.0, 0
-    while sig < a.preload and k < a.max_warmup:
-        rep = sim.step()
-        sig = float(rep.wall_impulse[kp, 2] / a.dt) / A
-        k += 1
-        if k % 250 == 0:
-            print(f"  preload: step {k}, sigma_v {sig:.3g} Pa, {time.perf_counter() - t1:.0f} s", flush=True)
+    t1 = time.perf_counter()
+    k, sig = _load_to(sim, kp, smp, a.preload, a.max_warmup, "preload", 250)
     strain = (smp.height - float(sim.state.wall_point[kp, 2])) / smp.height
     pre = oed.sample_at(smp, model, sim.state, preload_sigma_v=sig, preload_steps=k, preload_strain=strain)
     pre.save(path)
@@ -103,15 +111,7 @@ def main(argv=None) -> int:
                    help="start both forms from the unbreakable packing loaded to this sigma_v, Pa (kept beside "
                         "the sample)")
     a = p.parse_args(argv)
-    sopts = {}
-    for kv in a.solver_options:
-        k, _, v = kv.partition("=")
-        for conv in (int, float, str):
-            try:
-                sopts[k] = conv(v)
-                break
-            except ValueError:
-                pass
+    sopts = _parse_set(a.solver_options, "--solver-options")
     import lcpgrain.solvers.condensed as condensed_mod
 
     solve_condensed = condensed_mod.solve_condensed
@@ -152,15 +152,8 @@ def main(argv=None) -> int:
         if use_cache and a.cache_rtol is not None:
             sim.solver_cache = condensed_mod.CondensationCache(rtol=None if a.cache_rtol < 0 else a.cache_rtol)
         if a.loaded is not None:
-            A = smp.box[0] * smp.box[1]
-            t1, sig, k = time.perf_counter(), 0.0, 0
-            while sig < a.loaded and k < a.max_warmup:
-                rep = sim.step()
-                sig = float(rep.wall_impulse[kp, 2] / a.dt) / A
-                k += 1
-                if k % 50 == 0:
-                    print(f"  {form} warm-up: step {k}, sigma_v {sig:.3g} Pa, {time.perf_counter() - t1:.0f} s",
-                          flush=True)
+            t1 = time.perf_counter()
+            k, sig = _load_to(sim, kp, smp, a.loaded, a.max_warmup, f"{form} warm-up", 50)
             print(f"{form}: {k} warm-up steps in {time.perf_counter() - t1:.0f} s to sigma_v = {sig:.3g} Pa "
                   f"(strain {(smp.height - float(sim.state.wall_point[kp, 2])) / smp.height:.4f})")
             sim.times.update(dict.fromkeys(sim.times, 0.0))

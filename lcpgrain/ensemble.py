@@ -1157,14 +1157,16 @@ def _write_aggregates(agg: Mapping, results: Path) -> list[Path]:
 # --------------------------------------------------------------------------- command line
 
 
-def _parse_set(items: list[str]) -> dict:
-    """['dt=5e-4', 'split=delaunay'] -> {'dt': 0.0005, 'split': 'delaunay'} (int, float, bool, None or str)."""
+def _parse_set(items: list[str], flag: str = "--set") -> dict:
+    """['dt=5e-4', 'split=delaunay'] -> {'dt': 0.0005, 'split': 'delaunay'} (int, float, bool, None or str).
+
+    Also the ``--solver-options`` of the benchmark scripts (``flag`` names the option in the error)."""
     out = {}
     for it in items:
         name, sep, val = it.partition("=")
         name = name.strip().replace("-", "_")
         if not sep or not name.isidentifier():
-            raise EnsembleError(f"--set expects NAME=VALUE, got {it!r}")
+            raise EnsembleError(f"{flag} expects NAME=VALUE, got {it!r}")
         low = val.strip().lower()
         if low in ("true", "false"):
             v: Any = low == "true"

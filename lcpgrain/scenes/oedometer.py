@@ -429,7 +429,11 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         tol 1e-4 W_ext within 5.5-6 %, dS within 1-29 %, e within 4e-5, closure 8e-5 to
         5e-4, at 1/5 of the cost of 1e-6, where 26 % of the steps miss 1e-6. At full
         size (850 grains) 1e-6 is out of the solvers' reach (NSGS and Newton stall near
-        1e-5): use 1e-4 there.
+        1e-5): use 1e-4 there. Measured: 6 of the first 320 steps of the 850-grain
+        unbreakable loading stalled at 1.3e-6 to 8.6e-6 (25-54 s each, 202 s of the
+        337 s, before ``auto``'s ``fallback_check``; 7-11 s with it); on a jammed
+        60-grain step at 47 kPa no method gets below 7.8e-6 (NSGS 1.5e-5 after 50,000
+        sweeps with Anderson, Newton 2.5e-5, PROX 3.5e-5, Clarabel 7.8e-6).
     solver : str
     C_n : float, Pa
         Normal cohesion of the bonds (tangential mu C_n).
