@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     p.add_argument("--sample", default=None, help="an existing sample file (load_sample)")
     p.add_argument("--out", default=str(HERE / "out" / "jammed"))
     p.add_argument("--solver-options", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="options of the engine's auto solve (int, float or str values), e.g. anderson=0")
+                   help="options of the engine's auto solve (int, float, bool, None or str values), e.g. anderson=0")
     p.add_argument("--no-dump", action="store_true", help="only run and print the per-step solve costs")
     p.add_argument("--breakable", action="store_true",
                    help="the breakable form (every grain bonded tetrahedra: the condensed problems) instead")

@@ -33,7 +33,8 @@ sample (a lower bound of the cost).
 
 ``--preload SIGMA`` (Pa): both forms start from the packing the unbreakable loading
 reaches at sigma_v = SIGMA (:func:`lcpgrain.scenes.oedometer.sample_at`; made once, then
-kept as ``<sample>_preload<SIGMA>.h5``). The breakable form then starts loaded, with every
+kept as ``<sample>_preload<SIGMA>_v<V>_dt<DT>_tol<TOL>_<METHOD>.h5``; a warm-up that
+stops at ``--max-warmup`` below SIGMA is an error, nothing saved). The breakable form then starts loaded, with every
 bond intact and no contact force: with ``--loaded`` its warm-up only winds the machine
 spring up again (about SIGMA A / 1e7 N/m of plate travel), instead of hundreds of
 breakable steps to bring the plate to the jam.
@@ -83,6 +84,9 @@ def _preloaded(smp, path, a):
     t1 = time.perf_counter()
     k, sig = _load_to(sim, kp, smp, a.preload, a.max_warmup, "preload", 250)
     strain = (smp.height - float(sim.state.wall_point[kp, 2])) / smp.height
+    if sig < a.preload:
+        raise SystemExit(f"preload: sigma_v {sig:.3g} Pa after {k} steps (--max-warmup) is below --preload "
+                         f"{a.preload:g} Pa: not saved")
     pre = oed.sample_at(smp, model, sim.state, preload_sigma_v=sig, preload_steps=k, preload_strain=strain)
     pre.save(path)
     print(f"preloaded (unbreakable) in {k} steps, {time.perf_counter() - t1:.0f} s: sigma_v {sig:.3g} Pa, strain "
@@ -106,7 +110,7 @@ def main(argv=None) -> int:
     p.add_argument("--loaded", type=float, default=None, help="warm up (untimed) until sigma_v >= this, Pa")
     p.add_argument("--max-warmup", type=int, default=5000, help="most untimed warm-up steps of --loaded")
     p.add_argument("--solver-options", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="options of the solver method (int, float or str values), e.g. anderson=0")
+                   help="options of the solver method (int, float, bool, None or str values), e.g. anderson=0")
     p.add_argument("--preload", type=float, default=None,
                    help="start both forms from the unbreakable packing loaded to this sigma_v, Pa (kept beside "
                         "the sample)")
@@ -136,7 +140,8 @@ def main(argv=None) -> int:
         print(f"sample made: {smp.n_grains} grains, e0 {smp.e0:.3f}, H {smp.height * 100:.1f} cm, "
               f"{smp.info.get('wall_s', 0):.1f} s (packing {smp.info['packing_s']:.1f} s)")
     if a.preload is not None:
-        smp = _preloaded(smp, path.with_name(f"{path.stem}_preload{a.preload:g}.h5"), a)
+        smp = _preloaded(smp, path.with_name(f"{path.stem}_preload{a.preload:g}_v{a.velocity:g}_dt{a.dt:g}_tol{a.tol:g}"
+                                             f"_{a.method}.h5"), a)
     steps_full = int(np.ceil(0.2 * smp.height / (a.velocity * a.dt)))
     print(f"a full run to 20 % strain: {steps_full} steps at v = {a.velocity} m/s, dt = {a.dt} s\n")
     print(f"{'form':12s} {'bodies':>7s} {'contacts':>9s} {'iters':>6s} {'err max':>8s} {'detect':>8s} {'assemble':>8s} "

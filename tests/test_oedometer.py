@@ -275,8 +275,10 @@ def test_sample_at_a_state_puts_the_grains_where_the_bodies_are(sample, tmp_path
     st = sim.state
     moved = sample_at(s, model, st, preload_steps=40)
     assert moved.info["preload_steps"] == 40 and moved.n_grains == s.n_grains
-    for k, g in enumerate(moved.grains):   # each grain's centroid and frame are its body's
+    for k, g in enumerate(moved.grains):   # each grain's vertices are its body's at the state's pose
         np.testing.assert_allclose(g.hull.centroid, st.x[k], atol=1e-12)
+        world = model.shapes.world_vertices(k, st.x[k], st.R[k])
+        np.testing.assert_allclose(np.sort(g.hull.vertices, axis=0), np.sort(world, axis=0), atol=1e-12)
     assert moved.height < s.height and moved.e0 < s.e0      # the plate pushed the top down
     assert moved.height == pytest.approx(max(g.hull.vertices[:, 2].max() for g in moved.grains), rel=1e-15)
     # saved and read back (the grains fitted to their seeds again), then both forms build on it
@@ -286,3 +288,6 @@ def test_sample_at_a_state_puts_the_grains_where_the_bodies_are(sample, tmp_path
     assert mb.bonds is not None and mb.n > s.n_grains
     with pytest.raises(OedometerError, match="not the sample's grains"):
         sample_at(s, mb, st)
+    from lcpgrain.dynamics.model import ModelError, initial_state
+    with pytest.raises(ModelError, match="shape"):
+        sample_at(s, model, initial_state(mb))      # a state of another model

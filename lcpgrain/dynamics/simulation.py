@@ -464,7 +464,10 @@ class Simulation:
         state : State, optional
             Initial state when starting afresh (``missing_ok``); ignored otherwise.
         **kwargs
-            ``dump_dir``, ``dump_every`` (``keep_history`` comes from the checkpoint).
+            ``dump_dir``, ``dump_every`` (``keep_history`` comes from the checkpoint),
+            ``condensation_cache``, ``solver_options``: the checkpoint does not hold the
+            solver options, so a resumed run gets those given here (give the same ones
+            to continue the same run).
 
         Returns
         -------

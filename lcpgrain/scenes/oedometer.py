@@ -239,12 +239,17 @@ def sample_at(sample: OedometerSample, model, state, **info) -> OedometerSample:
     ------
     OedometerError
         When the model's first bodies are not the sample's grains as rigid bodies.
+    ModelError
+        When the state is not one of the model (``validate_state``).
     """
+    from lcpgrain.dynamics.simulation import validate_state
+
     n = sample.n_grains
     if model.n < n or model.bonds is not None or not np.allclose(
             model.mass[:n], [g.hull.mass for g in sample.grains], rtol=1e-9):
         raise OedometerError(f"sample_at: the model's first {n} bodies are not the sample's grains as rigid bodies "
                              f"(model of {model.n} bodies)")
+    validate_state(model, state)
     grains = _moved(sample.grains, model, state)
     H = float(max(g.hull.vertices[:, 2].max() for g in grains))
     vs = sample.solid_volume

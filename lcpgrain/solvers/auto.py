@@ -57,17 +57,19 @@ class Options:
     fallback : str
         Method used after NSGS: "newton" or "prox" ("newton" falls back to "prox"
         when its module is absent).
-    fallback_iter : int
-        Iteration cap of the fallback method (Newton steps; default 200, Newton's own).
+    fallback_iter : int or None
+        Iteration cap of the fallback method (None: the method's own, 200 Newton
+        steps, 500 PROX steps).
     fallback_check : int
-        A Newton fallback that has not got below NSGS's error after this many steps
-        is stopped there (Newton's ``check_at`` / ``check_above``; 0: never), and
-        NSGS's iterate is returned. Where Newton rescues a stalled NSGS it is below
-        NSGS's error well before 50 steps and converges in 13-17 steps (FCLIB
+        A Newton fallback whose best error is not below NSGS's after this many steps
+        is stopped there (Newton's ``check_at`` / ``check_above``; 0: never; a value
+        at or above the fallback's cap never acts), and NSGS's iterate is returned.
+        Where Newton rescues a stalled NSGS it is below NSGS's error by step 50 and
+        converges in 13-17 steps (FCLIB
         spheres-in-a-box, 256 contacts, tol 1e-6 and 1e-8, from r = 0) or 54-88
         (verification/stability.py's impact-100, 43-80 contacts, tol 1e-8: at step
-        50 it is at 4.4e-8 against NSGS's 4.4e-7 and 5.2e-8, so a plain cap of 50
-        failed both). On jammed rigid packings it never converged in 200 steps (the
+        50 it is at 4.4e-8 against NSGS's 4.4e-7, and 4.5e-8 against 5.2e-8, a 15 %
+        margin; a plain cap of 50 failed both). On jammed rigid packings it never converged in 200 steps (the
         200-grain oedometer above; the 850-grain sample at tol 1e-6, steps 302, 306
         and 314 of ``benchmarks/jammed_dump.py --sample ... --tol 1e-6``: NSGS
         stalled at 2.2e-6 to 8.2e-6 after 5.7k-7.4k sweeps in about 2 s, then
@@ -137,7 +139,7 @@ class Options:
     stall_sweeps: int = 5000
     predict_sweeps: int = 0
     fallback: str = "newton"
-    fallback_iter: int = 200
+    fallback_iter: int | None = None
     fallback_check: int = 50
     fallback_start: str = "zero"
     bonded: str = "size"
@@ -160,6 +162,8 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
         raise SolverOptionError(f"option fallback_start must be 'zero', 'r0' or 'nsgs', got {opts.fallback_start!r}")
     for name, low in (("fallback_iter", 1), ("fallback_check", 0)):
         v = getattr(opts, name)
+        if v is None and name == "fallback_iter":
+            continue
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
             from lcpgrain.solvers import SolverOptionError
             raise SolverOptionError(f"option {name} must be an integer >= {low}, got {v!r}")
@@ -198,7 +202,7 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     second = fn(problem, tol=tol, max_iter=opts.fallback_iter, r0=start, time_limit=left, history=history, **check)
     offset = first.wall_s
     hist = list(first.history) + [(t + offset, e) for t, e in second.history] if history else []
-    best = second if second.error <= first.error else first
+    best = second if not np.isfinite(first.error) or second.error <= first.error else first
     return finish(problem, best.r, tol=tol, iterations=first.iterations + second.iterations, status=best.status,
                   t0=t0, history=hist, method="auto",
                   info={"phases": [("nsgs", first.status, first.iterations, first.error),

@@ -166,7 +166,9 @@ class Options:
         the plain sweep stalls at 1.1e-4 to 4.8e-4 (plate stress 31-62 kPa). The engine run of 420 steps:
         66 s of solves against 111 s, 163 sweeps a step against 2196 over steps
         201-340 (the jam, up to 50 kPa). At tol 1e-6 both end near 2e-6 on most
-        loaded steps (the coarse NSGS stalls, its Newton ends at its cap).
+        loaded steps (the coarse NSGS stalls, its Newton does not get there). These
+        figures were taken before ``auto``'s ``fallback_check``, which the coarse
+        solve inherits: it only shortens the coarse solves that end stalled.
         With Anderson, the reactions of a hyperstatic condensed problem are not
         reproduced by rounding-level changes of W (the cache's); the velocities are.
     coarse_stall : int
@@ -1196,7 +1198,8 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     tg = time.perf_counter() - tg
     if not groups:  # nothing to condense: the coarse method (auto: as it is) on the whole problem
         res = coarse_fn(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
-                        **({"bonded": "nsgs"} if opt.coarse == "auto" else {}))
+                        **({"bonded": "nsgs", "anderson": int(opt.coarse_anderson), "stall_sweeps": opt.coarse_stall}
+                           if opt.coarse == "auto" else {}))
         res.info = {"fragments": 0, "coarse": res.method, "coarse_info": res.info}
         res.method = "condensed"
         return res

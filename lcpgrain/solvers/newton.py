@@ -167,8 +167,8 @@ class Options:
         at all over the window (on hard problems the error wanders for hundreds of
         steps before the end game, so a stricter factor gives up too early).
     check_at, check_above : int, float
-        Status "stalled" when, after ``check_at`` steps, the best error met is still
-        above ``check_above`` (0 / inf: no check). ``auto`` sets them, as a fallback,
+        Status "stalled" when, after ``check_at`` steps, the best error met is not
+        below ``check_above`` (0 / inf: no check). ``auto`` sets them, as a fallback,
         to its ``fallback_check`` and to NSGS's error: a Newton that has not beaten
         the stalled NSGS by then is not let run to its cap (see
         :class:`lcpgrain.solvers.auto.Options`).
@@ -561,7 +561,7 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
         if time_limit is not None and time.perf_counter() - t0 > time_limit:
             status = "time_limit"
             break
-        if k == opt.check_at and k > 0 and best_err > opt.check_above:
+        if k == opt.check_at and k > 0 and best_err >= opt.check_above:
             status = "stalled"
             break
         if k - window_k >= opt.stall_window:
