@@ -57,8 +57,18 @@ from lcpgrain.ensemble import _parse_set  # noqa: E402
 from lcpgrain.scenes import oedometer as oed  # noqa: E402
 
 
+def _model(smp, flags, a):
+    """oedometer()'s loading model with its defaults, at the run's drive, dt, tol and method: (model, plate index)."""
+    model, _, kp = oed.loading_model(smp, flags, velocity=a.velocity, dt=a.dt, tol=a.tol, solver=a.method,
+                                     C_n=1e6, mu=0.4, mu_wall=0.0, stress=None, machine_stiffness=1e7,
+                                     plate_mass=1.0)
+    return model, kp
+
+
 def _load_to(sim, kp, smp, sigma, max_steps, label, every):
-    """Step until the plate's stress reaches sigma (Pa) or max_steps; prints progress every ``every`` steps."""
+    """Step until the plate's stress reaches sigma (Pa) or max_steps; prints progress every ``every`` steps.
+
+    Returns (steps, sigma_v reached, strain, wall seconds)."""
     A = smp.box[0] * smp.box[1]
     t1, sig, k = time.perf_counter(), 0.0, 0
     while sig < sigma and k < max_steps:
@@ -67,7 +77,7 @@ def _load_to(sim, kp, smp, sigma, max_steps, label, every):
         k += 1
         if k % every == 0:
             print(f"  {label}: step {k}, sigma_v {sig:.3g} Pa, {time.perf_counter() - t1:.0f} s", flush=True)
-    return k, sig
+    return k, sig, (smp.height - float(sim.state.wall_point[kp, 2])) / smp.height, time.perf_counter() - t1
 
 
 def _preloaded(smp, path, a):
@@ -77,19 +87,15 @@ def _preloaded(smp, path, a):
         print(f"preloaded sample {path.name}: H {pre.height * 100:.2f} cm, e {pre.e0:.3f}, "
               f"sigma_v {pre.info.get('preload_sigma_v', float('nan')):.3g} Pa")
         return pre
-    model, _, kp = oed.loading_model(smp, np.zeros(smp.n_grains, dtype=bool), velocity=a.velocity, dt=a.dt,
-                                     tol=a.tol, solver=a.method, C_n=1e6, mu=0.4, mu_wall=0.0, stress=None,
-                                     machine_stiffness=1e7, plate_mass=1.0)
+    model, kp = _model(smp, np.zeros(smp.n_grains, dtype=bool), a)
     sim = Simulation(model, keep_history=False)
-    t1 = time.perf_counter()
-    k, sig = _load_to(sim, kp, smp, a.preload, a.max_warmup, "preload", 250)
-    strain = (smp.height - float(sim.state.wall_point[kp, 2])) / smp.height
+    k, sig, strain, wall = _load_to(sim, kp, smp, a.preload, a.max_warmup, "preload", 250)
     if sig < a.preload:
         raise SystemExit(f"preload: sigma_v {sig:.3g} Pa after {k} steps (--max-warmup) is below --preload "
                          f"{a.preload:g} Pa: not saved")
     pre = oed.sample_at(smp, model, sim.state, preload_sigma_v=sig, preload_steps=k, preload_strain=strain)
     pre.save(path)
-    print(f"preloaded (unbreakable) in {k} steps, {time.perf_counter() - t1:.0f} s: sigma_v {sig:.3g} Pa, strain "
+    print(f"preloaded (unbreakable) in {k} steps, {wall:.0f} s: sigma_v {sig:.3g} Pa, strain "
           f"{strain:.4f}, H {pre.height * 100:.2f} cm -> {path.name}", flush=True)
     return pre
 
@@ -150,17 +156,13 @@ def main(argv=None) -> int:
     for form, use_cache in runs:
         flags = form == "breakable"
         # oedometer()'s loading model and defaults, driven step by step here to time each stage
-        model, _, kp = oed.loading_model(smp, flags, velocity=a.velocity, dt=a.dt, tol=a.tol, solver=a.method,
-                                        C_n=1e6, mu=0.4, mu_wall=0.0, stress=None, machine_stiffness=1e7,
-                                        plate_mass=1.0)
+        model, kp = _model(smp, flags, a)
         sim = Simulation(model, keep_history=False, condensation_cache=use_cache, solver_options=sopts)
         if use_cache and a.cache_rtol is not None:
             sim.solver_cache = condensed_mod.CondensationCache(rtol=None if a.cache_rtol < 0 else a.cache_rtol)
         if a.loaded is not None:
-            t1 = time.perf_counter()
-            k, sig = _load_to(sim, kp, smp, a.loaded, a.max_warmup, f"{form} warm-up", 50)
-            print(f"{form}: {k} warm-up steps in {time.perf_counter() - t1:.0f} s to sigma_v = {sig:.3g} Pa "
-                  f"(strain {(smp.height - float(sim.state.wall_point[kp, 2])) / smp.height:.4f})")
+            k, sig, strain, wall = _load_to(sim, kp, smp, a.loaded, a.max_warmup, f"{form} warm-up", 50)
+            print(f"{form}: {k} warm-up steps in {wall:.0f} s to sigma_v = {sig:.3g} Pa (strain {strain:.4f})")
             sim.times.update(dict.fromkeys(sim.times, 0.0))
         infos.clear()
         its, errs, contacts = [], [], []

@@ -21,10 +21,9 @@ def test_shared_problem_solved_to_1e8(path):
     assert res.error <= 1e-8
 
 
-
 @pytest.mark.skipif(not FILES, reason="shared FCLIB data (../shared/data/fclib) not found: fresh clone")
 def test_auto_fallback_check_stops_only_a_newton_behind_nsgs():
-    # spheres-in-a-box: NSGS stalls near 2e-6, Newton converges in 13-17 steps, below NSGS well before 50
+    # spheres-in-a-box: NSGS stalls near 2e-6, Newton converges in 13-17 steps, below NSGS by step 50
     path = next((f for f in FILES if f.name.startswith("spheres-in-a-box")), None)
     if path is None:
         pytest.skip("spheres-in-a-box not among the shared FCLIB problems")

@@ -191,9 +191,14 @@ def load_sample(path) -> OedometerSample:
             raise OedometerError(f"{path}: grain {k} does not match its seed (misfit {err:.3g} m): a sample from "
                                  "another version of the grain generator")
         grains.append(g)
-    vs = float(sum(g.volume for g in grains))
+    return _settled(grains, box, seeds, d, kw, info)
+
+
+def _settled(grains, box, seeds, d, grain_kw, info, solid_volume=None) -> OedometerSample:
+    """The sample of these grains: its height is the highest vertex, e0 the void ratio under it."""
+    vs = float(sum(g.volume for g in grains)) if solid_volume is None else solid_volume
     H = float(max(g.hull.vertices[:, 2].max() for g in grains))
-    return OedometerSample(grains, box, seeds, d, kw, vs, box[0] * box[1] * H / vs - 1.0, H, info)
+    return OedometerSample(grains, box, seeds, d, grain_kw, vs, box[0] * box[1] * H / vs - 1.0, H, info)
 
 
 def _box_walls(box) -> list:
@@ -250,11 +255,8 @@ def sample_at(sample: OedometerSample, model, state, **info) -> OedometerSample:
         raise OedometerError(f"sample_at: the model's first {n} bodies are not the sample's grains as rigid bodies "
                              f"(model of {model.n} bodies)")
     validate_state(model, state)
-    grains = _moved(sample.grains, model, state)
-    H = float(max(g.hull.vertices[:, 2].max() for g in grains))
-    vs = sample.solid_volume
-    return OedometerSample(grains, sample.box, sample.seeds.copy(), sample.d.copy(), dict(sample.grain_kw), vs,
-                           sample.box[0] * sample.box[1] * H / vs - 1.0, H, {**sample.info, **info})
+    return _settled(_moved(sample.grains, model, state), sample.box, sample.seeds.copy(), sample.d.copy(),
+                    dict(sample.grain_kw), {**sample.info, **info}, solid_volume=sample.solid_volume)
 
 
 def make_sample(n_grains: int = 850, seed: int = 0, box=(0.3, 0.3), d=0.046, *, settle_time: float = 0.2,
@@ -296,11 +298,9 @@ def make_sample(n_grains: int = 850, seed: int = 0, box=(0.3, 0.3), d=0.046, *, 
         grains = _moved(grains, model, st)
         K = 0.5 * float(np.sum(model.mass * np.einsum("ij,ij->i", st.v, st.v)))
         info.update(settle_s=time.perf_counter() - t1, settle_steps=sim.state.step, settle_kinetic=K)
-    vs = float(sum(g.volume for g in grains))
-    H = float(max(g.hull.vertices[:, 2].max() for g in grains))
     info["wall_s"] = time.perf_counter() - t0
-    return OedometerSample(grains, tuple(float(b) for b in box), np.asarray(pk.seeds), np.asarray(pk.d, dtype=float),
-                           {k: v for k, v in kw.items()}, vs, box[0] * box[1] * H / vs - 1.0, H, info)
+    return _settled(grains, tuple(float(b) for b in box), np.asarray(pk.seeds), np.asarray(pk.d, dtype=float),
+                    {k: v for k, v in kw.items()}, info)
 
 
 @dataclass

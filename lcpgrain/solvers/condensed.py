@@ -1196,10 +1196,9 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     tg = time.perf_counter()
     groups = fragments(problem)
     tg = time.perf_counter() - tg
-    if not groups:  # nothing to condense: the coarse method (auto: as it is) on the whole problem
+    if not groups:  # nothing to condense: the coarse method, with its options, on the whole problem
         res = coarse_fn(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
-                        **({"bonded": "nsgs", "anderson": int(opt.coarse_anderson), "stall_sweeps": opt.coarse_stall}
-                           if opt.coarse == "auto" else {}))
+                        **coarse_kw)
         res.info = {"fragments": 0, "coarse": res.method, "coarse_info": res.info}
         res.method = "condensed"
         return res
