@@ -2,7 +2,8 @@
 
     python benchmarks/oedometer.py [--grains 850] [--steps 20] [--settle 0.01] [--tol 1e-4] [--cache on|off|both]
                                    [--cache-rtol 1e-13] [--loaded SIGMA [--max-warmup K]] [--preload SIGMA]
-                                   [--solver-options KEY=VALUE ...]
+                                   [--solver-options KEY=VALUE ...] [--sample FILE]
+                                   [--from-checkpoint FILE]
 
 Builds (or reuses, ``benchmarks/out/oedometer_sample_<N>_settle<T>.h5``) the sample,
 then runs ``--steps`` loading steps of each form from the same state and
@@ -38,6 +39,13 @@ stops at ``--max-warmup`` below SIGMA is an error, nothing saved). The breakable
 bond intact and no contact force: with ``--loaded`` its warm-up only winds the machine
 spring up again (about SIGMA A / 1e7 N/m of plate travel), instead of hundreds of
 breakable steps to bring the plate to the jam.
+
+``--sample FILE``: the sample of a study (an :meth:`OedometerSample.save` file) instead of
+the benchmark's own. ``--from-checkpoint FILE``: time the steps that follow a checkpoint of
+``lcpgrain oedometer --checkpoint`` run on that sample with ``--tol`` (the checkpoint of
+the breakable form is ``<name>.breakable.h5``; give one ``--forms``): the run's own loaded
+state, bonds broken as they are, with no warm-up. The model is rebuilt here with the
+run's defaults; a checkpoint of another drive, tol or method is refused (CheckpointMismatch).
 """
 from __future__ import annotations
 
@@ -120,7 +128,17 @@ def main(argv=None) -> int:
     p.add_argument("--preload", type=float, default=None,
                    help="start both forms from the unbreakable packing loaded to this sigma_v, Pa (kept beside "
                         "the sample)")
+    p.add_argument("--sample", type=Path, default=None, help="the sample file of a study (default: the benchmark's own)")
+    p.add_argument("--from-checkpoint", type=Path, default=None,
+                   help="time the steps after this checkpoint of `lcpgrain oedometer --checkpoint` (one --forms)")
     a = p.parse_args(argv)
+    if a.from_checkpoint is not None:
+        if a.preload is not None or a.loaded is not None:
+            p.error("--from-checkpoint starts from the run's own state: no --preload or --loaded")
+        if len(a.forms) != 1 or a.cache == "both":
+            p.error("--from-checkpoint times one run: give one --forms and --cache on or off")
+        if not a.from_checkpoint.is_file():
+            p.error(f"--from-checkpoint: no file {a.from_checkpoint}")
     sopts = _parse_set(a.solver_options, "--solver-options")
     import lcpgrain.solvers.condensed as condensed_mod
 
@@ -133,8 +151,10 @@ def main(argv=None) -> int:
         return res
 
     condensed_mod.solve_condensed = recording
-    path = HERE / "out" / f"oedometer_sample_{a.grains}_settle{a.settle:g}.h5"
+    path = a.sample or HERE / "out" / f"oedometer_sample_{a.grains}_settle{a.settle:g}.h5"
     t0 = time.perf_counter()
+    if a.sample is not None and not path.is_file():
+        p.error(f"--sample: no file {path}")
     if path.exists():
         smp = oed.load_sample(path)
         print(f"sample {path.name}: {smp.n_grains} grains, e0 {smp.e0:.3f}, H {smp.height * 100:.1f} cm "
@@ -157,7 +177,13 @@ def main(argv=None) -> int:
         flags = form == "breakable"
         # oedometer()'s loading model and defaults, driven step by step here to time each stage
         model, kp = _model(smp, flags, a)
-        sim = Simulation(model, keep_history=False, condensation_cache=use_cache, solver_options=sopts)
+        if a.from_checkpoint is not None:
+            sim = Simulation.resume(a.from_checkpoint, model, condensation_cache=use_cache, solver_options=sopts)
+            strain = (smp.height - float(sim.state.wall_point[kp, 2])) / smp.height
+            print(f"{form}: from {a.from_checkpoint.name}, step {sim.state.step}, strain {strain:.4f}")
+            sim.times.update(dict.fromkeys(sim.times, 0.0))
+        else:
+            sim = Simulation(model, keep_history=False, condensation_cache=use_cache, solver_options=sopts)
         if use_cache and a.cache_rtol is not None:
             sim.solver_cache = condensed_mod.CondensationCache(rtol=None if a.cache_rtol < 0 else a.cache_rtol)
         if a.loaded is not None:
@@ -191,7 +217,9 @@ def main(argv=None) -> int:
                 line += f"; cache hits {tot['hits']} rotated {tot['rotated']} misses {tot['misses']}"
             print(line)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    if a.loaded is None:
+    if a.from_checkpoint is not None:
+        print(f"\npeak memory {peak:.0f} MiB; {a.steps} steps after the checkpoint {a.from_checkpoint}")
+    elif a.loaded is None:
         print(f"\npeak memory {peak:.0f} MiB; the first {a.steps} steps of the loading (the plate has not reached "
               "the sample yet: gravity-settled contacts only)")
     else:

@@ -33,7 +33,7 @@ from scipy.sparse.csgraph import connected_components
 
 from lcpgrain._numba import njit
 
-__all__ = ["ProblemError", "ContactProblem", "GlobalContactProblem", "BlockStructure"]
+__all__ = ["ProblemError", "ContactProblem", "GlobalContactProblem", "BlockStructure", "BodyForm"]
 
 
 class ProblemError(ValueError):
@@ -168,6 +168,108 @@ def _blocks_from_split(off_indptr, off_indices, off_data, dblocks, has):
     return indptr, indices, data, diag
 
 
+class BodyForm:
+    """W = J M^-1 J^T kept factored, contact by contact (two slots each): the body form.
+
+    Each contact a couples at most two nodes (a body's 6 dofs, or a force-driven
+    wall's one, padded to 6). Its relative velocity is
+    u_a = q_a + sum_s G[a, s] v[node[a, s]], where v = M^-1 J^T r is the velocity the
+    reactions give the nodes; hence W_ab = sum over shared nodes of G_a,s X_b,s'^T.
+    A Gauss-Seidel sweep in this form (LMGC90's, Jean 1999) costs O(1) per contact
+    whatever the coordination (a loaded plate touches hundreds of contacts, which W's
+    explicit rows then all carry).
+
+    Parameters
+    ----------
+    node : (m, 2) int64
+        The node of each slot, -1 for none (a fixed or velocity-driven wall).
+    G : (m, 2, 3, 6) float64
+        J's block of each slot, rows (n, t1, t2): m/s per node velocity unit.
+    X : (m, 2, 3, 6) float64
+        The matching block of M^-1 J^T: X[a, s, l, :] = M_node^-1 G[a, s, l, :], 1/kg.
+    rigid : (x, R, mass, inertia) or None
+        When nodes 0..n-1 are rigid bodies with the engine's dofs (centroid velocity,
+        world frame; angular velocity, body frame; :mod:`lcpgrain.dynamics.assembly`):
+        their centroids x (n, 3) m, rotations R (n, 3, 3), masses (n,) kg and body-frame
+        inertias (n, 3, 3) kg m^2. Nodes >= n are one-dof walls. The condensation uses
+        it to write its rigid clusters in this form.
+
+    Notes
+    -----
+    A problem carries it (``problem.body_form``) when its builder knows it: the
+    engine's assembly and the rigid-fragment condensation
+    (:mod:`lcpgrain.solvers.condensed`). W itself stays the problem's definition (the
+    error is measured with it); :meth:`delassus` rebuilds it from the factors, which
+    the tests compare with W.
+
+    References
+    ----------
+    Jean M. (1999) The non-smooth contact dynamics method, Comput. Methods Appl.
+    Mech. Engrg. 177, 235-257 (NLGS on the body velocities).
+    """
+
+    __slots__ = ("node", "G", "X", "rigid")
+
+    def __init__(self, node, G, X, rigid=None):
+        node = np.ascontiguousarray(node, dtype=np.int64)
+        G = np.ascontiguousarray(G, dtype=np.float64)
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        m = node.shape[0] if node.ndim == 2 else -1
+        if node.ndim != 2 or node.shape[1] != 2:
+            raise ProblemError(f"body form: node must be (m, 2), got shape {node.shape}")
+        for name, A in (("G", G), ("X", X)):
+            if A.shape != (m, 2, 3, 6):
+                raise ProblemError(f"body form: {name} must be ({m}, 2, 3, 6), got shape {A.shape}")
+            if not np.isfinite(A).all():
+                raise ProblemError(f"body form: {name} has non-finite entries")
+        if m and node.min() < -1:
+            raise ProblemError(f"body form: node has entries below -1 (min {node.min()})")
+        if rigid is not None:
+            x, R, mass, inertia = (np.ascontiguousarray(a, dtype=np.float64) for a in rigid)
+            n = x.shape[0]
+            if x.shape != (n, 3) or R.shape != (n, 3, 3) or mass.shape != (n,) or inertia.shape != (n, 3, 3):
+                raise ProblemError(f"body form: rigid must be x (n, 3), R (n, 3, 3), mass (n,), inertia (n, 3, 3), "
+                                   f"got {x.shape}, {R.shape}, {mass.shape}, {inertia.shape}")
+            rigid = (x, R, mass, inertia)
+        self.node, self.G, self.X, self.rigid = node, G, X, rigid
+
+    @property
+    def m(self) -> int:
+        """Number of contacts."""
+        return self.node.shape[0]
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of nodes (1 + the largest node index)."""
+        return int(self.node.max()) + 1 if self.node.size else 0
+
+    def diagonal(self) -> np.ndarray:
+        """(m, 3, 3) W_aa = sum_s G[a, s] X[a, s]^T, 1/kg."""
+        on = (self.node >= 0)[:, :, None, None]
+        return np.einsum("asij,askj->aik", self.G * on, self.X)
+
+    def delassus(self) -> sp.csr_matrix:
+        """W = J M^-1 J^T rebuilt from the factors (3m, 3m), 1/kg (for checks)."""
+        m, nn = self.m, self.n_nodes
+        rows, cols, J, Y = [], [], [], []
+        for s in range(2):
+            on = np.flatnonzero(self.node[:, s] >= 0)
+            r = (3 * on[:, None] + np.arange(3)[None, :]).reshape(-1)
+            c = (6 * self.node[on, s][:, None] + np.arange(6)[None, :])
+            rows.append(np.repeat(r, 6))
+            cols.append(np.repeat(c, 3, axis=0).reshape(-1))
+            J.append(self.G[on, s].reshape(-1))
+            Y.append(self.X[on, s].reshape(-1))
+        rr, cc = np.concatenate(rows), np.concatenate(cols)
+        Jm = sp.csr_matrix((np.concatenate(J), (rr, cc)), shape=(3 * m, 6 * nn))
+        Xm = sp.csr_matrix((np.concatenate(Y), (rr, cc)), shape=(3 * m, 6 * nn))
+        return (Jm @ Xm.T).tocsr()
+
+    def take(self, idx: np.ndarray) -> "BodyForm":
+        """The contacts ``idx`` only (same nodes)."""
+        return BodyForm(self.node[idx], self.G[idx], self.X[idx], self.rigid)
+
+
 @dataclass(frozen=True, eq=False)
 class ContactProblem:
     """Local frictional-contact problem u = W r + q with Coulomb and cohesion.
@@ -226,6 +328,27 @@ class ContactProblem:
     def m(self) -> int:
         """Number of contacts."""
         return self.q.size // 3
+
+    @property
+    def body_form(self) -> BodyForm | None:
+        """W's factors (:class:`BodyForm`) when the problem's builder attached them, else None."""
+        return self.__dict__.get("_body_form")
+
+    def attach_body_form(self, form: BodyForm) -> None:
+        """Attach W's factors (built by the caller from the same J and M as W).
+
+        Raises
+        ------
+        ProblemError
+            When ``form`` is not a BodyForm of this problem's m contacts.
+        """
+        if not isinstance(form, BodyForm):
+            raise ProblemError(f"body form must be a BodyForm, got {type(form).__name__}")
+        if form.m != self.m:
+            raise ProblemError(f"{self.source + ': ' if self.source else ''}body form has {form.m} contacts, "
+                               f"the problem {self.m}")
+        self.__dict__["_body_form"] = form
+        self.__dict__.pop("_lcpgrain_nsgs_work", None)   # NSGS's work arrays are rebuilt with it
 
     @property
     def c(self) -> np.ndarray:

@@ -154,7 +154,10 @@ def _run_both(model, state, steps, monkeypatch):
     out = {}
     for backend in ("scipy", "numba"):
         monkeypatch.setattr(assembly, "_BACKEND", backend)
-        sim = Simulation(model, state.copy(), check_overlap=None)  # random scenes: bodies may overlap
+        # random scenes: bodies may overlap. The scipy path attaches no body form (W's factors):
+        # both runs sweep W's rows, so the assemblies alone are compared (the body form's
+        # sweep is compared with the rows' in test_body_form.py)
+        sim = Simulation(model, state.copy(), check_overlap=None, solver_options={"body_form": False})
         reps = [sim.step() for _ in range(steps)]
         out[backend] = (sim, reps)
     return out["numba"], out["scipy"]

@@ -36,7 +36,11 @@ LEDGER_KNOWN = {"cohesion-1e12": _C + " (c = 7e3 N s: |E_drift| = 1e2-1e4 E_ref)
                               "ledger closes only to 1.2e-4 of the step's scale (2.0e-4 with the plain sweep in "
                               "the same window); before, one step ended at max_iter and the case was skipped. "
                               "Cause not established (the target is a bonded grain: possibly the tol ||c|| "
-                              "residual above)"}
+                              "residual above). Since NSGS sweeps in the body form (the engine's problems carry "
+                              "W's factors) the case is skipped again: step 6 of auto ends at max_iter, 2.2e-8 "
+                              "after 8,705 iterations, where W's rows converged after 10,365 (the trajectories "
+                              "part by rounding; on that step's problem both forms reach the same 7.5e-8 after "
+                              "20,000 plain sweeps, 8.4e-8 and 8.6e-8 with Anderson)"}
 
 
 @pytest.fixture(scope="module")

@@ -40,7 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lcpgrain.dynamics import _assembly_kernels as _K
-from lcpgrain.problem import ContactProblem, GlobalContactProblem
+from lcpgrain.problem import BodyForm, ContactProblem, GlobalContactProblem
 
 __all__ = ["Assembly", "assemble", "mass_matrix", "contact_jacobian", "generalized_velocity",
            "external_forces", "contact_friction", "gyroscopic", "BACKENDS"]
@@ -391,11 +391,14 @@ class _ContactBlocks:
     G : (m, 2, 3, 6) float64
         J's block of each slot.
     data : _ModelData
+    placement : (x (n, 3), R (n, 3, 3)) or None
+        The bodies' centroids and rotations at the step (for the body form's clusters).
     """
 
     node: np.ndarray
     G: np.ndarray
     data: _ModelData
+    placement: tuple | None = None
 
     @property
     def n(self) -> int:
@@ -407,7 +410,7 @@ class _ContactBlocks:
 
     def take(self, idx: np.ndarray) -> "_ContactBlocks":
         """The contacts ``idx`` only."""
-        return _ContactBlocks(self.node[idx], self.G[idx], self.data)
+        return _ContactBlocks(self.node[idx], self.G[idx], self.data, self.placement)
 
     def jacobian(self) -> sp.csr_matrix:
         """J (3m, ndof) CSR, columns sorted in each row."""
@@ -447,6 +450,9 @@ class _ContactBlocks:
         # problem.py's cached view that NSGS reads, from the kernels (same content as its bsr route);
         # ``blocks`` (diagonal included) is left to problem.py: nothing reads it per step
         P.__dict__["split_blocks"] = (off_indptr, off_indices, off_data, dblocks, np.ones(m, dtype=bool))
+        # W's factors (J's and M^-1 J^T's blocks per slot): NSGS sweeps in this form
+        rigid = None if self.placement is None else (*self.placement, d.mass, d.inertia)
+        P.attach_body_form(BodyForm(self.node, self.G, X, rigid=rigid))
         return P
 
 
@@ -497,4 +503,4 @@ def _assemble_kernels(model, state, contacts, cohesion, gyro) -> Assembly:
                                          d.inv_inertia, _f64(model.gravity), fw_speed, d.fw_force, d.fw_mass,
                                          float(model.dt), bool(gyro))
     return _KernelAssembly(None, model.Minv, w, w_walls, v_free, f, fg, mu, cohesion,
-                           _blocks=_ContactBlocks(node, G, d))
+                           _blocks=_ContactBlocks(node, G, d, (_f64(state.x), _f64(state.R))))

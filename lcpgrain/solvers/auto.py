@@ -102,6 +102,11 @@ class Options:
         in the first phase, and ``anderson`` also in the condensed problem's NSGS
         (``coarse_anderson`` of :class:`lcpgrain.solvers.condensed.Options`) when the
         problem is condensed. See the Notes for the figures behind the default.
+    body_form : bool
+        NSGS sweeps in the body form when the problem carries W's factors
+        (``body_form`` of :class:`lcpgrain.solvers.nsgs.Options`), and the condensation
+        gives its condensed problem one (``body_form`` of
+        :class:`lcpgrain.solvers.condensed.Options`). False: W's explicit rows.
 
     Notes
     -----
@@ -147,6 +152,7 @@ class Options:
     cache: "object | None" = None
     anderson: int = 5
     anderson_every: int = 1
+    body_form: bool = True
 
 
 _DEFAULTS = Options()
@@ -178,7 +184,7 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
         from lcpgrain.solvers.condensed import solve_condensed
 
         res = solve_condensed(problem, tol=tol, max_iter=max_iter, r0=r0, time_limit=time_limit, history=history,
-                              coarse="auto", coarse_anderson=opts.anderson,
+                              coarse="auto", coarse_anderson=opts.anderson, body_form=opts.body_form,
                               **({} if opts.cache is None else {"cache": opts.cache}))
         res.info["phases"] = [("condensed", res.status, res.iterations, res.error)]
         res.method = "auto"
@@ -187,7 +193,7 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     first = solve_nsgs(problem, tol=tol, max_iter=min(opts.nsgs_sweeps, max_iter or opts.nsgs_sweeps), r0=r0,
                        time_limit=time_limit, history=history, stall_sweeps=opts.stall_sweeps,
                        predict_sweeps=opts.predict_sweeps, anderson=opts.anderson,
-                       anderson_every=opts.anderson_every)
+                       anderson_every=opts.anderson_every, body_form=opts.body_form)
     if first.converged or first.status == "time_limit":
         first.method = "auto"
         first.info["phases"] = [("nsgs", first.status, first.iterations, first.error)]

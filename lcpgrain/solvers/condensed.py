@@ -182,6 +182,17 @@ class Options:
         Fragment factorisations kept between calls (the engine keeps one per
         :class:`lcpgrain.dynamics.simulation.Simulation`); None: every fragment is
         factorised. ``info["cache"]`` then counts this call's hits.
+    body_form : bool
+        When the problem carries W's factors with the bodies' placement
+        (:class:`lcpgrain.problem.BodyForm`, as the engine's do), give the condensed
+        problem its own: each condensed fragment one rigid cluster (mass, centroid
+        and inertia of its tetrahedra), so that the coarse NSGS sweeps in the body
+        form, O(1) a contact, instead of S's rows (a grain's condensed contacts are
+        all coupled: 36 blocks a row on the loaded 850-grain step). The same S in
+        exact arithmetic (static condensation onto the rigid motions, module
+        docstring); checked on every call against S's diagonal blocks, and not used
+        for a fragment whose bonds do not hold it rigid (rank of W_FF below
+        6 n - 6). ``info["body_form"]``: whether it was used.
     """
 
     coarse: str = "auto"
@@ -196,6 +207,7 @@ class Options:
     coarse_anderson: int = 5
     coarse_stall: int = 5000
     cache: "CondensationCache | None" = None
+    body_form: bool = True
 
     def __post_init__(self):
         if self.cache is not None and not isinstance(self.cache, CondensationCache):
@@ -213,8 +225,9 @@ class Options:
                 raise SolverOptionError(f"condensed option '{name}' must be an integer >= 0, got {v!r}")
         if not (isinstance(self.rank_tol, float) and 0.0 < self.rank_tol < 1e-2):
             raise SolverOptionError(f"condensed option 'rank_tol' must be a float in (0, 1e-2), got {self.rank_tol!r}")
-        if not isinstance(self.merge, bool):
-            raise SolverOptionError(f"condensed option 'merge' must be a bool, got {self.merge!r}")
+        for name in ("merge", "body_form"):
+            if not isinstance(getattr(self, name), bool):
+                raise SolverOptionError(f"condensed option '{name}' must be a bool, got {getattr(self, name)!r}")
         if not (isinstance(self.tighten, float) and 0.0 < self.tighten < 1.0):
             raise SolverOptionError(f"condensed option 'tighten' must be a float in (0, 1), got {self.tighten!r}")
 
@@ -919,6 +932,137 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
     return E, coarse, internal
 
 
+@njit
+def _cluster_slots(node, G, X, Ec, new, clus, d, R, minv, Iinv, out_node, out_G, out_X):
+    """The slots of the contacts Ec in the clusters' dofs (see :func:`_cluster_form`).
+
+    new[b]: the node of body/wall b in the condensed problem; clus[b]: b's cluster or
+    -1; d[b] = x_b - x_cluster; R[b]: b's rotation; minv, Iinv: each cluster's 1/mass
+    and inverse world inertia. A cluster's slot: G' = G T_b, with
+    T_b (v_c, w_c) = (v_c + w_c x d_b, R_b^T w_c), so G'_rot = R_b G_rot + d_b x G_lin,
+    and X' = M_c^-1 G'^T. Two slots on one node are summed into the first.
+    """
+    for j in range(Ec.shape[0]):
+        a = Ec[j]
+        for s in range(2):
+            b = node[a, s]
+            if b < 0:
+                out_node[j, s] = -1
+                continue
+            out_node[j, s] = new[b]
+            c = clus[b]
+            if c < 0:
+                for l in range(3):
+                    for k in range(6):
+                        out_G[j, s, l, k] = G[a, s, l, k]
+                        out_X[j, s, l, k] = X[a, s, l, k]
+                continue
+            for l in range(3):
+                g0 = G[a, s, l, 0]
+                g1 = G[a, s, l, 1]
+                g2 = G[a, s, l, 2]
+                h0 = G[a, s, l, 3]
+                h1 = G[a, s, l, 4]
+                h2 = G[a, s, l, 5]
+                w0 = R[b, 0, 0] * h0 + R[b, 0, 1] * h1 + R[b, 0, 2] * h2 + d[b, 1] * g2 - d[b, 2] * g1
+                w1 = R[b, 1, 0] * h0 + R[b, 1, 1] * h1 + R[b, 1, 2] * h2 + d[b, 2] * g0 - d[b, 0] * g2
+                w2 = R[b, 2, 0] * h0 + R[b, 2, 1] * h1 + R[b, 2, 2] * h2 + d[b, 0] * g1 - d[b, 1] * g0
+                out_G[j, s, l, 0] = g0
+                out_G[j, s, l, 1] = g1
+                out_G[j, s, l, 2] = g2
+                out_X[j, s, l, 0] = minv[c] * g0
+                out_X[j, s, l, 1] = minv[c] * g1
+                out_X[j, s, l, 2] = minv[c] * g2
+                out_G[j, s, l, 3] = w0
+                out_G[j, s, l, 4] = w1
+                out_G[j, s, l, 5] = w2
+                for i in range(3):
+                    out_X[j, s, l, 3 + i] = Iinv[c, i, 0] * w0 + Iinv[c, i, 1] * w1 + Iinv[c, i, 2] * w2
+        if out_node[j, 0] >= 0 and out_node[j, 0] == out_node[j, 1]:
+            for l in range(3):
+                for k in range(6):
+                    out_G[j, 0, l, k] += out_G[j, 1, l, k]
+                    out_X[j, 0, l, k] += out_X[j, 1, l, k]
+                    out_G[j, 1, l, k] = 0.0
+                    out_X[j, 1, l, k] = 0.0
+            out_node[j, 1] = -1
+
+
+def _cluster_form(form, frs, condensed, E: np.ndarray, merge, solved: ContactProblem):
+    """The condensed problem's :class:`BodyForm` (each condensed fragment one rigid cluster), or None.
+
+    None when ``form`` has no placement, a condensed fragment's bonds do not hold it
+    rigid (rank of W_FF < 6 n - 6: a hinge), or the factors' diagonal blocks differ
+    from S's (relative 1e-8 of each block's largest entry): then the coarse NSGS
+    sweeps S's rows, as without a body form.
+    """
+    from lcpgrain.problem import BodyForm
+
+    if form is None or form.rigid is None:
+        return None
+    x, R, mass, inertia = form.rigid
+    n = x.shape[0]
+    nn = max(form.n_nodes, n)
+    clus = np.full(nn, -1, dtype=np.int64)
+    nc = 0
+    for fr, on in zip(frs, condensed):
+        if not on or fr is None:
+            continue
+        nodes = np.unique(form.node[fr.F])
+        if nodes[0] < 0 or nodes[-1] >= n or fr.rank != 6 * nodes.size - 6 or np.any(clus[nodes] >= 0):
+            return None
+        clus[nodes] = nc
+        nc += 1
+    Ec = E if merge is None else E[_merge_reps(merge)]
+    used = np.unique(form.node[Ec])
+    used = used[used >= 0]
+    free = used[clus[used] < 0]
+    new = np.full(nn, -1, dtype=np.int64)
+    inb = clus[:n] >= 0
+    new[:n][inb] = clus[:n][inb]
+    new[free] = nc + np.arange(free.size)
+    # clusters: mass, centroid, world inertia about it
+    cb = clus[:n][inb]
+    bodies = np.flatnonzero(inb)
+    M = np.bincount(cb, weights=mass[bodies], minlength=nc).astype(np.float64)
+    xc = np.stack([np.bincount(cb, weights=mass[bodies] * x[bodies, i], minlength=nc) for i in range(3)],
+                  axis=1).astype(np.float64)
+    xc /= M[:, None]
+    d = np.zeros((n, 3))
+    d[bodies] = x[bodies] - xc[cb]
+    Rb = R[bodies]
+    Iw = np.einsum("bij,bjk,blk->bil", Rb, inertia[bodies], Rb)
+    db = d[bodies]
+    Iw += mass[bodies, None, None] * (np.einsum("bi,bi->b", db, db)[:, None, None] * np.eye(3)
+                                      - db[:, :, None] * db[:, None, :])
+    Ic = np.zeros((nc, 3, 3))
+    np.add.at(Ic, cb, Iw)
+    Iinv = np.linalg.inv(Ic)
+    k = Ec.size
+    out_node = np.empty((k, 2), dtype=np.int64)
+    out_G = np.zeros((k, 2, 3, 6))
+    out_X = np.zeros((k, 2, 3, 6))
+    _cluster_slots(form.node, form.G, form.X, Ec.astype(np.int64), new, clus, d, np.ascontiguousarray(R),
+                   1.0 / M, np.ascontiguousarray(Iinv), out_node, out_G, out_X)
+    bf = BodyForm(out_node, out_G, out_X)
+    B = solved.blocks
+    if np.any(B.diag < 0):
+        return None
+    DS = B.data[B.diag]
+    scale = np.abs(DS).reshape(k, 9).max(axis=1)
+    if np.any(np.abs(bf.diagonal() - DS).reshape(k, 9).max(axis=1) > 1e-8 * scale):
+        return None
+    return bf
+
+
+def _merge_reps(merge) -> np.ndarray:
+    """The first contact of each merged group (the merged problem's rows, in order)."""
+    m = merge.group.size
+    reps = np.full(merge.count.size, m, dtype=np.int64)
+    np.minimum.at(reps, merge.group, np.arange(m, dtype=np.int64))
+    return reps
+
+
 class _Merge:
     """Duplicate contacts of a condensed problem merged into one (see :func:`_merge_duplicates`).
 
@@ -1223,6 +1367,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     rounds_info = []
     n_fix = 0
     used = 0
+    body_used = False
     status = None
     tol_c = None
     coarse = None
@@ -1250,6 +1395,11 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
                 condensed[sorted(hit)] = False
             merge = _merge_duplicates(coarse, min(1e-8, 0.01 * tol)) if opt.merge and coarse is not None else None
             solved = merge.problem if merge is not None else coarse
+            if opt.body_form and solved is not None:
+                bf = _cluster_form(problem.body_form, frs, condensed, E, merge, solved)
+                body_used = bf is not None
+                if bf is not None:
+                    solved.attach_body_form(bf)
             rebuild = False
             tol_c = None
         dE = _dofs(E)
@@ -1346,7 +1496,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     info = {"fragments": len(frs), "condensed": int(condensed.sum()), "released": int((~condensed).sum()),
             "rounds": rounds_info, "fragment_fixes": n_fix, "polish_sweeps": polish, "coarse": opt.coarse,
             "range_defect": max((fr.range_defect for fr in frs if fr is not None), default=0.0),
-            "times": times}
+            "times": times, "body_form": body_used}
     if cache_counts is not None:
         info["cache"] = cache_counts
     return finish(problem, r, tol=tol, iterations=used + polish, status=status, t0=t0, history=hist,

@@ -122,6 +122,14 @@ class Options:
         test can branch on rounding-level changes of the problem.
     anderson_every : int
         Sweeps per fixed-point application (>= 1).
+    body_form : bool
+        Sweep in the body form (:class:`lcpgrain.problem.BodyForm`: b_a = q_a + G_a v,
+        then v += M^-1 G_a^T dr, O(1) per contact) when the problem carries W's factors
+        (the engine's problems and the condensed ones do), instead of W's explicit
+        rows (O(row length): a loaded plate's contacts each carry a block per other
+        plate contact). The same Gauss-Seidel iteration, rounded differently; its
+        diagonal blocks come from the factors too. Measured in
+        ``benchmarks/body_form.py``.
     """
 
     omega: float = 1.0
@@ -133,6 +141,7 @@ class Options:
     remedy_sweeps: int = 100
     anderson: int = 0
     anderson_every: int = 1
+    body_form: bool = True
 
 
 @dataclass
@@ -416,40 +425,61 @@ def _velocity(indptr, indices, data, P, q, r, u):
         u[o + 2] = u2
 
 
+@njit(inline="always", error_model="numpy")
+def _row(P, a, b0, b1, b2, mua, ca, r, omega, relax):
+    """The new reaction of contact a, from b = q_a + sum_{b != a} W_ab r_b (u_a = A_a r_a + b).
+
+    Writes r[3a:3a+3] (relaxed by omega when ``relax``); returns the branch of the
+    local solve (0-4, :func:`_local_solve`), 5 for a frictionless contact (normal
+    row only: b1, b2 are not read)."""
+    o = 3 * a
+    if mua == 0.0:
+        # 1-D LCP on the normal row only: no tangential work at all
+        Ann = P[a, 0]
+        bs = b0 - ca * Ann
+        xn = -bs / Ann if (bs < 0.0 and Ann > 0.0) else 0.0
+        if relax:
+            r[o] += omega * (xn - ca - r[o])
+        else:
+            r[o] = xn - ca
+        return 5
+    x0 = r[o]
+    x1 = r[o + 1]
+    x2 = r[o + 2]
+    if ca != 0.0:
+        b0 -= ca * P[a, 0]
+        b1 -= ca * P[a, 3]
+        b2 -= ca * P[a, 6]
+        x0 += ca
+    y0, y1, y2, kind = _local_solve(P, a, b0, b1, b2, mua, x0, x1, x2)
+    if relax:
+        r[o] += omega * (y0 - ca - r[o])
+        r[o + 1] += omega * (y1 - r[o + 1])
+        r[o + 2] += omega * (y2 - r[o + 2])
+    else:
+        r[o] = y0 - ca
+        r[o + 1] = y1
+        r[o + 2] = y2
+    return kind
+
+
 @njit(error_model="numpy")
 def _sweep(indptr, indices, data, P, q, mu, c, r, omega, reverse, stats):
-    """One Gauss-Seidel sweep over the contacts; adds the branch counts to stats."""
+    """One Gauss-Seidel sweep over the contacts (W's explicit rows); adds the branch counts to stats."""
     m = indptr.shape[0] - 1
     relax = omega != 1.0
-    n0 = 0
-    n1 = 0
-    n2 = 0
-    n3 = 0
-    n4 = 0
-    n5 = 0
     for ii in range(m):
         a = m - 1 - ii if reverse else ii
         o = 3 * a
         k0 = indptr[a]
         k1 = indptr[a + 1]
-        mua = mu[a]
-        ca = c[a]
-        if mua == 0.0:
-            # 1-D LCP on the normal row only: no tangential work at all
-            b0 = q[o]
+        b0 = q[o]
+        if mu[a] == 0.0:
             for k in range(k0, k1):
                 bb = 3 * indices[k]
                 b0 += data[k, 0, 0] * r[bb] + data[k, 0, 1] * r[bb + 1] + data[k, 0, 2] * r[bb + 2]
-            Ann = P[a, 0]
-            bs = b0 - ca * Ann
-            xn = -bs / Ann if (bs < 0.0 and Ann > 0.0) else 0.0
-            if relax:
-                r[o] += omega * (xn - ca - r[o])
-            else:
-                r[o] = xn - ca
-            n5 += 1
+            stats[_row(P, a, b0, 0.0, 0.0, 0.0, c[a], r, omega, relax)] += 1
             continue
-        b0 = q[o]
         b1 = q[o + 1]
         b2 = q[o + 2]
         for k in range(k0, k1):
@@ -460,39 +490,90 @@ def _sweep(indptr, indices, data, P, q, mu, c, r, omega, reverse, stats):
             b0 += data[k, 0, 0] * r0 + data[k, 0, 1] * r1 + data[k, 0, 2] * r2
             b1 += data[k, 1, 0] * r0 + data[k, 1, 1] * r1 + data[k, 1, 2] * r2
             b2 += data[k, 2, 0] * r0 + data[k, 2, 1] * r1 + data[k, 2, 2] * r2
-        x0 = r[o]
-        x1 = r[o + 1]
-        x2 = r[o + 2]
-        if ca != 0.0:
-            b0 -= ca * P[a, 0]
-            b1 -= ca * P[a, 3]
-            b2 -= ca * P[a, 6]
-            x0 += ca
-        y0, y1, y2, kind = _local_solve(P, a, b0, b1, b2, mua, x0, x1, x2)
-        if kind == 1:
-            n1 += 1
-        elif kind == 0:
-            n0 += 1
-        elif kind == 2:
-            n2 += 1
-        elif kind == 3:
-            n3 += 1
-        else:
-            n4 += 1
-        if relax:
-            r[o] += omega * (y0 - ca - r[o])
-            r[o + 1] += omega * (y1 - r[o + 1])
-            r[o + 2] += omega * (y2 - r[o + 2])
-        else:
-            r[o] = y0 - ca
-            r[o + 1] = y1
-            r[o + 2] = y2
-    stats[0] += n0
-    stats[1] += n1
-    stats[2] += n2
-    stats[3] += n3
-    stats[4] += n4
-    stats[5] += n5
+        stats[_row(P, a, b0, b1, b2, mu[a], c[a], r, omega, relax)] += 1
+
+
+@njit(error_model="numpy")
+def _body_sync(node, X, r, v):
+    """v = M^-1 J^T r, node by node (6 entries each): the velocities the reactions r give."""
+    v[:] = 0.0
+    m = node.shape[0]
+    for a in range(m):
+        o = 3 * a
+        r0 = r[o]
+        r1 = r[o + 1]
+        r2 = r[o + 2]
+        for s in range(2):
+            k = node[a, s]
+            if k < 0:
+                continue
+            p = 6 * k
+            for j in range(6):
+                v[p + j] += X[a, s, 0, j] * r0 + X[a, s, 1, j] * r1 + X[a, s, 2, j] * r2
+
+
+@njit(error_model="numpy")
+def _velocity_body(node, G, q, v, u):
+    """u = q + J v (= W r + q for v = M^-1 J^T r), in the body form."""
+    m = node.shape[0]
+    for a in range(m):
+        o = 3 * a
+        u0 = q[o]
+        u1 = q[o + 1]
+        u2 = q[o + 2]
+        for s in range(2):
+            k = node[a, s]
+            if k < 0:
+                continue
+            p = 6 * k
+            for j in range(6):
+                vj = v[p + j]
+                u0 += G[a, s, 0, j] * vj
+                u1 += G[a, s, 1, j] * vj
+                u2 += G[a, s, 2, j] * vj
+        u[o] = u0
+        u[o + 1] = u1
+        u[o + 2] = u2
+
+
+@njit(error_model="numpy")
+def _sweep_body(node, G, X, D, P, q, mu, c, r, v, omega, reverse, stats):
+    """One Gauss-Seidel sweep in the body form: b_a = q_a + G_a v - W_aa r_a, then
+    v += X_a (r_a,new - r_a) (v = M^-1 J^T r on entry and on exit, to rounding)."""
+    m = node.shape[0]
+    relax = omega != 1.0
+    for ii in range(m):
+        a = m - 1 - ii if reverse else ii
+        o = 3 * a
+        r0 = r[o]
+        r1 = r[o + 1]
+        r2 = r[o + 2]
+        b0 = q[o] - (D[a, 0, 0] * r0 + D[a, 0, 1] * r1 + D[a, 0, 2] * r2)
+        b1 = q[o + 1] - (D[a, 1, 0] * r0 + D[a, 1, 1] * r1 + D[a, 1, 2] * r2)
+        b2 = q[o + 2] - (D[a, 2, 0] * r0 + D[a, 2, 1] * r1 + D[a, 2, 2] * r2)
+        for s in range(2):
+            k = node[a, s]
+            if k < 0:
+                continue
+            p = 6 * k
+            for j in range(6):
+                vj = v[p + j]
+                b0 += G[a, s, 0, j] * vj
+                b1 += G[a, s, 1, j] * vj
+                b2 += G[a, s, 2, j] * vj
+        stats[_row(P, a, b0, b1, b2, mu[a], c[a], r, omega, relax)] += 1
+        d0 = r[o] - r0
+        d1 = r[o + 1] - r1
+        d2 = r[o + 2] - r2
+        if d0 == 0.0 and d1 == 0.0 and d2 == 0.0:
+            continue
+        for s in range(2):
+            k = node[a, s]
+            if k < 0:
+                continue
+            p = 6 * k
+            for j in range(6):
+                v[p + j] += X[a, s, 0, j] * d0 + X[a, s, 1, j] * d1 + X[a, s, 2, j] * d2
 
 
 @njit(error_model="numpy")
@@ -605,7 +686,8 @@ def _anderson(r, mu, c, xa, gp, fp, dF, dG, gram, gam, aa):
 @njit(error_model="numpy")
 def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, order,
                tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps,
-               t0, time_limit, ht, he, hs, rbest, stats, aa_every, xa, gp, fp, dF, dG, gram, gam, aa):
+               t0, time_limit, ht, he, hs, rbest, stats, aa_every, xa, gp, fp, dF, dG, gram, gam, aa,
+               body, node, G, X, D, v):
     """Sweeps with checkpoints; returns (sweeps, n_hist, status, error, error_q).
 
     On return, u = (W + sigma I) r + q for the returned r (the best iterate met
@@ -636,8 +718,14 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
     # initial error
     if r_zero:
         u[:] = q
+        if body:
+            v[:] = 0.0
+    elif body:
+        _body_sync(node, X, r, v)
+        _velocity_body(node, G, q, v, u)
     else:
         _velocity(indptr, indices, data, P, q, r, u)
+    dirty = False   # body form: r changed outside a sweep, v is stale
     err, errq = _errors(r, u, q, mu, c, has_c)
     ht[0] = _now() - t0
     he[0] = err
@@ -654,7 +742,13 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
         if aa_on and aa_count == 0:
             xa[:] = r
         reverse = order == 1 or (order == 2 and (sweeps % 2 == 1))
-        _sweep(indptr, indices, data, P, q, mu, c, r, omega, reverse, stats)
+        if body:
+            if dirty:
+                _body_sync(node, X, r, v)
+                dirty = False
+            _sweep_body(node, G, X, D, P, q, mu, c, r, v, omega, reverse, stats)
+        else:
+            _sweep(indptr, indices, data, P, q, mu, c, r, omega, reverse, stats)
         sweeps += 1
         if aa_on:
             aa_count += 1
@@ -662,12 +756,18 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
                 aa_count = 0
                 kind = _anderson(r, mu, c, xa, gp, fp, dF, dG, gram, gam, aa)
                 if kind > 0:
+                    dirty = True
                     stats[7] += 1
                 elif kind < 0:
                     stats[8] += 1
         if sweeps < next_check and sweeps < max_sweeps:
             continue
-        _velocity(indptr, indices, data, P, q, r, u)
+        if body:  # v afresh from r: no rounding drift of the sweeps' updates reaches the error
+            _body_sync(node, X, r, v)
+            dirty = False
+            _velocity_body(node, G, q, v, u)
+        else:
+            _velocity(indptr, indices, data, P, q, r, u)
         err, errq = _errors(r, u, q, mu, c, has_c)
         t = _now() - t0
         if nh < nh_max:
@@ -712,6 +812,7 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
             omega = remedy_omega
             order = 2
             r[:] = rbest
+            dirty = True
             halve_ref = best
             halve_at = sweeps
             p0 = sweeps
@@ -738,7 +839,11 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
         next_check = sweeps + step
     if best < err:
         r[:] = rbest
-        _velocity(indptr, indices, data, P, q, r, u)
+        if body:
+            _body_sync(node, X, r, v)
+            _velocity_body(node, G, q, v, u)
+        else:
+            _velocity(indptr, indices, data, P, q, r, u)
         err, errq = _errors(r, u, q, mu, c, has_c)
     return sweeps, nh, status, err, errq
 
@@ -754,7 +859,7 @@ class _Work:
     """What NSGS needs of a problem besides q and r, built once per problem object."""
 
     __slots__ = ("indptr", "indices", "data", "dblocks", "has_diag", "zeros", "P", "sigma_P", "sigma", "rbest",
-                 "ht", "he", "hs", "stats", "aa_vec", "aa_mem")
+                 "ht", "he", "hs", "stats", "aa_vec", "aa_mem", "body")
 
     def __init__(self, problem):
         indptr, indices, data, dblocks, has_diag = problem.split_blocks
@@ -777,6 +882,15 @@ class _Work:
         self.stats = np.zeros(9, dtype=np.int64)
         self.aa_vec = None
         self.aa_mem = None
+        bf = problem.body_form
+        if bf is None:
+            self.body = (False, np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2, 3, 6)), np.zeros((0, 2, 3, 6)),
+                         np.zeros((0, 3, 3)), self.P, np.zeros(0))
+        else:
+            D = bf.diagonal()
+            PB = np.empty((m, _NP))
+            _prepare(D, has_diag, 0.0, PB)
+            self.body = (True, bf.node, bf.G, bf.X, D, PB, np.zeros(6 * bf.n_nodes))
 
     def anderson(self, mem):
         """The Anderson work arrays (xa, gp, fp, dF, dG, gram, gam, aa) for memory ``mem`` (0: dummies)."""
@@ -828,7 +942,7 @@ def _check(opts):
             raise SolverOptionError(f"option {name} must be an int in [{lo}, {hi}], got {v!r}")
     return (float(opts.omega), _ORDERS[opts.order], int(opts.max_check), int(opts.stall_sweeps),
             int(opts.predict_sweeps), float(opts.remedy_omega), int(opts.remedy_sweeps), int(opts.anderson),
-            int(opts.anderson_every))
+            int(opts.anderson_every), bool(opts.body_form))
 
 
 _DEFAULTS = _check(Options())
@@ -840,7 +954,8 @@ def _params(options):
     if not options:
         return _DEFAULTS
     try:
-        key = tuple(sorted(options.items()))
+        # the value's type is part of the key: 1 == True would otherwise reuse body_form=True's check
+        key = tuple(sorted((k, type(v).__name__, v) for k, v in options.items()))
         params = _PARAMS.get(key)
     except TypeError:   # an unhashable value: validate it the long way (it raises)
         return _check(make_options(Options, "nsgs", options))
@@ -866,15 +981,17 @@ def _run(problem, *, tol, max_sweeps, r, params, t0, time_limit, sigma=0.0, rk=N
     u = np.empty(r.shape[0])
     # the proximal subproblem: (W + sigma I) r + (q - sigma r_k)
     q = problem.q if rk is None else problem.q - sigma * rk
-    omega, order, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps, mem, every = params
+    omega, order, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps, mem, every, bf = params
     c = problem.cohesion
     has_c = c is not None
     xa, gp, fp, dF, dG, gram, gam, aa = ws.anderson(mem)
+    body, node, G, X, D, PB, v = ws.body
+    body = body and bf and sigma == 0.0    # the proximal subproblem's W + sigma I: explicit rows
     sweeps, nh, status, err, errq = _nsgs_loop(
-        ws.indptr, ws.indices, ws.data, ws.rows(sigma), q, problem.mu, c if has_c else ws.zeros, has_c, r, u, r_zero,
-        omega, order, tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps, t0,
-        0.0 if time_limit is None else float(time_limit), ws.ht, ws.he, ws.hs, ws.rbest, ws.stats,
-        every if mem > 0 else 0, xa, gp, fp, dF, dG, gram, gam, aa)
+        ws.indptr, ws.indices, ws.data, PB if body else ws.rows(sigma), q, problem.mu, c if has_c else ws.zeros,
+        has_c, r, u, r_zero, omega, order, tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, remedy_omega,
+        remedy_sweeps, t0, 0.0 if time_limit is None else float(time_limit), ws.ht, ws.he, ws.hs, ws.rbest, ws.stats,
+        every if mem > 0 else 0, xa, gp, fp, dF, dG, gram, gam, aa, body, node, G, X, D, v)
     hist = list(zip(ws.ht[:nh].tolist(), ws.he[:nh].tolist())) if history else []
     n = ws.stats.tolist()
     local = {"take_off": n[0], "stick": n[1], "slide_newton": n[2], "slide_bracket": n[3], "projection": n[4],

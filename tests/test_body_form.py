@@ -1,0 +1,133 @@
+"""W's factored (body) form: what the assembly and the condensation attach, and NSGS sweeping in it."""
+import numpy as np
+import pytest
+
+from lcpgrain.dynamics.model import initial_state
+from lcpgrain.dynamics.step import step
+from lcpgrain.problem import BodyForm, ContactProblem, ProblemError
+from lcpgrain.solvers import SolverOptionError
+from lcpgrain.solvers.condensed import (_cluster_form, _coarse_problem, _condense, _merge_duplicates, fragments,
+                                        solve_condensed)
+from lcpgrain.solvers.nsgs import solve_nsgs
+
+from _column_scene import column_model
+
+
+@pytest.fixture(scope="module")
+def column():
+    """Step 2 of the bonded column (3 breakable grains, a force-driven plate): 186 contacts."""
+    model = column_model("newton", 1e-10)
+    state = initial_state(model)
+    for _ in range(2):
+        state, rep = step(model, state, keep_problem=True)
+    return rep.problem
+
+
+def _rel(A, B):
+    A = A.toarray() if hasattr(A, "toarray") else np.asarray(A)
+    B = B.toarray() if hasattr(B, "toarray") else np.asarray(B)
+    return float(np.abs(A - B).max() / np.abs(B).max())
+
+
+def test_the_assembly_attaches_the_factors_of_W(column):
+    bf = column.body_form
+    assert bf is not None and bf.m == column.m and bf.rigid is not None
+    # nodes: 36 tetrahedra, then the plate's one dof
+    assert bf.n_nodes == 37
+    assert _rel(bf.delassus(), column.W) <= 1e-14
+    B = column.blocks
+    assert _rel(bf.diagonal(), B.data[B.diag]) <= 1e-14
+
+
+def _sweeps(problem, n, **kw):
+    r0 = np.zeros(3 * problem.m)
+    return solve_nsgs(problem, tol=0.0, max_iter=n, r0=r0, time_limit=None, history=False, stall_sweeps=10 ** 6,
+                      **kw)
+
+
+@pytest.mark.parametrize("kw", [{}, {"anderson": 5}, {"omega": 1.3, "order": "symmetric"}])
+def test_nsgs_in_the_body_form_is_the_same_iteration(column, kw):
+    a = _sweeps(column, 40, body_form=False, **kw)
+    b = _sweeps(column, 40, body_form=True, **kw)
+    assert a.iterations == b.iterations == 40
+    assert np.abs(a.r - b.r).max() <= 1e-9 * np.abs(a.r).max()
+    assert b.error == pytest.approx(a.error, rel=1e-6)
+    # it converges as the explicit sweep does (same problem, same tolerance)
+    c = solve_nsgs(column, tol=1e-6, max_iter=20000, r0=None, time_limit=None, history=False, body_form=True, **kw)
+    d = solve_nsgs(column, tol=1e-6, max_iter=20000, r0=None, time_limit=None, history=False, body_form=False, **kw)
+    assert c.converged == d.converged
+    assert abs(c.iterations - d.iterations) <= 0.1 * d.iterations + 5
+
+
+def test_frictionless_rows_in_the_body_form(column):
+    p = ContactProblem(column.W, column.q, np.zeros(column.m), column.cohesion)
+    p.attach_body_form(column.body_form)
+    a = _sweeps(p, 30, body_form=False)
+    b = _sweeps(p, 30, body_form=True)
+    assert np.abs(a.r - b.r).max() <= 1e-9 * np.abs(a.r).max()
+    assert np.all(b.r.reshape(-1, 3)[:, 1:] == 0.0)
+
+
+def test_the_condensed_problem_in_the_cluster_form_is_S(column):
+    groups = fragments(column)
+    frs, condensed = _condense(column, groups, 1e-10)
+    E, coarse, internal = _coarse_problem(column, frs, condensed)
+    assert not internal.any()
+    bf = _cluster_form(column.body_form, frs, condensed, E, None, coarse)
+    assert bf is not None
+    # 3 clusters (the grains) and the plate
+    assert bf.n_nodes == 4
+    assert _rel(bf.delassus(), coarse.W) <= 1e-10
+    merge = _merge_duplicates(coarse, 1e-8)
+    if merge is not None:
+        bm = _cluster_form(column.body_form, frs, condensed, E, merge, merge.problem)
+        assert bm is not None and _rel(bm.delassus(), merge.problem.W) <= 1e-10
+
+
+def test_a_fragment_that_is_not_rigid_gets_no_cluster(column):
+    groups = fragments(column)
+    frs, condensed = _condense(column, groups, 1e-10)
+    E, coarse, _ = _coarse_problem(column, frs, condensed)
+    frs[1].rank -= 1          # as if its bonds left a hinge: W_FF of rank 6 n - 7
+    assert _cluster_form(column.body_form, frs, condensed, E, None, coarse) is None
+
+
+def test_factors_that_do_not_match_S_are_not_used(column):
+    groups = fragments(column)
+    frs, condensed = _condense(column, groups, 1e-10)
+    E, coarse, _ = _coarse_problem(column, frs, condensed)
+    bf = column.body_form
+    x, R, mass, inertia = bf.rigid
+    # the plate's slots are copied (X as given): a wrong X shows in their diagonal blocks
+    wrong = BodyForm(bf.node, bf.G, 1.001 * bf.X, rigid=bf.rigid)
+    assert _cluster_form(wrong, frs, condensed, E, None, coarse) is None
+    # the clusters' X come from the masses and inertias: wrong masses show in theirs
+    wrong = BodyForm(bf.node, bf.G, bf.X, rigid=(x, R, 1.001 * mass, inertia))
+    assert _cluster_form(wrong, frs, condensed, E, None, coarse) is None
+    assert _cluster_form(BodyForm(bf.node, bf.G, bf.X), frs, condensed, E, None, coarse) is None   # no placement
+
+
+@pytest.mark.parametrize("on", [False, True])
+def test_condensed_solve_with_and_without_the_cluster_form(column, on):
+    res = solve_condensed(column, tol=1e-8, max_iter=None, r0=None, time_limit=None, history=False, body_form=on)
+    assert res.converged and res.error <= 1e-8
+    assert res.info["body_form"] is on
+
+
+def test_bad_body_forms_raise(column):
+    bf = column.body_form
+    with pytest.raises(ProblemError, match="node must be"):
+        BodyForm(bf.node[:, 0], bf.G, bf.X)
+    with pytest.raises(ProblemError, match="G must be"):
+        BodyForm(bf.node, bf.G[:, :, :2], bf.X)
+    with pytest.raises(ProblemError, match="X has non-finite"):
+        BodyForm(bf.node, bf.G, np.full_like(bf.X, np.nan))
+    with pytest.raises(ProblemError, match="rigid must be"):
+        BodyForm(bf.node, bf.G, bf.X, rigid=(bf.rigid[0], bf.rigid[1], bf.rigid[2][:-1], bf.rigid[3]))
+    p = ContactProblem(column.W, column.q, column.mu, column.cohesion)
+    with pytest.raises(ProblemError, match="has 10 contacts"):
+        p.attach_body_form(bf.take(np.arange(10)))
+    with pytest.raises(ProblemError, match="must be a BodyForm"):
+        p.attach_body_form("factors")
+    with pytest.raises(SolverOptionError, match="option 'body_form' of method 'nsgs' must be a bool"):
+        solve_nsgs(column, tol=1e-6, max_iter=10, r0=None, time_limit=None, history=False, body_form=1)
