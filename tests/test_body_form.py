@@ -6,8 +6,8 @@ from lcpgrain.dynamics.model import initial_state
 from lcpgrain.dynamics.step import step
 from lcpgrain.problem import BodyForm, ContactProblem, ProblemError
 from lcpgrain.solvers import SolverOptionError
-from lcpgrain.solvers.condensed import (_cluster_form, _coarse_problem, _condense, _merge_duplicates, fragments,
-                                        solve_condensed)
+from lcpgrain.solvers.condensed import (_clusters, _coarse_from_clusters, _coarse_problem, _condense, _matches,
+                                        _merge_duplicates, _merge_reps, fragments, solve_condensed)
 from lcpgrain.solvers.nsgs import solve_nsgs
 
 from _column_scene import column_model
@@ -68,43 +68,62 @@ def test_frictionless_rows_in_the_body_form(column):
     assert np.all(b.r.reshape(-1, 3)[:, 1:] == 0.0)
 
 
-def test_the_condensed_problem_in_the_cluster_form_is_S(column):
-    groups = fragments(column)
-    frs, condensed = _condense(column, groups, 1e-10)
-    E, coarse, internal = _coarse_problem(column, frs, condensed)
-    assert not internal.any()
-    bf = _cluster_form(column.body_form, frs, condensed, E, None, coarse)
-    assert bf is not None
+def _condensed_both_ways(problem):
+    groups = fragments(problem)
+    frs, condensed = _condense(problem, groups, 1e-10)
+    E, coarse, internal = _coarse_problem(problem, frs, condensed)
+    cl = _clusters(problem.body_form, frs, condensed)
+    return frs, condensed, (E, coarse, internal), cl
+
+
+def test_the_condensed_problem_on_the_clusters_is_S(column):
+    frs, condensed, (E, S, internal), cl = _condensed_both_ways(column)
+    assert not internal.any() and cl is not None
+    E2, C, internal2 = _coarse_from_clusters(column, frs, condensed, cl)
+    assert np.array_equal(E, E2) and np.array_equal(internal, internal2)
     # 3 clusters (the grains) and the plate
-    assert bf.n_nodes == 4
-    assert _rel(bf.delassus(), coarse.W) <= 1e-10
-    merge = _merge_duplicates(coarse, 1e-8)
-    if merge is not None:
-        bm = _cluster_form(column.body_form, frs, condensed, E, merge, merge.problem)
-        assert bm is not None and _rel(bm.delassus(), merge.problem.W) <= 1e-10
+    assert C.body_form.n_nodes == 4
+    assert _rel(C.W, S.W) <= 1e-10
+    assert _rel(C.body_form.delassus(), S.W) <= 1e-10
+    assert _rel(C.q, S.q) <= 1e-12
+    mS, mC = _merge_duplicates(S, 1e-8), _merge_duplicates(C, 1e-8)
+    assert (mS is None) == (mC is None)
+    if mS is not None:
+        assert np.array_equal(mS.group, mC.group)
+        assert _rel(C.body_form.take(_merge_reps(mC)).delassus(), mS.problem.W) <= 1e-10
+
+
+def test_a_contact_inside_a_cluster_is_internal(column):
+    frs, condensed, _, cl = _condensed_both_ways(column)
+    # a contact of E (the plate's) made to join two tetrahedra of grain 0: both slots in one cluster
+    E, C, internal = _coarse_from_clusters(column, frs, condensed, cl)
+    bf = column.body_form
+    nodes = np.unique(bf.node[frs[0].F])
+    node = bf.node.copy()
+    node[E[0]] = nodes[:2]
+    fake = ContactProblem(column.W, column.q, column.mu, column.cohesion, column.ids)
+    fake.__dict__["split_blocks"] = column.split_blocks
+    fake.attach_body_form(BodyForm(node, bf.G, bf.X, rigid=bf.rigid))
+    _, _, internal = _coarse_from_clusters(fake, frs, condensed, _clusters(fake.body_form, frs, condensed))
+    assert internal[0] and internal.sum() == 1
 
 
 def test_a_fragment_that_is_not_rigid_gets_no_cluster(column):
-    groups = fragments(column)
-    frs, condensed = _condense(column, groups, 1e-10)
-    E, coarse, _ = _coarse_problem(column, frs, condensed)
+    frs, condensed, _, _ = _condensed_both_ways(column)
     frs[1].rank -= 1          # as if its bonds left a hinge: W_FF of rank 6 n - 7
-    assert _cluster_form(column.body_form, frs, condensed, E, None, coarse) is None
+    assert _clusters(column.body_form, frs, condensed) is None
 
 
-def test_factors_that_do_not_match_S_are_not_used(column):
-    groups = fragments(column)
-    frs, condensed = _condense(column, groups, 1e-10)
-    E, coarse, _ = _coarse_problem(column, frs, condensed)
+def test_factors_that_do_not_match_W_are_not_used(column):
+    assert _matches(column)
     bf = column.body_form
-    x, R, mass, inertia = bf.rigid
-    # the plate's slots are copied (X as given): a wrong X shows in their diagonal blocks
-    wrong = BodyForm(bf.node, bf.G, 1.001 * bf.X, rigid=bf.rigid)
-    assert _cluster_form(wrong, frs, condensed, E, None, coarse) is None
-    # the clusters' X come from the masses and inertias: wrong masses show in theirs
-    wrong = BodyForm(bf.node, bf.G, bf.X, rigid=(x, R, 1.001 * mass, inertia))
-    assert _cluster_form(wrong, frs, condensed, E, None, coarse) is None
-    assert _cluster_form(BodyForm(bf.node, bf.G, bf.X), frs, condensed, E, None, coarse) is None   # no placement
+    for wrong in (BodyForm(bf.node, bf.G, 1.001 * bf.X, rigid=bf.rigid), BodyForm(bf.node, bf.G, bf.X)):
+        p = ContactProblem(column.W, column.q, column.mu, column.cohesion, column.ids)
+        p.__dict__["split_blocks"] = column.split_blocks
+        p.attach_body_form(wrong)
+        assert not _matches(p)
+        res = solve_condensed(p, tol=1e-8, max_iter=None, r0=None, time_limit=None, history=False)
+        assert res.converged and res.info["body_form"] is False
 
 
 @pytest.mark.parametrize("on", [False, True])

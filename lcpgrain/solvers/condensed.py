@@ -188,11 +188,14 @@ class Options:
         problem its own: each condensed fragment one rigid cluster (mass, centroid
         and inertia of its tetrahedra), so that the coarse NSGS sweeps in the body
         form, O(1) a contact, instead of S's rows (a grain's condensed contacts are
-        all coupled: 36 blocks a row on the loaded 850-grain step). The same S in
-        exact arithmetic (static condensation onto the rigid motions, module
-        docstring); checked on every call against S's diagonal blocks, and not used
-        for a fragment whose bonds do not hold it rigid (rank of W_FF below
-        6 n - 6). ``info["body_form"]``: whether it was used.
+        all coupled: 36 blocks a row on the loaded 850-grain step). S itself is then
+        assembled from the clusters (W_EE - sum C^T C is, in exact arithmetic, the
+        Delassus operator of E on the rigid clusters: static condensation onto the
+        rigid motions, module docstring), so that it does not depend on the
+        fragments' factors (only q_c and the recovery do). Not used when the
+        problem's body form does not have W's diagonal blocks (relative 1e-8), or a
+        fragment's bonds do not hold it rigid (rank of W_FF below 6 n - 6).
+        ``info["body_form"]``: whether it was used.
     """
 
     coarse: str = "auto"
@@ -988,16 +991,54 @@ def _cluster_slots(node, G, X, Ec, new, clus, d, R, minv, Iinv, out_node, out_G,
             out_node[j, 1] = -1
 
 
-def _cluster_form(form, frs, condensed, E: np.ndarray, merge, solved: ContactProblem):
-    """The condensed problem's :class:`BodyForm` (each condensed fragment one rigid cluster), or None.
+class _Clusters:
+    """The condensed fragments as rigid clusters (see :func:`_clusters`)."""
 
-    None when ``form`` has no placement, a condensed fragment's bonds do not hold it
-    rigid (rank of W_FF < 6 n - 6: a hinge), or the factors' diagonal blocks differ
-    from S's (relative 1e-8 of each block's largest entry): then the coarse NSGS
-    sweeps S's rows, as without a body form.
+    __slots__ = ("form", "clus", "d", "minv", "Iinv", "nc")
+
+    def __init__(self, form, clus, d, minv, Iinv, nc):
+        self.form, self.clus, self.d, self.minv, self.Iinv, self.nc = form, clus, d, minv, Iinv, nc
+
+    def slots(self, Ec: np.ndarray):
+        """The :class:`BodyForm` of the contacts Ec in the clusters' dofs (nodes: the clusters,
+        then the other nodes Ec touches, in their order)."""
+        from lcpgrain.problem import BodyForm
+
+        form = self.form
+        nn = self.clus.size
+        used = np.unique(form.node[Ec])
+        used = used[used >= 0]
+        free = used[self.clus[used] < 0]
+        new = np.full(nn, -1, dtype=np.int64)
+        inb = self.clus >= 0
+        new[inb] = self.clus[inb]
+        new[free] = self.nc + np.arange(free.size)
+        k = Ec.size
+        out_node = np.empty((k, 2), dtype=np.int64)
+        out_G = np.zeros((k, 2, 3, 6))
+        out_X = np.zeros((k, 2, 3, 6))
+        _cluster_slots(form.node, form.G, form.X, np.ascontiguousarray(Ec, dtype=np.int64), new, self.clus, self.d,
+                       form.rigid[1], self.minv, self.Iinv, out_node, out_G, out_X)
+        return BodyForm(out_node, out_G, out_X)
+
+
+def _matches(problem: ContactProblem) -> bool:
+    """Whether the problem's body form has W's diagonal blocks (relative 1e-8 of each block's largest entry)."""
+    form = problem.body_form
+    if form is None or form.rigid is None or "split_blocks" not in problem.__dict__:
+        return False
+    db = problem.split_blocks[3]
+    scale = np.abs(db).reshape(-1, 9).max(axis=1)
+    return bool(np.all(np.abs(form.diagonal() - db).reshape(-1, 9).max(axis=1) <= 1e-8 * scale))
+
+
+def _clusters(form, frs, condensed) -> _Clusters | None:
+    """Each condensed fragment as one rigid cluster: mass, centroid, world inertia about it.
+
+    None when ``form`` is None or has no placement, or a condensed fragment's bonds do
+    not hold it rigid (rank of W_FF < 6 n - 6: a hinge); the condensed problem is then
+    built from S's rows (:func:`_coarse_problem`).
     """
-    from lcpgrain.problem import BodyForm
-
     if form is None or form.rigid is None:
         return None
     x, R, mass, inertia = form.rigid
@@ -1013,21 +1054,13 @@ def _cluster_form(form, frs, condensed, E: np.ndarray, merge, solved: ContactPro
             return None
         clus[nodes] = nc
         nc += 1
-    Ec = E if merge is None else E[_merge_reps(merge)]
-    used = np.unique(form.node[Ec])
-    used = used[used >= 0]
-    free = used[clus[used] < 0]
-    new = np.full(nn, -1, dtype=np.int64)
     inb = clus[:n] >= 0
-    new[:n][inb] = clus[:n][inb]
-    new[free] = nc + np.arange(free.size)
-    # clusters: mass, centroid, world inertia about it
     cb = clus[:n][inb]
     bodies = np.flatnonzero(inb)
     M = np.bincount(cb, weights=mass[bodies], minlength=nc).astype(np.float64)
     xc = np.stack([np.bincount(cb, weights=mass[bodies] * x[bodies, i], minlength=nc) for i in range(3)],
                   axis=1).astype(np.float64)
-    xc /= M[:, None]
+    xc /= np.where(M > 0, M, 1.0)[:, None]
     d = np.zeros((n, 3))
     d[bodies] = x[bodies] - xc[cb]
     Rb = R[bodies]
@@ -1037,22 +1070,59 @@ def _cluster_form(form, frs, condensed, E: np.ndarray, merge, solved: ContactPro
                                       - db[:, :, None] * db[:, None, :])
     Ic = np.zeros((nc, 3, 3))
     np.add.at(Ic, cb, Iw)
-    Iinv = np.linalg.inv(Ic)
-    k = Ec.size
-    out_node = np.empty((k, 2), dtype=np.int64)
-    out_G = np.zeros((k, 2, 3, 6))
-    out_X = np.zeros((k, 2, 3, 6))
-    _cluster_slots(form.node, form.G, form.X, Ec.astype(np.int64), new, clus, d, np.ascontiguousarray(R),
-                   1.0 / M, np.ascontiguousarray(Iinv), out_node, out_G, out_X)
-    bf = BodyForm(out_node, out_G, out_X)
-    B = solved.blocks
-    if np.any(B.diag < 0):
-        return None
-    DS = B.data[B.diag]
-    scale = np.abs(DS).reshape(k, 9).max(axis=1)
-    if np.any(np.abs(bf.diagonal() - DS).reshape(k, 9).max(axis=1) > 1e-8 * scale):
-        return None
-    return bf
+    return _Clusters(form, clus, d, 1.0 / M, np.ascontiguousarray(np.linalg.inv(Ic)), nc)
+
+
+def _coarse_from_clusters(problem: ContactProblem, frs: list, condensed: np.ndarray, cl: _Clusters):
+    """:func:`_coarse_problem` with the rigid clusters' W: (E, coarse ContactProblem, internal).
+
+    W_EE - sum_F C_F^T C_F is, exactly, the Delassus operator of the contacts E on
+    the rigid clusters (module docstring, step 3): it is assembled here from the
+    clusters' body form (:meth:`_Clusters.slots`), which the problem then carries;
+    only q_c = q_E - sum_F C_F^T g_F comes from the fragments' factors. ``internal``:
+    the contacts of E whose two bodies are in one cluster (topology, not round-off).
+    """
+    from lcpgrain.dynamics import _assembly_kernels as _K
+
+    m = problem.m
+    inF = np.zeros(m, dtype=bool)
+    for fr, on in zip(frs, condensed):
+        if on:
+            inF[fr.F] = True
+    E = np.flatnonzero(~inF)
+    nE = E.size
+    if nE == 0:
+        return E, None, np.zeros(0, dtype=bool)
+    node = cl.form.node[E]
+    ca = np.where(node >= 0, cl.clus[np.maximum(node, 0)], -1)
+    internal = (ca[:, 0] >= 0) & (ca[:, 0] == ca[:, 1])
+    posE = np.full(m, -1, dtype=np.int64)
+    posE[E] = np.arange(nE)
+    qc = problem.q[_dofs(E)].copy()
+    for fr, on in zip(frs, condensed):
+        if on and fr.E.size:
+            qc[_dofs(posE[fr.E])] -= fr.C.T @ fr.g
+    bf = cl.slots(E)
+    indptr, indices = _K._delassus_pattern(bf.node, bf.n_nodes)
+    nb = indices.size
+    off_indptr = np.empty(nE + 1, dtype=np.int64)
+    off_indices = np.empty(nb - nE, dtype=np.int64)
+    off_data = np.empty((nb - nE, 3, 3))
+    dblocks = np.empty((nE, 3, 3))
+    w_indptr = np.empty(3 * nE + 1, dtype=np.int64)
+    w_indices = np.empty(9 * nb, dtype=np.int64)
+    w_data = np.empty(9 * nb)
+    # every node with its 6 columns (n = the node count: no one-dof shortcut)
+    _K._delassus_fill(bf.node, bf.G, bf.X, bf.n_nodes, indptr, indices, off_indptr, off_indices, off_data, dblocks,
+                      w_indptr, w_indices, w_data)
+    W = sp.csr_matrix((w_data, w_indices, w_indptr), shape=(3 * nE, 3 * nE))
+    W.has_canonical_format = True
+    cohesion = None if problem.cohesion is None else problem.cohesion[E]
+    coarse = ContactProblem(W, qc, problem.mu[E], cohesion, None if problem.ids is None else problem.ids[E],
+                            source=problem.source)
+    coarse.__dict__["split_blocks"] = (off_indptr, off_indices, off_data, dblocks, np.ones(nE, dtype=bool))
+    coarse.attach_body_form(bf)
+    return E, coarse, internal
 
 
 def _merge_reps(merge) -> np.ndarray:
@@ -1368,6 +1438,10 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     n_fix = 0
     used = 0
     body_used = False
+    # the clusters' W is built from the problem's body form: only if it has W's diagonal
+    tc = time.perf_counter()
+    body_ok = opt.body_form and _matches(problem)
+    times["build"] += time.perf_counter() - tc
     status = None
     tol_c = None
     coarse = None
@@ -1388,18 +1462,20 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
         tc = time.perf_counter()
         if rebuild:
             while True:
-                E, coarse, internal = _coarse_problem(problem, frs, condensed)
+                cl = _clusters(problem.body_form, frs, condensed) if body_ok else None
+                if cl is None:
+                    E, coarse, internal = _coarse_problem(problem, frs, condensed)
+                else:
+                    E, coarse, internal = _coarse_from_clusters(problem, frs, condensed, cl)
                 hit = {i for e in E[internal].tolist() for i in neighbours.get(e, []) if condensed[i]}
                 if not hit:
                     break
                 condensed[sorted(hit)] = False
+            body_used = cl is not None
             merge = _merge_duplicates(coarse, min(1e-8, 0.01 * tol)) if opt.merge and coarse is not None else None
             solved = merge.problem if merge is not None else coarse
-            if opt.body_form and solved is not None:
-                bf = _cluster_form(problem.body_form, frs, condensed, E, merge, solved)
-                body_used = bf is not None
-                if bf is not None:
-                    solved.attach_body_form(bf)
+            if merge is not None and cl is not None:
+                solved.attach_body_form(coarse.body_form.take(_merge_reps(merge)))
             rebuild = False
             tol_c = None
         dE = _dofs(E)
