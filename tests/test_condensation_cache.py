@@ -225,3 +225,17 @@ def test_block_view_from_the_split_view_is_the_bsr_conversion(column):
     has[5] = False
     indptr, indices, data, diag = _blocks_from_split(oi, ox, od, db, has)
     assert diag[5] == -1 and indices.size == B.indices.size - 1 and (diag[has] >= 0).all()
+
+
+def test_auto_reuse_tolerance_is_loose_only_where_S_comes_from_the_clusters(column):
+    # the engine's problems carry W's factors: S is the clusters' and does not depend on the
+    # fragments' factors, so "auto" takes None's min(1e-8, 1e-4 tol); without them, 1e-13
+    assert column.body_form is not None
+    cache = CondensationCache()
+    res = lcpgrain.solve(column, method="condensed", tol=TOL, **PLAIN, cache=cache)
+    assert res.info["body_form"] and cache._rtol == min(1e-8, 1e-4 * TOL)
+    bare = ContactProblem(column.W, column.q, column.mu, column.cohesion, ids=column.ids)
+    res = lcpgrain.solve(bare, method="condensed", tol=TOL, **PLAIN, cache=cache)
+    assert not res.info["body_form"] and cache._rtol == 1e-13
+    with pytest.raises(SolverOptionError, match="'auto', None or a float"):
+        CondensationCache(rtol="loose")

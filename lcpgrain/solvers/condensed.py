@@ -676,8 +676,16 @@ class CondensationCache:
 
     Parameters
     ----------
-    rtol : float or None
-        Reuse tolerance, relative to the largest entry of W_FF. Default 1e-13: 30
+    rtol : "auto", float or None
+        Reuse tolerance, relative to the largest entry of W_FF. Default "auto": None's
+        value when the condensed problem is assembled from the rigid clusters (option
+        ``body_form``: S does not depend on the factors, only q_c and the recovered
+        r_F do, by O(rtol)), else 1e-13. Measured on 8 loaded steps of the 850-grain
+        breakable oedometer (tol 1e-4, resumed at 1.93 % strain, benchmarks/oedometer.py
+        --from-checkpoint, same machine load): 1.93 s a step with None against 2.40 s
+        with 1e-13 (factor stage 0.26 s against 0.70 s; 5,936 of 6,800 fragments
+        reused against 14); on 20 loaded 60-grain steps 122 against 131 ms at tol 1e-4,
+        647 against 625 ms at tol 1e-6 (neither converges there). 1e-13: 30
         times the round-off of W_FF from one step to the next (3e-15, the median
         change measured on the 850-grain oedometer once the tangent rotations are
         taken out), so a reused factor is one that would be computed again: the
@@ -710,9 +718,10 @@ class CondensationCache:
         problem had no usable ids).
     """
 
-    def __init__(self, rtol: float | None = 1e-13):
-        if rtol is not None and not (isinstance(rtol, float) and 0.0 <= rtol < 1e-6):
-            raise SolverOptionError(f"CondensationCache rtol must be None or a float in [0, 1e-6), got {rtol!r}")
+    def __init__(self, rtol: float | str | None = "auto"):
+        if not (rtol is None or rtol == "auto" or (isinstance(rtol, float) and 0.0 <= rtol < 1e-6)):
+            raise SolverOptionError(f"CondensationCache rtol must be 'auto', None or a float in [0, 1e-6), "
+                                    f"got {rtol!r}")
         self.rtol = rtol
         self._rtol = 0.0
         self._entries: dict = {}
@@ -727,11 +736,14 @@ class CondensationCache:
         """Forget every factor (the counts are kept)."""
         self._entries.clear()
 
-    def _begin(self, rank_tol: float, tol: float) -> dict:
+    def _begin(self, rank_tol: float, tol: float, clusters: bool = False) -> dict:
         if rank_tol != self._rank_tol:   # factors of another pivot threshold are not reused
             self._entries.clear()
             self._rank_tol = rank_tol
-        self._rtol = min(1e-8, 1e-4 * float(tol)) if self.rtol is None else self.rtol
+        rtol = self.rtol
+        if rtol == "auto":
+            rtol = None if clusters else 1e-13
+        self._rtol = min(1e-8, 1e-4 * float(tol)) if rtol is None else rtol
         self.stats["solves"] += 1
         return {}
 
@@ -1337,15 +1349,17 @@ def solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None
 
 
 def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
-              max_fragment: int | None = None, cache: "CondensationCache | None" = None, tol: float = 1e-8):
+              max_fragment: int | None = None, cache: "CondensationCache | None" = None, tol: float = 1e-8,
+              clusters: bool = False):
     """(fragments, condensed (k,) bool): a :class:`_Fragment` per group.
 
     A group larger than ``max_fragment`` points (None: no limit), or whose W_FF
     cannot be factorised, is left uncondensed (None in the list, False in the mask).
     With a ``cache`` (and unique ``problem.ids``) the factors come from it where
     W_FF allows (:class:`CondensationCache`, its ``last`` counts this call; ``tol``:
-    the solve's, for the cache's default reuse tolerance); each group is then taken
-    in the order of its contacts' ids.
+    the solve's, for the cache's reuse tolerance; ``clusters``: the condensed problem
+    will be assembled from the rigid clusters, for the cache's "auto"); each group is
+    then taken in the order of its contacts' ids.
     """
     oi, ox, od, db = problem.split_blocks[:4]
     mark = np.full(problem.m, -1, dtype=np.int64)
@@ -1355,7 +1369,7 @@ def _condense(problem: ContactProblem, groups, rank_tol: float = _RANK_TOL,
         cache.last = None
         cache = None
     if cache is not None:
-        used = cache._begin(rank_tol, tol)
+        used = cache._begin(rank_tol, tol, clusters)
         counts = {"fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
     frs = []
     condensed = np.ones(len(groups), dtype=bool)
@@ -1419,8 +1433,12 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
 
     times = {"condense": 0.0, "coarse": 0.0, "recover": 0.0, "fix": 0.0, "fragments": tg, "factor": 0.0,
              "build": 0.0}
+    # the clusters' W is built from the problem's body form: only if it has W's diagonal
     tc = time.perf_counter()
-    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment, opt.cache, tol)
+    body_ok = opt.body_form and _matches(problem)
+    times["build"] += time.perf_counter() - tc
+    tc = time.perf_counter()
+    frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment, opt.cache, tol, body_ok)
     cache_counts = None if opt.cache is None else opt.cache.last
     neighbours = {}
     for i, fr in enumerate(frs):
@@ -1438,10 +1456,6 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     n_fix = 0
     used = 0
     body_used = False
-    # the clusters' W is built from the problem's body form: only if it has W's diagonal
-    tc = time.perf_counter()
-    body_ok = opt.body_form and _matches(problem)
-    times["build"] += time.perf_counter() - tc
     status = None
     tol_c = None
     coarse = None
