@@ -7,7 +7,7 @@ from lcpgrain.dynamics.step import step
 from lcpgrain.problem import BodyForm, ContactProblem, ProblemError
 from lcpgrain.solvers import SolverOptionError
 from lcpgrain.solvers.condensed import (_clusters, _coarse_from_clusters, _coarse_problem, _condense, _matches,
-                                        _merge_duplicates, _merge_reps, fragments, solve_condensed)
+                                        _merge_duplicates, fragments, solve_condensed)
 from lcpgrain.solvers.nsgs import solve_nsgs
 
 from _column_scene import column_model
@@ -79,24 +79,26 @@ def _condensed_both_ways(problem):
 def test_the_condensed_problem_on_the_clusters_is_S(column):
     frs, condensed, (E, S, internal), cl = _condensed_both_ways(column)
     assert not internal.any() and cl is not None
-    E2, C, internal2 = _coarse_from_clusters(column, frs, condensed, cl)
-    assert np.array_equal(E, E2) and np.array_equal(internal, internal2)
+    E2, C, internal2, none = _coarse_from_clusters(column, frs, condensed, cl)
+    assert np.array_equal(E, E2) and np.array_equal(internal, internal2) and none is None
     # 3 clusters (the grains) and the plate
     assert C.body_form.n_nodes == 4
     assert _rel(C.W, S.W) <= 1e-10
     assert _rel(C.body_form.delassus(), S.W) <= 1e-10
     assert _rel(C.q, S.q) <= 1e-12
-    mS, mC = _merge_duplicates(S, 1e-8), _merge_duplicates(C, 1e-8)
-    assert (mS is None) == (mC is None)
-    if mS is not None:
-        assert np.array_equal(mS.group, mC.group)
-        assert _rel(C.body_form.take(_merge_reps(mC)).delassus(), mS.problem.W) <= 1e-10
+    # merged on the factors, then assembled: the same groups and merged problem as S's merge
+    mS = _merge_duplicates(S, 1e-8)
+    _, Cm, _, mC = _coarse_from_clusters(column, frs, condensed, cl, 1e-8)
+    assert mS is not None and mC is not None and mC.problem is Cm
+    assert np.array_equal(mS.group, mC.group) and np.array_equal(mS.count, mC.count)
+    assert _rel(Cm.W, mS.problem.W) <= 1e-10 and _rel(Cm.body_form.delassus(), mS.problem.W) <= 1e-10
+    assert _rel(Cm.q, mS.problem.q) <= 1e-12
 
 
 def test_a_contact_inside_a_cluster_is_internal(column):
     frs, condensed, _, cl = _condensed_both_ways(column)
     # a contact of E (the plate's) made to join two tetrahedra of grain 0: both slots in one cluster
-    E, C, internal = _coarse_from_clusters(column, frs, condensed, cl)
+    E, C, internal, _ = _coarse_from_clusters(column, frs, condensed, cl)
     bf = column.body_form
     nodes = np.unique(bf.node[frs[0].F])
     node = bf.node.copy()
@@ -104,7 +106,7 @@ def test_a_contact_inside_a_cluster_is_internal(column):
     fake = ContactProblem(column.W, column.q, column.mu, column.cohesion, column.ids)
     fake.__dict__["split_blocks"] = column.split_blocks
     fake.attach_body_form(BodyForm(node, bf.G, bf.X, rigid=bf.rigid))
-    _, _, internal = _coarse_from_clusters(fake, frs, condensed, _clusters(fake.body_form, frs, condensed))
+    _, _, internal, _ = _coarse_from_clusters(fake, frs, condensed, _clusters(fake.body_form, frs, condensed))
     assert internal[0] and internal.sum() == 1
 
 

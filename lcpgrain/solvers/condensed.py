@@ -1085,17 +1085,43 @@ def _clusters(form, frs, condensed) -> _Clusters | None:
     return _Clusters(form, clus, d, 1.0 / M, np.ascontiguousarray(np.linalg.inv(Ic)), nc)
 
 
-def _coarse_from_clusters(problem: ContactProblem, frs: list, condensed: np.ndarray, cl: _Clusters):
-    """:func:`_coarse_problem` with the rigid clusters' W: (E, coarse ContactProblem, internal).
+def _body_problem(bf, q, mu, c, ids, source) -> ContactProblem:
+    """The ContactProblem of a body form: W assembled from it (every node with 6 columns)."""
+    from lcpgrain.dynamics import _assembly_kernels as _K
+
+    m = bf.m
+    indptr, indices = _K._delassus_pattern(bf.node, bf.n_nodes)
+    nb = indices.size
+    off_indptr = np.empty(m + 1, dtype=np.int64)
+    off_indices = np.empty(nb - m, dtype=np.int64)
+    off_data = np.empty((nb - m, 3, 3))
+    dblocks = np.empty((m, 3, 3))
+    w_indptr = np.empty(3 * m + 1, dtype=np.int64)
+    w_indices = np.empty(9 * nb, dtype=np.int64)
+    w_data = np.empty(9 * nb)
+    _K._delassus_fill(bf.node, bf.G, bf.X, bf.n_nodes, indptr, indices, off_indptr, off_indices, off_data, dblocks,
+                      w_indptr, w_indices, w_data)
+    W = sp.csr_matrix((w_data, w_indices, w_indptr), shape=(3 * m, 3 * m))
+    W.has_canonical_format = True
+    P = ContactProblem(W, q, mu, c, ids, source=source)
+    P.__dict__["split_blocks"] = (off_indptr, off_indices, off_data, dblocks, np.ones(m, dtype=bool))
+    P.attach_body_form(bf)
+    return P
+
+
+def _coarse_from_clusters(problem: ContactProblem, frs: list, condensed: np.ndarray, cl: _Clusters,
+                          q_rel: float | None = None):
+    """:func:`_coarse_problem` with the rigid clusters' W: (E, coarse ContactProblem, internal, merge).
 
     W_EE - sum_F C_F^T C_F is, exactly, the Delassus operator of the contacts E on
     the rigid clusters (module docstring, step 3): it is assembled here from the
     clusters' body form (:meth:`_Clusters.slots`), which the problem then carries;
     only q_c = q_E - sum_F C_F^T g_F comes from the fragments' factors. ``internal``:
     the contacts of E whose two bodies are in one cluster (topology, not round-off).
+    With ``q_rel`` the duplicates are merged first (:func:`_merge_duplicates`' test,
+    on the factors: :func:`_body_duplicate_pairs`) and only the merged problem is
+    assembled: ``coarse`` is then ``merge.problem`` (merge None when nothing merges).
     """
-    from lcpgrain.dynamics import _assembly_kernels as _K
-
     m = problem.m
     inF = np.zeros(m, dtype=bool)
     for fr, on in zip(frs, condensed):
@@ -1104,7 +1130,7 @@ def _coarse_from_clusters(problem: ContactProblem, frs: list, condensed: np.ndar
     E = np.flatnonzero(~inF)
     nE = E.size
     if nE == 0:
-        return E, None, np.zeros(0, dtype=bool)
+        return E, None, np.zeros(0, dtype=bool), None
     node = cl.form.node[E]
     ca = np.where(node >= 0, cl.clus[np.maximum(node, 0)], -1)
     internal = (ca[:, 0] >= 0) & (ca[:, 0] == ca[:, 1])
@@ -1115,34 +1141,21 @@ def _coarse_from_clusters(problem: ContactProblem, frs: list, condensed: np.ndar
         if on and fr.E.size:
             qc[_dofs(posE[fr.E])] -= fr.C.T @ fr.g
     bf = cl.slots(E)
-    indptr, indices = _K._delassus_pattern(bf.node, bf.n_nodes)
-    nb = indices.size
-    off_indptr = np.empty(nE + 1, dtype=np.int64)
-    off_indices = np.empty(nb - nE, dtype=np.int64)
-    off_data = np.empty((nb - nE, 3, 3))
-    dblocks = np.empty((nE, 3, 3))
-    w_indptr = np.empty(3 * nE + 1, dtype=np.int64)
-    w_indices = np.empty(9 * nb, dtype=np.int64)
-    w_data = np.empty(9 * nb)
-    # every node with its 6 columns (n = the node count: no one-dof shortcut)
-    _K._delassus_fill(bf.node, bf.G, bf.X, bf.n_nodes, indptr, indices, off_indptr, off_indices, off_data, dblocks,
-                      w_indptr, w_indices, w_data)
-    W = sp.csr_matrix((w_data, w_indices, w_indptr), shape=(3 * nE, 3 * nE))
-    W.has_canonical_format = True
-    cohesion = None if problem.cohesion is None else problem.cohesion[E]
-    coarse = ContactProblem(W, qc, problem.mu[E], cohesion, None if problem.ids is None else problem.ids[E],
-                            source=problem.source)
-    coarse.__dict__["split_blocks"] = (off_indptr, off_indices, off_data, dblocks, np.ones(nE, dtype=bool))
-    coarse.attach_body_form(bf)
-    return E, coarse, internal
-
-
-def _merge_reps(merge) -> np.ndarray:
-    """The first contact of each merged group (the merged problem's rows, in order)."""
-    m = merge.group.size
-    reps = np.full(merge.count.size, m, dtype=np.int64)
-    np.minimum.at(reps, merge.group, np.arange(m, dtype=np.int64))
-    return reps
+    mu = problem.mu[E]
+    c = problem.c[E]
+    ids = None if problem.ids is None else problem.ids[E]
+    cohesion = None if problem.cohesion is None else c
+    merge = None
+    if q_rel is not None and not internal.any():
+        a, b = _body_duplicate_pairs(bf.node, bf.G, bf.X, mu, c, qc, q_rel * float(np.linalg.norm(qc)))
+        if a.size:
+            group, count, reps = _groups(a, b, nE)
+            merged = _body_problem(bf.take(reps), qc[_dofs(reps)], mu[reps],
+                                   None if cohesion is None else cohesion[reps], None if ids is None else ids[reps],
+                                   problem.source)
+            merge = _Merge(merged, group, count)
+            return E, merged, internal, merge
+    return E, _body_problem(bf, qc, mu, cohesion, ids, problem.source), internal, merge
 
 
 class _Merge:
@@ -1215,6 +1228,83 @@ def _duplicate_pairs(indptr, indices, data, diag, mu, c, q, q_abs):
     return ra[:n].copy(), rb[:n].copy()
 
 
+def _groups(a: np.ndarray, b: np.ndarray, m: int):
+    """(group (m,), count (ng,), reps (ng,)): the connected components of the pairs (a, b) over
+    m contacts, numbered by their first member (merged contacts keep the order), and that member."""
+    G = sp.csr_matrix((np.ones(a.size), (a, b)), shape=(m, m))
+    _, lab = connected_components(G, directed=False)
+    first = np.full(lab.max() + 1, m, dtype=np.int64)
+    np.minimum.at(first, lab, np.arange(m, dtype=np.int64))
+    reps = np.sort(first)
+    order = np.argsort(first)
+    relabel = np.empty_like(order)
+    relabel[order] = np.arange(order.size)
+    group = relabel[lab]
+    return group, np.bincount(group).astype(np.float64), reps
+
+
+@njit
+def _body_duplicate_pairs(node, G, X, mu, c, q, q_abs):
+    """:func:`_duplicate_pairs`' test in the body form: contacts a < b on the same two nodes with
+    max |sum_s (G_a,s - G_b,s)(X_a,s - X_b,s)^T| (= S_aa + S_bb - S_ab - S_ab^T) <= 1e-10 max of
+    their diagonal blocks, mu_a = mu_b, no cohesion, max |q_a - q_b| <= q_abs. Two (k,) int64 arrays."""
+    m = node.shape[0]
+    key = np.empty(m, dtype=np.int64)
+    big = np.int64(node.max() + 2) if m else np.int64(1)
+    for a in range(m):
+        key[a] = node[a, 0] * big + (node[a, 1] + 1)
+    order = np.argsort(key, kind="mergesort")
+    diag = np.zeros(m)
+    for a in range(m):
+        sc = 0.0
+        for i in range(3):
+            for l in range(3):
+                acc = 0.0
+                for s in range(2):
+                    if node[a, s] >= 0:
+                        for j in range(6):
+                            acc += G[a, s, i, j] * X[a, s, l, j]
+                sc = max(sc, abs(acc))
+        diag[a] = sc
+    ra = []
+    rb = []
+    i0 = 0
+    while i0 < m:
+        i1 = i0 + 1
+        while i1 < m and key[order[i1]] == key[order[i0]]:
+            i1 += 1
+        for x in range(i0, i1):
+            for y in range(x + 1, i1):
+                a = min(order[x], order[y])
+                b = max(order[x], order[y])
+                if c[a] != 0.0 or c[b] != 0.0 or mu[a] != mu[b]:
+                    continue
+                dq = 0.0
+                for i in range(3):
+                    dq = max(dq, abs(q[3 * a + i] - q[3 * b + i]))
+                if dq > q_abs:
+                    continue
+                e = 0.0
+                for i in range(3):
+                    for l in range(3):
+                        acc = 0.0
+                        for s in range(2):
+                            if node[a, s] >= 0:
+                                for j in range(6):
+                                    acc += (G[a, s, i, j] - G[b, s, i, j]) * (X[a, s, l, j] - X[b, s, l, j])
+                        e = max(e, abs(acc))
+                if e <= 1e-10 * max(diag[a], diag[b]):
+                    ra.append(a)
+                    rb.append(b)
+        i0 = i1
+    A = np.empty(len(ra), dtype=np.int64)
+    B = np.empty(len(rb), dtype=np.int64)
+    for k in range(len(ra)):
+        A[k] = ra[k]
+        B[k] = rb[k]
+    return A, B
+
+
 def _merge_duplicates(coarse: ContactProblem, q_rel: float) -> _Merge | None:
     """Merge the contacts of the condensed problem that are the same constraint.
 
@@ -1243,16 +1333,7 @@ def _merge_duplicates(coarse: ContactProblem, q_rel: float) -> _Merge | None:
     if a.size == 0:
         return None
     rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
-    G = sp.csr_matrix((np.ones(a.size), (a, b)), shape=(m, m))
-    _, lab = connected_components(G, directed=False)
-    first = np.full(lab.max() + 1, m, dtype=np.int64)
-    np.minimum.at(first, lab, np.arange(m, dtype=np.int64))
-    reps = np.sort(first)
-    order = np.argsort(first)   # labels by their first member: merged contacts keep E's order
-    relabel = np.empty_like(order)
-    relabel[order] = np.arange(order.size)
-    group = relabel[lab]
-    count = np.bincount(group).astype(np.float64)
+    group, count, reps = _groups(a, b, m)
     isrep = np.zeros(m, dtype=bool)
     isrep[reps] = True
     keep = isrep[rows] & isrep[B.indices]
@@ -1477,19 +1558,20 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
         if rebuild:
             while True:
                 cl = _clusters(problem.body_form, frs, condensed) if body_ok else None
+                q_rel = min(1e-8, 0.01 * tol) if opt.merge else None
                 if cl is None:
                     E, coarse, internal = _coarse_problem(problem, frs, condensed)
-                else:
-                    E, coarse, internal = _coarse_from_clusters(problem, frs, condensed, cl)
+                    merge = None
+                else:   # merged already, if anything merges
+                    E, coarse, internal, merge = _coarse_from_clusters(problem, frs, condensed, cl, q_rel)
                 hit = {i for e in E[internal].tolist() for i in neighbours.get(e, []) if condensed[i]}
                 if not hit:
                     break
                 condensed[sorted(hit)] = False
             body_used = cl is not None
-            merge = _merge_duplicates(coarse, min(1e-8, 0.01 * tol)) if opt.merge and coarse is not None else None
+            if cl is None and q_rel is not None and coarse is not None:
+                merge = _merge_duplicates(coarse, q_rel)
             solved = merge.problem if merge is not None else coarse
-            if merge is not None and cl is not None:
-                solved.attach_body_form(coarse.body_form.take(_merge_reps(merge)))
             rebuild = False
             tol_c = None
         dE = _dofs(E)
