@@ -7,6 +7,7 @@ from lcpgrain.dynamics.step import step
 from lcpgrain.problem import BodyForm, ContactProblem, ProblemError
 from lcpgrain.solvers import SolverOptionError
 from lcpgrain.solvers.condensed import (_clusters, _coarse_from_clusters, _coarse_problem, _condense, _matches,
+                                        _non_rigid,
                                         _merge_duplicates, fragments, solve_condensed)
 from lcpgrain.solvers.nsgs import solve_nsgs
 
@@ -112,8 +113,30 @@ def test_a_contact_inside_a_cluster_is_internal(column):
 
 def test_a_fragment_that_is_not_rigid_gets_no_cluster(column):
     frs, condensed, _, _ = _condensed_both_ways(column)
+    assert _non_rigid(column.body_form, frs, condensed) == []
     frs[1].rank -= 1          # as if its bonds left a hinge: W_FF of rank 6 n - 7
+    assert _non_rigid(column.body_form, frs, condensed) == [1]
     assert _clusters(column.body_form, frs, condensed) is None
+
+
+def test_a_hinged_fragment_is_solved_uncondensed(column, monkeypatch):
+    # partial breakage can leave a grain whose bonds do not hold it rigid (one of 850 at
+    # 2.4 % strain in the oedometer): it is not condensed, its bonds are solved in E
+    import lcpgrain.solvers.condensed as C
+
+    real = C._condense
+
+    def hinged(*args, **kw):
+        frs, condensed = real(*args, **kw)
+        frs[1].rank -= 1
+        return frs, condensed
+
+    monkeypatch.setattr(C, "_condense", hinged)
+    res = solve_condensed(column, tol=1e-8, max_iter=None, r0=None, time_limit=None, history=False)
+    assert res.converged and res.error <= 1e-8
+    assert res.info["body_form"] and res.info["non_rigid"] == 1 and res.info["condensed"] == 2
+    n_bonds = int((column.c > 0).sum())
+    assert res.info["rounds"][0]["coarse_contacts"] > n_bonds // 3   # the hinged grain's bond points are in E
 
 
 def test_factors_that_do_not_match_W_are_not_used(column):

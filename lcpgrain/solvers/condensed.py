@@ -193,9 +193,11 @@ class Options:
         Delassus operator of E on the rigid clusters: static condensation onto the
         rigid motions, module docstring), so that it does not depend on the
         fragments' factors (only q_c and the recovery do). Not used when the
-        problem's body form does not have W's diagonal blocks (relative 1e-8), or a
-        fragment's bonds do not hold it rigid (rank of W_FF below 6 n - 6).
-        ``info["body_form"]``: whether it was used.
+        problem's body form does not have W's diagonal blocks (relative 1e-8). A
+        fragment whose bonds do not hold it rigid (rank of W_FF below 6 n - 6: a hinge
+        left by partial breakage) is then not condensed: its bonds join the condensed
+        problem as cohesive contacts, as a released fragment's (``info["non_rigid"]``
+        counts them). ``info["body_form"]``: whether it was used.
     """
 
     coarse: str = "auto"
@@ -1044,6 +1046,16 @@ def _matches(problem: ContactProblem) -> bool:
     return bool(np.all(np.abs(form.diagonal() - db).reshape(-1, 9).max(axis=1) <= 1e-8 * scale))
 
 
+def _non_rigid(form, frs, condensed) -> list:
+    """The condensed fragments whose bonds do not hold them rigid (rank of W_FF < 6 n - 6: a
+    hinge, as partial breakage leaves: one of 850 grains at 2.4 % strain of the oedometer)."""
+    bad = []
+    for i, (fr, on) in enumerate(zip(frs, condensed)):
+        if on and fr is not None and fr.rank != 6 * np.unique(form.node[fr.F]).size - 6:
+            bad.append(i)
+    return bad
+
+
 def _clusters(form, frs, condensed) -> _Clusters | None:
     """Each condensed fragment as one rigid cluster: mass, centroid, world inertia about it.
 
@@ -1537,6 +1549,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     n_fix = 0
     used = 0
     body_used = False
+    non_rigid = 0
     status = None
     tol_c = None
     coarse = None
@@ -1557,7 +1570,14 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
         tc = time.perf_counter()
         if rebuild:
             while True:
-                cl = _clusters(problem.body_form, frs, condensed) if body_ok else None
+                cl = None
+                if body_ok:
+                    # a fragment that is not rigid is no cluster: its bonds join E (as a released one's)
+                    bad = _non_rigid(problem.body_form, frs, condensed)
+                    if bad:
+                        condensed[bad] = False
+                        non_rigid += len(bad)
+                    cl = _clusters(problem.body_form, frs, condensed)
                 q_rel = min(1e-8, 0.01 * tol) if opt.merge else None
                 if cl is None:
                     E, coarse, internal = _coarse_problem(problem, frs, condensed)
@@ -1668,7 +1688,7 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     info = {"fragments": len(frs), "condensed": int(condensed.sum()), "released": int((~condensed).sum()),
             "rounds": rounds_info, "fragment_fixes": n_fix, "polish_sweeps": polish, "coarse": opt.coarse,
             "range_defect": max((fr.range_defect for fr in frs if fr is not None), default=0.0),
-            "times": times, "body_form": body_used}
+            "times": times, "body_form": body_used, "non_rigid": non_rigid}
     if cache_counts is not None:
         info["cache"] = cache_counts
     return finish(problem, r, tol=tol, iterations=used + polish, status=status, t0=t0, history=hist,
