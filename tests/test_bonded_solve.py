@@ -208,6 +208,8 @@ def test_iteration_cap_is_honoured(column):
     (dict(rank_tol=0.5), "rank_tol"),
     (dict(tighten=1.0), "tighten"),
     (dict(polish_sweeps=-1), "polish_sweeps"),
+    (dict(coarse_fallback_check=0), "coarse_fallback_check"),
+    (dict(body_form=1), "body_form"),
     (dict(bogus=1), "unknown option"),
 ])
 def test_bad_options_raise(kwargs, match):

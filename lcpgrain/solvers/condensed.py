@@ -117,6 +117,7 @@ __all__ = ["Options", "solve_condensed", "fragments", "CondensationCache"]
 _COARSE = ("nsgs", "newton", "auto", "prox")
 
 
+_BIG_COARSE = 2000  # condensed contacts from which the coarse Newton gets 5 steps to beat NSGS (Options)
 _RANK_TOL = 1e-10  # pivot threshold of the pivoted Cholesky of a scaled W_FF (Options.rank_tol)
 
 @dataclass(frozen=True)
@@ -178,6 +179,19 @@ class Options:
         run at 56-70 kPa where memory 5 with a 2000-sweep window stalled (1.3e-4 to
         4.4e-4): 5000 sweeps converge 2 of them, 10000 3, the plain sweep with 10000
         2; still stalled at 1.1e-4 to 2.6e-4. 5000, as ``auto``'s first phase.
+    coarse_fallback_check : int or None
+        ``fallback_check`` of the coarse ``auto`` (:mod:`lcpgrain.solvers.auto`): its
+        Newton, after a stalled coarse NSGS, is stopped after this many steps unless
+        it is below NSGS's error by then. None (default): 5 on a condensed problem of
+        2,000 contacts or more, auto's own 50 below. On 30 loaded steps of the
+        850-grain breakable oedometer (2.4 % strain, tol 1e-4, from its checkpoint;
+        5.6k condensed contacts, Newton steps of about 0.4 s; the same 30 steps, the
+        machine otherwise idle) 5 gives 2.9 s a step against 5.1 s with 50 (the slowest
+        step 8.6 s against 34 s), every step converged either way; starting that
+        Newton from NSGS's iterate instead gave 4.2 s (one step of 38 s: a slow
+        Newton that does converge). On small
+        problems Newton is what converges: the bonded column with one hinged grain
+        (tests/test_body_form.py) at tol 1e-8 needs more than 5 of its steps.
     cache : CondensationCache or None
         Fragment factorisations kept between calls (the engine keeps one per
         :class:`lcpgrain.dynamics.simulation.Simulation`); None: every fragment is
@@ -211,6 +225,7 @@ class Options:
     merge: bool = True
     coarse_anderson: int = 5
     coarse_stall: int = 5000
+    coarse_fallback_check: int | None = None
     cache: "CondensationCache | None" = None
     body_form: bool = True
 
@@ -228,6 +243,10 @@ class Options:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise SolverOptionError(f"condensed option '{name}' must be an integer >= 0, got {v!r}")
+        v = self.coarse_fallback_check
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
+            raise SolverOptionError(f"condensed option 'coarse_fallback_check' must be None or an integer >= 1, "
+                                    f"got {v!r}")
         if not (isinstance(self.rank_tol, float) and 0.0 < self.rank_tol < 1e-2):
             raise SolverOptionError(f"condensed option 'rank_tol' must be a float in (0, 1e-2), got {self.rank_tol!r}")
         for name in ("merge", "body_form"):
@@ -1603,9 +1622,14 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
             tol_c = 0.7 * tol * _norms(problem, r, u) / max(_norms(solved, rE, uE), 1e-300) if E.size else tol
         tc = time.perf_counter()
         if E.size:
+            kw = coarse_kw
+            if opt.coarse == "auto":
+                check = opt.coarse_fallback_check
+                kw = {**coarse_kw, "fallback_check": int(check if check is not None else
+                                                         (5 if solved.m >= _BIG_COARSE else 50))}
             cres = coarse_fn(solved, tol=min(float(tol_c), 1.0), max_iter=int(min(opt.coarse_iter, budget - used)),
                              r0=r[dE] if merge is None else merge.gather(r[dE]), time_limit=left(), history=False,
-                             **coarse_kw)
+                             **kw)
             r[dE] = cres.r if merge is None else merge.scatter(cres.r)
             used += cres.iterations
             c_status, c_iter, c_err = cres.status, cres.iterations, cres.error
