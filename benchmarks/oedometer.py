@@ -23,8 +23,7 @@ fragment condensations, build = condensed problem and merge, coarse, recover,
 fix) and the cache's hits (same frames), rotated (reused after fitting the
 tangent-frame rotations) and misses (factorised). ``--cache-rtol``: the cache's
 reuse tolerance (:class:`lcpgrain.solvers.condensed.CondensationCache`, default
-its own, "auto": None when the condensed problem is assembled from the rigid
-clusters, else 1e-13, which reproduces the run without the cache; a negative value
+its own, 1e-13, which reproduces the run without the cache; a negative value
 stands for None, min(1e-8, 1e-4 tol)).
 
 ``--loaded SIGMA`` (Pa): time the steps of the loaded packing instead: each run first

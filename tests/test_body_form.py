@@ -175,3 +175,22 @@ def test_bad_body_forms_raise(column):
         p.attach_body_form("factors")
     with pytest.raises(SolverOptionError, match="option 'body_form' of method 'nsgs' must be a bool"):
         solve_nsgs(column, tol=1e-6, max_iter=10, r0=None, time_limit=None, history=False, body_form=1)
+
+
+def test_fragments_split_at_hinges_keep_partly_broken_faces_inside_a_rigid_piece():
+    from lcpgrain.solvers.condensed import _rigid_groups
+
+    # tetrahedra 0-1-2 held by full faces (3 points a pair), a partly broken face 0-2 inside
+    # that piece (2 points), tetrahedron 3 hanging by a partly broken face 2-3 (a hinge),
+    # and a second group whose faces are all full
+    pairs = [(0, 1)] * 3 + [(1, 2)] * 3 + [(0, 2)] * 2 + [(2, 3)] * 2 + [(5, 6)] * 3
+    node = np.array(pairs, dtype=np.int64)
+    groups = [np.arange(10), np.arange(10, 13)]
+    out = _rigid_groups(node, groups)
+    assert len(out) == 2
+    assert np.array_equal(out[0], np.arange(8))          # the hinge's 2 points are left out
+    assert np.array_equal(out[1], np.arange(10, 13))     # untouched
+    # a hinge between two full pieces: two groups
+    node2 = np.array([(0, 1)] * 3 + [(1, 2)] * 1 + [(2, 3)] * 3, dtype=np.int64)
+    out2 = _rigid_groups(node2, [np.arange(7)])
+    assert [g.tolist() for g in out2] == [[0, 1, 2], [4, 5, 6]]

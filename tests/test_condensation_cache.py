@@ -231,7 +231,8 @@ def test_auto_reuse_tolerance_is_loose_only_where_S_comes_from_the_clusters(colu
     # the engine's problems carry W's factors: S is the clusters' and does not depend on the
     # fragments' factors, so "auto" takes None's min(1e-8, 1e-4 tol); without them, 1e-13
     assert column.body_form is not None
-    cache = CondensationCache()
+    assert CondensationCache().rtol == 1e-13
+    cache = CondensationCache(rtol="auto")
     res = lcpgrain.solve(column, method="condensed", tol=TOL, **PLAIN, cache=cache)
     assert res.info["body_form"] and cache._rtol == min(1e-8, 1e-4 * TOL)
     bare = ContactProblem(column.W, column.q, column.mu, column.cohesion, ids=column.ids)

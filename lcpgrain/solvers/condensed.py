@@ -697,16 +697,20 @@ class CondensationCache:
 
     Parameters
     ----------
-    rtol : "auto", float or None
-        Reuse tolerance, relative to the largest entry of W_FF. Default "auto": None's
-        value when the condensed problem is assembled from the rigid clusters (option
+    rtol : float, None or "auto"
+        Reuse tolerance, relative to the largest entry of W_FF. "auto": None's value
+        when the condensed problem is assembled from the rigid clusters (option
         ``body_form``: S does not depend on the factors, only q_c and the recovered
-        r_F do, by O(rtol)), else 1e-13. Measured on 8 loaded steps of the 850-grain
-        breakable oedometer (tol 1e-4, resumed at 1.93 % strain, benchmarks/oedometer.py
-        --from-checkpoint, same machine load): 1.93 s a step with None against 2.40 s
-        with 1e-13 (factor stage 0.26 s against 0.70 s; 5,936 of 6,800 fragments
-        reused against 14); on 20 loaded 60-grain steps 122 against 131 ms at tol 1e-4,
-        647 against 625 ms at tol 1e-6 (neither converges there). 1e-13: 30
+        r_F do, by O(rtol)), else 1e-13. Measured with "auto" on 8 loaded steps of the
+        850-grain breakable oedometer (tol 1e-4, resumed at 1.93 % strain,
+        benchmarks/oedometer.py --from-checkpoint, same machine load): 1.93 s a step
+        against 2.40 s with 1e-13 (factor stage 0.26 s against 0.70 s; 5,936 of 6,800
+        fragments reused against 14); on 20 loaded 60-grain steps 122 against 131 ms
+        at tol 1e-4. Not the default: in the demo's breaking 40-grain oedometer (tol
+        1e-4, 0.3 % strain) it broke 79 bond faces against 28 with 1e-13 (ledger
+        closure 2.1e-3 against 3.7e-4, 24 steps not converged against 16, 98 s against
+        40 s): the bond reactions a stale factor recovers decide breakage. Default
+        1e-13: 30
         times the round-off of W_FF from one step to the next (3e-15, the median
         change measured on the 850-grain oedometer once the tangent rotations are
         taken out), so a reused factor is one that would be computed again: the
@@ -739,7 +743,7 @@ class CondensationCache:
         problem had no usable ids).
     """
 
-    def __init__(self, rtol: float | str | None = "auto"):
+    def __init__(self, rtol: float | str | None = 1e-13):
         if not (rtol is None or rtol == "auto" or (isinstance(rtol, float) and 0.0 <= rtol < 1e-6)):
             raise SolverOptionError(f"CondensationCache rtol must be 'auto', None or a float in [0, 1e-6), "
                                     f"got {rtol!r}")
@@ -1063,6 +1067,45 @@ def _matches(problem: ContactProblem) -> bool:
     db = problem.split_blocks[3]
     scale = np.abs(db).reshape(-1, 9).max(axis=1)
     return bool(np.all(np.abs(form.diagonal() - db).reshape(-1, 9).max(axis=1) <= 1e-8 * scale))
+
+
+def _rigid_groups(node: np.ndarray, groups: list) -> list:
+    """The fragments split at their partly broken faces: rigid pieces for the clusters.
+
+    A bond face holds its two tetrahedra together rigidly while it keeps its 3
+    points (3 non-collinear points fix the relative motion); with 1 or 2 left it is
+    a hinge, and a grain with such a face is no rigid body (rank of W_FF 6 n - 7 or
+    less). Here each group is split into the pieces its full faces (3 or more points
+    between a pair of tetrahedra) hold together; the points of a partly broken face
+    stay in their piece when both tetrahedra are in it (the grain is still rigid),
+    else (a hinge between two pieces) they are left to the condensed problem as
+    cohesive contacts. At
+    40 grains breaking under 50-250 kPa (the demo's oedometer, 70 of 170 solves
+    with a hinge) releasing a hinged grain whole left 37 steps unconverged against
+    9 condensing it exactly on S's rows; see the module docstring for the figures
+    of this split.
+    """
+    out = []
+    for F in groups:
+        pairs = node[F]
+        key = pairs[:, 0] * (int(node.max()) + 2) + (pairs[:, 1] + 1)
+        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        full = cnt[inv] >= 3
+        if full.all():
+            out.append(F)
+            continue
+        # pieces: the tetrahedra held together by full faces; a point of a partly broken
+        # face stays with its piece when both its tetrahedra are in it (still rigid), else
+        # it is left out (a hinge between two pieces)
+        tets, loc = np.unique(pairs, return_inverse=True)
+        loc = loc.reshape(-1, 2)
+        A = sp.csr_matrix((np.ones(int(full.sum())), (loc[full, 0], loc[full, 1])), shape=(tets.size, tets.size))
+        _, lab = connected_components(A, directed=False)
+        keep = lab[loc[:, 0]] == lab[loc[:, 1]]
+        piece = lab[loc[:, 0]]
+        for k in np.unique(piece[keep]):
+            out.append(F[keep & (piece == k)])
+    return out
 
 
 def _non_rigid(form, frs, condensed) -> list:
@@ -1548,6 +1591,8 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     # the clusters' W is built from the problem's body form: only if it has W's diagonal
     tc = time.perf_counter()
     body_ok = opt.body_form and _matches(problem)
+    if body_ok:
+        groups = _rigid_groups(problem.body_form.node, groups)
     times["build"] += time.perf_counter() - tc
     tc = time.perf_counter()
     frs, condensed = _condense(problem, groups, opt.rank_tol, opt.max_fragment, opt.cache, tol, body_ok)
