@@ -79,6 +79,17 @@ exact reuse tolerance (factorisations 438 and 326 ms); in another run 730 ms
 without and 410 ms with ``rtol=None``; 845 ms before this rework (same session).
 See :class:`CondensationCache`.
 
+In the body form (option ``body_form``, when the problem carries W's factors with the
+bodies' placement, :class:`lcpgrain.problem.BodyForm`, as the engine's do): each intact
+fragment is one rigid cluster (its tetrahedra's mass, centroid and inertia), the
+condensed problem is assembled from the clusters' Jacobian blocks (the Delassus
+operator of E on them, which is S in exact arithmetic) and carries its own body form,
+so that the coarse NSGS sweeps it at O(1) a contact; only q_c and the recovery use the
+fragments' factors. Duplicates are merged on the factors, and a fragment is split at
+its hinges (faces left with fewer than 3 bond points between two pieces), since a
+hinged grain is no rigid body. On the same loaded 850-grain steps (1.93 % strain,
+benchmarks/body_form.py): 2.0x the solve with S's rows, the coarse stage 2-4x.
+
 Limit: the part of q_F outside range(W_FF) (the bonds' drift correction and the
 tetrahedra's own gyroscopic terms are consistent with a rigid motion to first
 order only; 1e-12..1e-10 of ||q|| on the samples measured) cannot be cancelled
@@ -920,6 +931,15 @@ def _assemble_coarse(nE, r0, c0, d0, pe_all, pe_ptr, S_all, s_ptr, Cg_all, qc):
     return indptr, indices, data, diag
 
 
+def _outside(m: int, frs: list, condensed: np.ndarray) -> np.ndarray:
+    """E: the contacts (of m) outside the condensed fragments, in order."""
+    inF = np.zeros(m, dtype=bool)
+    for fr, on in zip(frs, condensed):
+        if on:
+            inF[fr.F] = True
+    return np.flatnonzero(~inF)
+
+
 def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
     """The condensed problem on E (contacts outside the condensed fragments).
 
@@ -930,11 +950,7 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
 
     m = problem.m
     oi, ox, od, db, has = problem.split_blocks
-    inF = np.zeros(m, dtype=bool)
-    for fr, on in zip(frs, condensed):
-        if on:
-            inF[fr.F] = True
-    E = np.flatnonzero(~inF)
+    E = _outside(m, frs, condensed)
     nE = E.size
     if nE == 0:
         return E, None, np.zeros(0, dtype=bool)
@@ -1197,11 +1213,7 @@ def _coarse_from_clusters(problem: ContactProblem, frs: list, condensed: np.ndar
     assembled: ``coarse`` is then ``merge.problem`` (merge None when nothing merges).
     """
     m = problem.m
-    inF = np.zeros(m, dtype=bool)
-    for fr, on in zip(frs, condensed):
-        if on:
-            inF[fr.F] = True
-    E = np.flatnonzero(~inF)
+    E = _outside(m, frs, condensed)
     nE = E.size
     if nE == 0:
         return E, None, np.zeros(0, dtype=bool), None
@@ -1317,6 +1329,21 @@ def _groups(a: np.ndarray, b: np.ndarray, m: int):
     return group, np.bincount(group).astype(np.float64), reps
 
 
+@njit(inline="always")
+def _gx_max(node, G, X, a, b, w):
+    """max |sum_s (G_a,s - w G_b,s)(X_a,s - w X_b,s)^T| over the 3x3 entries (slots of a's nodes)."""
+    e = 0.0
+    for i in range(3):
+        for l in range(3):
+            acc = 0.0
+            for s in range(2):
+                if node[a, s] >= 0:
+                    for j in range(6):
+                        acc += (G[a, s, i, j] - w * G[b, s, i, j]) * (X[a, s, l, j] - w * X[b, s, l, j])
+            e = max(e, abs(acc))
+    return e
+
+
 @njit
 def _body_duplicate_pairs(node, G, X, mu, c, q, q_abs):
     """:func:`_duplicate_pairs`' test in the body form: contacts a < b on the same two nodes with
@@ -1330,16 +1357,7 @@ def _body_duplicate_pairs(node, G, X, mu, c, q, q_abs):
     order = np.argsort(key, kind="mergesort")
     diag = np.zeros(m)
     for a in range(m):
-        sc = 0.0
-        for i in range(3):
-            for l in range(3):
-                acc = 0.0
-                for s in range(2):
-                    if node[a, s] >= 0:
-                        for j in range(6):
-                            acc += G[a, s, i, j] * X[a, s, l, j]
-                sc = max(sc, abs(acc))
-        diag[a] = sc
+        diag[a] = _gx_max(node, G, X, a, a, 0.0)
     ra = []
     rb = []
     i0 = 0
@@ -1358,16 +1376,7 @@ def _body_duplicate_pairs(node, G, X, mu, c, q, q_abs):
                     dq = max(dq, abs(q[3 * a + i] - q[3 * b + i]))
                 if dq > q_abs:
                     continue
-                e = 0.0
-                for i in range(3):
-                    for l in range(3):
-                        acc = 0.0
-                        for s in range(2):
-                            if node[a, s] >= 0:
-                                for j in range(6):
-                                    acc += (G[a, s, i, j] - G[b, s, i, j]) * (X[a, s, l, j] - X[b, s, l, j])
-                        e = max(e, abs(acc))
-                if e <= 1e-10 * max(diag[a], diag[b]):
+                if _gx_max(node, G, X, a, b, 1.0) <= 1e-10 * max(diag[a], diag[b]):
                     ra.append(a)
                     rb.append(b)
         i0 = i1

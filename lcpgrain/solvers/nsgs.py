@@ -493,47 +493,48 @@ def _sweep(indptr, indices, data, P, q, mu, c, r, omega, reverse, stats):
         stats[_row(P, a, b0, b1, b2, mu[a], c[a], r, omega, relax)] += 1
 
 
+@njit(inline="always", error_model="numpy")
+def _add_gv(node, G, v, a, b0, b1, b2):
+    """(b0, b1, b2) + G_a v: contact a's relative velocity from the node velocities v."""
+    for s in range(2):
+        k = node[a, s]
+        if k < 0:
+            continue
+        p = 6 * k
+        for j in range(6):
+            vj = v[p + j]
+            b0 += G[a, s, 0, j] * vj
+            b1 += G[a, s, 1, j] * vj
+            b2 += G[a, s, 2, j] * vj
+    return b0, b1, b2
+
+
+@njit(inline="always", error_model="numpy")
+def _add_xr(node, X, v, a, d0, d1, d2):
+    """v += X_a^T d: the node velocities an impulse d at contact a adds."""
+    for s in range(2):
+        k = node[a, s]
+        if k < 0:
+            continue
+        p = 6 * k
+        for j in range(6):
+            v[p + j] += X[a, s, 0, j] * d0 + X[a, s, 1, j] * d1 + X[a, s, 2, j] * d2
+
+
 @njit(error_model="numpy")
 def _body_sync(node, X, r, v):
     """v = M^-1 J^T r, node by node (6 entries each): the velocities the reactions r give."""
     v[:] = 0.0
-    m = node.shape[0]
-    for a in range(m):
-        o = 3 * a
-        r0 = r[o]
-        r1 = r[o + 1]
-        r2 = r[o + 2]
-        for s in range(2):
-            k = node[a, s]
-            if k < 0:
-                continue
-            p = 6 * k
-            for j in range(6):
-                v[p + j] += X[a, s, 0, j] * r0 + X[a, s, 1, j] * r1 + X[a, s, 2, j] * r2
+    for a in range(node.shape[0]):
+        _add_xr(node, X, v, a, r[3 * a], r[3 * a + 1], r[3 * a + 2])
 
 
 @njit(error_model="numpy")
 def _velocity_body(node, G, q, v, u):
     """u = q + J v (= W r + q for v = M^-1 J^T r), in the body form."""
-    m = node.shape[0]
-    for a in range(m):
+    for a in range(node.shape[0]):
         o = 3 * a
-        u0 = q[o]
-        u1 = q[o + 1]
-        u2 = q[o + 2]
-        for s in range(2):
-            k = node[a, s]
-            if k < 0:
-                continue
-            p = 6 * k
-            for j in range(6):
-                vj = v[p + j]
-                u0 += G[a, s, 0, j] * vj
-                u1 += G[a, s, 1, j] * vj
-                u2 += G[a, s, 2, j] * vj
-        u[o] = u0
-        u[o + 1] = u1
-        u[o + 2] = u2
+        u[o], u[o + 1], u[o + 2] = _add_gv(node, G, v, a, q[o], q[o + 1], q[o + 2])
 
 
 @njit(error_model="numpy")
@@ -548,32 +549,15 @@ def _sweep_body(node, G, X, D, P, q, mu, c, r, v, omega, reverse, stats):
         r0 = r[o]
         r1 = r[o + 1]
         r2 = r[o + 2]
-        b0 = q[o] - (D[a, 0, 0] * r0 + D[a, 0, 1] * r1 + D[a, 0, 2] * r2)
-        b1 = q[o + 1] - (D[a, 1, 0] * r0 + D[a, 1, 1] * r1 + D[a, 1, 2] * r2)
-        b2 = q[o + 2] - (D[a, 2, 0] * r0 + D[a, 2, 1] * r1 + D[a, 2, 2] * r2)
-        for s in range(2):
-            k = node[a, s]
-            if k < 0:
-                continue
-            p = 6 * k
-            for j in range(6):
-                vj = v[p + j]
-                b0 += G[a, s, 0, j] * vj
-                b1 += G[a, s, 1, j] * vj
-                b2 += G[a, s, 2, j] * vj
+        b0, b1, b2 = _add_gv(node, G, v, a, q[o] - (D[a, 0, 0] * r0 + D[a, 0, 1] * r1 + D[a, 0, 2] * r2),
+                             q[o + 1] - (D[a, 1, 0] * r0 + D[a, 1, 1] * r1 + D[a, 1, 2] * r2),
+                             q[o + 2] - (D[a, 2, 0] * r0 + D[a, 2, 1] * r1 + D[a, 2, 2] * r2))
         stats[_row(P, a, b0, b1, b2, mu[a], c[a], r, omega, relax)] += 1
         d0 = r[o] - r0
         d1 = r[o + 1] - r1
         d2 = r[o + 2] - r2
-        if d0 == 0.0 and d1 == 0.0 and d2 == 0.0:
-            continue
-        for s in range(2):
-            k = node[a, s]
-            if k < 0:
-                continue
-            p = 6 * k
-            for j in range(6):
-                v[p + j] += X[a, s, 0, j] * d0 + X[a, s, 1, j] * d1 + X[a, s, 2, j] * d2
+        if d0 != 0.0 or d1 != 0.0 or d2 != 0.0:
+            _add_xr(node, X, v, a, d0, d1, d2)
 
 
 @njit(error_model="numpy")
