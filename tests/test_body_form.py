@@ -7,7 +7,7 @@ from lcpgrain.dynamics.step import step
 from lcpgrain.problem import BodyForm, ContactProblem, ProblemError
 from lcpgrain.solvers import SolverOptionError
 from lcpgrain.solvers.condensed import (_clusters, _coarse_from_clusters, _coarse_problem, _condense, _matches,
-                                        _non_rigid,
+                                        
                                         _merge_duplicates, fragments, solve_condensed)
 from lcpgrain.solvers.nsgs import solve_nsgs
 
@@ -73,7 +73,7 @@ def _condensed_both_ways(problem):
     groups = fragments(problem)
     frs, condensed = _condense(problem, groups, 1e-10)
     E, coarse, internal = _coarse_problem(problem, frs, condensed)
-    cl = _clusters(problem.body_form, frs, condensed)
+    cl, _ = _clusters(problem.body_form, frs, condensed)
     return frs, condensed, (E, coarse, internal), cl
 
 
@@ -107,16 +107,17 @@ def test_a_contact_inside_a_cluster_is_internal(column):
     fake = ContactProblem(column.W, column.q, column.mu, column.cohesion, column.ids)
     fake.__dict__["split_blocks"] = column.split_blocks
     fake.attach_body_form(BodyForm(node, bf.G, bf.X, rigid=bf.rigid))
-    _, _, internal, _ = _coarse_from_clusters(fake, frs, condensed, _clusters(fake.body_form, frs, condensed))
+    _, _, internal, _ = _coarse_from_clusters(fake, frs, condensed, _clusters(fake.body_form, frs, condensed)[0])
     assert internal[0] and internal.sum() == 1
 
 
 def test_a_fragment_that_is_not_rigid_gets_no_cluster(column):
     frs, condensed, _, _ = _condensed_both_ways(column)
-    assert _non_rigid(column.body_form, frs, condensed) == []
+    cl, bad = _clusters(column.body_form, frs, condensed)
+    assert bad == [] and cl.nc == 3
     frs[1].rank -= 1          # as if its bonds left a hinge: W_FF of rank 6 n - 7
-    assert _non_rigid(column.body_form, frs, condensed) == [1]
-    assert _clusters(column.body_form, frs, condensed) is None
+    cl, bad = _clusters(column.body_form, frs, condensed)
+    assert bad == [1] and cl.nc == 2 and not np.any(cl.clus[np.unique(column.body_form.node[frs[1].F])] >= 0)
 
 
 def test_a_hinged_fragment_is_solved_uncondensed(column, monkeypatch):

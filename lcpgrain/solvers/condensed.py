@@ -1124,36 +1124,33 @@ def _rigid_groups(node: np.ndarray, groups: list) -> list:
     return out
 
 
-def _non_rigid(form, frs, condensed) -> list:
-    """The condensed fragments whose bonds do not hold them rigid (rank of W_FF < 6 n - 6: a
-    hinge, as partial breakage leaves: one of 850 grains at 2.4 % strain of the oedometer)."""
-    bad = []
-    for i, (fr, on) in enumerate(zip(frs, condensed)):
-        if on and fr is not None and fr.rank != 6 * np.unique(form.node[fr.F]).size - 6:
-            bad.append(i)
-    return bad
+def _clusters(form, frs, condensed):
+    """(clusters, non-rigid): each condensed fragment as one rigid cluster (mass, centroid,
+    world inertia about it), and the condensed fragments left out because their bonds do
+    not hold them rigid (rank of W_FF < 6 n - 6: a hinge, as partial breakage leaves:
+    one of 850 grains at 2.4 % strain of the oedometer); the caller releases those.
 
-
-def _clusters(form, frs, condensed) -> _Clusters | None:
-    """Each condensed fragment as one rigid cluster: mass, centroid, world inertia about it.
-
-    None when ``form`` is None or has no placement, or a condensed fragment's bonds do
-    not hold it rigid (rank of W_FF < 6 n - 6: a hinge); the condensed problem is then
+    (None, []) when ``form`` is None or has no placement, or a fragment's bodies are
+    not bodies of the form (or belong to two fragments); the condensed problem is then
     built from S's rows (:func:`_coarse_problem`).
     """
     if form is None or form.rigid is None:
-        return None
+        return None, []
     x, R, mass, inertia = form.rigid
     n = x.shape[0]
     nn = max(form.n_nodes, n)
     clus = np.full(nn, -1, dtype=np.int64)
     nc = 0
-    for fr, on in zip(frs, condensed):
+    bad = []
+    for i, (fr, on) in enumerate(zip(frs, condensed)):
         if not on or fr is None:
             continue
         nodes = np.unique(form.node[fr.F])
-        if nodes[0] < 0 or nodes[-1] >= n or fr.rank != 6 * nodes.size - 6 or np.any(clus[nodes] >= 0):
-            return None
+        if nodes[0] < 0 or nodes[-1] >= n or np.any(clus[nodes] >= 0):
+            return None, []
+        if fr.rank != 6 * nodes.size - 6:
+            bad.append(i)
+            continue
         clus[nodes] = nc
         nc += 1
     inb = clus[:n] >= 0
@@ -1172,7 +1169,7 @@ def _clusters(form, frs, condensed) -> _Clusters | None:
                                       - db[:, :, None] * db[:, None, :])
     Ic = np.zeros((nc, 3, 3))
     np.add.at(Ic, cb, Iw)
-    return _Clusters(form, clus, d, 1.0 / M, np.ascontiguousarray(np.linalg.inv(Ic)), nc)
+    return _Clusters(form, clus, d, 1.0 / M, np.ascontiguousarray(np.linalg.inv(Ic)), nc), bad
 
 
 def _body_problem(bf, q, mu, c, ids, source) -> ContactProblem:
@@ -1646,11 +1643,10 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
                 cl = None
                 if body_ok:
                     # a fragment that is not rigid is no cluster: its bonds join E (as a released one's)
-                    bad = _non_rigid(problem.body_form, frs, condensed)
+                    cl, bad = _clusters(problem.body_form, frs, condensed)
                     if bad:
                         condensed[bad] = False
                         non_rigid += len(bad)
-                    cl = _clusters(problem.body_form, frs, condensed)
                 q_rel = min(1e-8, 0.01 * tol) if opt.merge else None
                 if cl is None:
                     E, coarse, internal = _coarse_problem(problem, frs, condensed)
