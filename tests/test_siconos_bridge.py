@@ -19,7 +19,7 @@ from lcpgrain.extern.siconos import (SOLVERS, SiconosUnavailable, SiconosWorkerE
 needs_siconos = pytest.mark.skipif(
     not siconos_available(),
     reason=f"Siconos not available ({bridge.why_unavailable()}); install Debian's "
-           "python3-siconos (it runs under /usr/bin/python3 only)")
+           f"{' '.join(bridge.DEBIAN_PACKAGES)} (it runs under /usr/bin/python3 only)")
 
 
 # --------------------------------------------------------------------------- helpers
@@ -220,6 +220,25 @@ def test_missing_interpreter_raises_siconos_unavailable(monkeypatch):
     W, q, mu = _random_problem(m=2, mu=0.3, seed=0)
     with pytest.raises(SiconosUnavailable, match="nonexistent"):
         run_siconos(W, q, mu, [dict(solver="NSGS", tol=1e-8, max_iter=10)])
+
+
+def test_probe_runs_the_workers_own_imports(monkeypatch, tmp_path):
+    # An interpreter on which scipy does not import: the probe must say so, whatever else it has.
+    fake = tmp_path / "python3"
+    fake.write_text("#!/bin/sh\n[ \"$1\" = -I ] && shift\n"
+                    f"exec {sys.executable} -I -c \"import sys, runpy; sys.modules['scipy'] = None; "
+                    "sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')\" \"$@\"\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv(bridge.PYTHON_ENV_VAR, str(fake))
+    assert siconos_available() is False
+    assert "scipy" in bridge.why_unavailable() and "--probe" in bridge.why_unavailable()
+    assert bridge.siconos_versions() == {}
+
+
+@needs_siconos
+def test_probe_reports_the_versions_it_found():
+    v = bridge.siconos_versions()
+    assert set(v) == {"numpy", "scipy", "siconos"} and all(v.values())
 
 
 def test_worker_failure_raises_runtime_error_with_stderr(monkeypatch, tmp_path):

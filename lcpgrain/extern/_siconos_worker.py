@@ -2,7 +2,12 @@
 
 Run as::
 
-    /usr/bin/python3 _siconos_worker.py IN.npz OUT.npz
+    /usr/bin/python3 -I _siconos_worker.py IN.npz OUT.npz
+    /usr/bin/python3 -I _siconos_worker.py --probe
+
+``--probe`` imports everything a solve needs, solves one frictionless contact with
+Siconos' NSGS and prints one JSON line ``{"numpy": ..., "scipy": ..., "siconos": ...}``
+(the versions found); exit 0 only when that solve gives the known answer.
 
 This script runs OUTSIDE lcpgrain's virtual environment, under the system Python
 that can import Debian's ``python3-siconos`` (Siconos 4.4) with Debian's numpy. It
@@ -237,10 +242,31 @@ def _write_output(path, results, arrays):
         raise
 
 
+def _probe():
+    """Solve u = 2 r_n - 1 (one contact, mu 0.5) with NSGS; print the versions; 0 if r_n = 0.5."""
+    import scipy
+    import siconos
+
+    W = sp.csc_matrix(2.0 * np.eye(3))
+    q = np.array([-1.0, 0.0, 0.0])
+    results, arrays = _solve_all(W, q, np.array([0.5]), [{"solver": "NSGS", "tol": 1e-12, "max_iter": 10}], {})
+    r = arrays[0][0]
+    ok = results[0]["info"] == 0 and abs(r[0] - 0.5) < 1e-12 and abs(r[1]) + abs(r[2]) < 1e-12
+    version = getattr(siconos, "version", None) or getattr(siconos, "__version__", None) or "unknown"
+    print(json.dumps({"numpy": np.__version__, "scipy": scipy.__version__, "siconos": str(version),
+                      "ok": bool(ok), "r": [float(x) for x in r]}))
+    if not ok:
+        sys.stderr.write(f"siconos worker: probe solve gave r = {r.tolist()}, info {results[0]['info']}; "
+                         "expected r = [0.5, 0, 0], info 0\n")
+    return 0 if ok else 1
+
+
 def main(argv):
-    """Entry point: ``argv = [IN.npz, OUT.npz]``; returns the exit status."""
+    """Entry point: ``argv = [IN.npz, OUT.npz]`` or ``["--probe"]``; returns the exit status."""
+    if argv == ["--probe"]:
+        return _probe()
     if len(argv) != 2:
-        sys.stderr.write("usage: python3 _siconos_worker.py IN.npz OUT.npz\n")
+        sys.stderr.write("usage: python3 _siconos_worker.py IN.npz OUT.npz | --probe\n")
         return 2
     try:
         W, q, mu, runs, r0 = _load_input(argv[0])

@@ -48,8 +48,8 @@ from typing import Any, Sequence
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["SOLVERS", "SiconosUnavailable", "SiconosWorkerError", "siconos_available",
-           "why_unavailable", "siconos_python", "run_siconos"]
+__all__ = ["SOLVERS", "DEBIAN_PACKAGES", "SiconosUnavailable", "SiconosWorkerError", "siconos_available",
+           "siconos_versions", "why_unavailable", "siconos_python", "run_siconos"]
 
 #: Solver names understood by :func:`run_siconos`.
 SOLVERS = ("NSGS", "NSGS-FULL", "NSGS-NSN", "NSGS-PLI", "FPP", "PROX")
@@ -88,39 +88,65 @@ def _clean_env() -> dict[str, str]:
 
 
 def _command(*args: str) -> list[str]:
+    return _command_for(siconos_python(), *args)
+
+
+def _command_for(python: str, *args: str) -> list[str]:
     # -I (isolated): ignore PYTHON* variables, no user site-packages (a pip-installed
     # numpy 2 in ~/.local would break Debian's Siconos build) and, above all, no script
     # folder on sys.path: the worker sits beside this file, named siconos.py, which
     # would shadow the real siconos package.
-    return [siconos_python(), "-I", *args]
+    return [python, "-I", *args]
+
+
+#: Debian packages the worker needs under the system interpreter (it imports numpy, scipy
+#: and siconos.numerics).
+DEBIAN_PACKAGES = ("python3-siconos", "python3-scipy", "python3-numpy")
 
 
 @functools.lru_cache(maxsize=None)
-def _probe(python: str) -> tuple[bool, str]:
+def _probe(python: str) -> tuple[bool, str, dict]:
+    """Run the worker's ``--probe`` (its own imports and one known solve) under ``python``."""
     try:
-        proc = subprocess.run(
-            [python, "-I", "-c", "import siconos.numerics"],
-            capture_output=True, text=True, timeout=60.0, env=_clean_env())
+        proc = subprocess.run(_command_for(python, str(_WORKER), "--probe"), capture_output=True, text=True,
+                              timeout=60.0, env=_clean_env())
     except (OSError, subprocess.TimeoutExpired) as exc:
-        return False, f"{python}: {exc}"
+        return False, f"{python}: {exc}", {}
     if proc.returncode != 0:
         tail = proc.stderr.strip().splitlines()[-1:] or ["(no stderr)"]
-        return False, f"{python} -c 'import siconos.numerics' failed: {tail[0]}"
-    return True, ""
+        return False, f"{python} -I _siconos_worker.py --probe failed: {tail[0]}", {}
+    try:
+        versions = json.loads(proc.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        return False, f"{python} -I _siconos_worker.py --probe printed no JSON: {proc.stdout[-200:]!r}", {}
+    return True, "", versions
 
 
 def siconos_available() -> bool:
     """Tell whether Siconos can be run (cached per interpreter).
 
-    Runs ``/usr/bin/python3 -c "import siconos.numerics"`` (or the interpreter named
-    by ``$LCPGRAIN_SICONOS_PYTHON``) once, with a 60 s timeout.
+    Runs the worker's own probe once (``/usr/bin/python3 -I _siconos_worker.py --probe``,
+    or the interpreter named by ``$LCPGRAIN_SICONOS_PYTHON``; 60 s timeout): every
+    import the worker needs, then one contact solved by Siconos' NSGS and checked
+    against its known answer.
 
     Returns
     -------
     bool
-        True when the import succeeds.
+        True when the probe passes: the worker can solve.
     """
     return _probe(siconos_python())[0]
+
+
+def siconos_versions() -> dict:
+    """Versions seen by the probe under the system interpreter ({} when unavailable).
+
+    Returns
+    -------
+    dict
+        ``{"numpy": str, "scipy": str, "siconos": str, ...}``.
+    """
+    return {k: v for k, v in _probe(siconos_python())[2].items() if k in ("numpy", "scipy", "siconos")}
 
 
 def why_unavailable() -> str:
@@ -244,8 +270,8 @@ def run_siconos(W, q, mu, runs: Sequence[dict], timeout: float = 600.0) -> list[
     Wc, q, mu_a, clean = _check_inputs(W, q, mu, runs)
     if not siconos_available():
         raise SiconosUnavailable(
-            "Siconos is not available: " + why_unavailable()
-            + " (install Debian's python3-siconos; it runs under /usr/bin/python3 only)")
+            "Siconos is not available: " + why_unavailable() + " (install Debian's "
+            + " ".join(DEBIAN_PACKAGES) + "; it runs under /usr/bin/python3 only)")
     n = Wc.shape[0]
     Wc = Wc.copy()
     Wc.sum_duplicates()
