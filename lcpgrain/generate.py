@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from lcpgrain import _fixed
 from lcpgrain.problem import ContactProblem, GlobalContactProblem
 
 __all__ = ["granular_problem", "random_local_problem", "contact_frame"]
@@ -80,7 +81,7 @@ def granular_problem(n_bodies: int = 400, contacts_per_body: float = 3.0, mu: fl
     if n_bodies < 1:
         raise ValueError(f"n_bodies must be >= 1, got {n_bodies}")
     rng = np.random.default_rng(seed)
-    side = radius * 2.0 * np.ceil(n_bodies ** (1 / 3))
+    side = radius * 2.0 * np.ceil(np.cbrt(n_bodies))
     x = rng.uniform(0, side, size=(n_bodies, 3))
     mass = rho * 4.0 / 3.0 * np.pi * radius ** 3
     inertia = 0.4 * mass * radius ** 2
@@ -111,7 +112,7 @@ def granular_problem(n_bodies: int = 400, contacts_per_body: float = 3.0, mu: fl
             points[a] = x[bj[a]] - (0.0, 0.0, radius)
         else:
             d = x[bj[a]] - x[bi[a]]
-            normals[a] = d / np.linalg.norm(d)
+            normals[a] = d / _fixed.norm(d)
             points[a] = 0.5 * (x[bi[a]] + x[bj[a]])
     frames = contact_frame(normals)
     rows, cols, vals = [], [], []
@@ -121,7 +122,7 @@ def granular_problem(n_bodies: int = 400, contacts_per_body: float = 3.0, mu: fl
             if body < 0:
                 continue
             G = np.hstack([np.eye(3), -_skew(points[a] - x[body])])  # v_point = G [v; w]
-            B = sign * F @ G  # 3 x 6: rows of H^T for this contact and body
+            B = sign * _fixed.matmul(F, G)  # 3 x 6: rows of H^T for this contact and body
             rr, cc = np.meshgrid(np.arange(6) + 6 * body, np.arange(3) + 3 * a, indexing="ij")
             rows.append(rr.ravel()); cols.append(cc.ravel()); vals.append(B.T.ravel())
     n = 6 * n_bodies
@@ -166,7 +167,7 @@ def random_local_problem(m: int = 10, mu_range: tuple[float, float] = (0.0, 1.0)
     rows = max(1, 3 * m - rank_deficit)
     J = rng.normal(size=(rows, 3 * m)) * (rng.random((rows, 3 * m)) < 0.3)
     J[np.arange(min(rows, 3 * m)), np.arange(min(rows, 3 * m))] += 1.0
-    W = sp.csr_matrix(J.T @ J)
+    W = sp.csr_matrix(J.T) @ sp.csr_matrix(J)
     q = rng.normal(size=3 * m)
     mu = rng.uniform(*mu_range, size=m)
     c = rng.uniform(0, cohesion, size=m) * (rng.random(m) < 0.33) if cohesion > 0 else None

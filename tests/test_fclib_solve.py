@@ -23,22 +23,23 @@ def test_shared_problem_solved_to_1e8(path):
 
 @pytest.mark.skipif(not FILES, reason="shared FCLIB data (../shared/data/fclib) not found: fresh clone")
 def test_auto_fallback_check_stops_only_a_newton_behind_nsgs():
-    # spheres-in-a-box: NSGS stalls near 2e-6, Newton converges in 13-17 steps, below NSGS by step 50
+    # spheres-in-a-box: the plain NSGS sweep (anderson=0) stalls near 1e-5, Newton converges in 13-17 steps,
+    # below NSGS by step 50
     path = next((f for f in FILES if f.name.startswith("spheres-in-a-box")), None)
     if path is None:
         pytest.skip("spheres-in-a-box not among the shared FCLIB problems")
     p = read_problem(path)
-    full = lcpgrain.solve(p, method="auto", tol=1e-8)
+    full = lcpgrain.solve(p, method="auto", tol=1e-8, anderson=0)
     assert [ph[0] for ph in full.info["phases"]] == ["nsgs", "newton"] and full.converged
     nsgs_err = full.info["phases"][0][3]
     # checked after 3 steps: Newton (from r = 0) is still above NSGS's error there, and is stopped
     early = lcpgrain.solve(p, method="newton", tol=1e-8, max_iter=3)
     assert early.error > nsgs_err
-    checked = lcpgrain.solve(p, method="auto", tol=1e-8, fallback_check=3)
+    checked = lcpgrain.solve(p, method="auto", tol=1e-8, anderson=0, fallback_check=3)
     assert checked.info["phases"][1][:3] == ("newton", "stalled", 3)
     assert checked.error == pytest.approx(nsgs_err, rel=1e-12)      # NSGS's iterate is returned
     # a plain cap
-    capped = lcpgrain.solve(p, method="auto", tol=1e-8, fallback_iter=3, fallback_check=0)
+    capped = lcpgrain.solve(p, method="auto", tol=1e-8, anderson=0, fallback_iter=3, fallback_check=0)
     assert capped.info["phases"][1][:3] == ("newton", "max_iter", 3)
     for bad in ({"fallback_iter": 0}, {"fallback_check": -1}):
         with pytest.raises(lcpgrain.solvers.SolverOptionError, match=next(iter(bad))):

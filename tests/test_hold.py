@@ -18,12 +18,13 @@ from test_bonds import _plate_scene
 
 @pytest.fixture(scope="module")
 def runs():
-    """The plate scene of test_bonds (3 bonded grains, bonds break at step 28) and its held twin, 32 steps."""
+    """The plate scene of test_bonds (3 bonded grains, bonds break at step 28, a grain comes apart about
+    ten steps later) and its held twin, 48 steps."""
     model, _ = _plate_scene()
     held = dataclasses.replace(model, bonds=model.bonds.with_hold([0, 1, 2]))
     sa = sb = initial_state(model)
     out = []
-    for _ in range(32):
+    for _ in range(48):
         sa, ra = step(model, sa)
         sb, rb = step(held, sb)
         out.append((sa, ra, sb, rb))

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from lcpgrain import _fixed
 from lcpgrain.dynamics import _assembly_kernels as _K
 from lcpgrain.problem import BodyForm, ContactProblem, GlobalContactProblem
 
@@ -200,7 +201,7 @@ def generalized_velocity(model, state) -> np.ndarray:
     V[:6 * n].reshape(n, 6)[:, :3] = state.v
     V[:6 * n].reshape(n, 6)[:, 3:] = np.einsum("nji,nj->ni", state.R, state.w)
     for j, k in enumerate(model.force_walls):
-        V[6 * n + j] = state.wall_velocity[k] @ np.asarray(model.walls[k].normal)
+        V[6 * n + j] = _fixed.dot(state.wall_velocity[k], np.asarray(model.walls[k].normal))
     return V
 
 
@@ -241,11 +242,11 @@ def contact_jacobian(model, state, contacts) -> tuple[sp.csr_matrix, np.ndarray,
             sel = wall_idx[k_of == k]
             wall = model.walls[k]
             if wall.mode == "velocity":
-                vel = F[sel] @ state.wall_velocity[k]  # (s, 3)
+                vel = _fixed.matvec(F[sel], state.wall_velocity[k])  # (s, 3)
                 w[r3[sel]] += vel
                 w_walls[r3[sel]] += vel
             elif wall.mode == "force":
-                col = F[sel] @ np.asarray(wall.normal)  # (s, 3)
+                col = _fixed.matvec(F[sel], np.asarray(wall.normal))  # (s, 3)
                 rows.append(r3[sel].ravel())
                 cols.append(np.full(3 * sel.size, 6 * n + fw[k]))
                 vals.append(col.ravel())
@@ -463,10 +464,9 @@ def _f64(a) -> np.ndarray:
 def _driven_wall_terms(d: _ModelData, contacts, wv, G, w, w_walls) -> None:
     """The driven walls' terms F V (velocity walls, into w) and F n (force walls, into G) with numpy.
 
-    The kernel computes them too; they are redone here with the very numpy
-    product of :func:`contact_jacobian` (``F @ vector``, which may round as BLAS
-    does), so that both backends agree to the last bit and a simulation runs
-    identically with either.
+    The kernel computes them too; they are redone here with the very product of
+    :func:`contact_jacobian` (:func:`lcpgrain._fixed.matvec`), so that both backends
+    agree to the last bit and a simulation runs identically with either.
     """
     b = contacts.body_b
     on = np.flatnonzero(b >= d.n)
@@ -479,12 +479,12 @@ def _driven_wall_terms(d: _ModelData, contacts, wv, G, w, w_walls) -> None:
             continue
         F = np.stack([contacts.normal[sel], contacts.t1[sel], contacts.t2[sel]], axis=1)
         if d.wall_mode[k] == _K.WALL_VELOCITY:
-            vel = F @ wv[k]
+            vel = _fixed.matvec(F, wv[k])
             rows = (3 * sel[:, None] + np.arange(3)[None, :])
             w[rows] = vel
             w_walls[rows] = vel
         else:
-            G[sel, 1, :, 0] = F @ d.wall_normal_tuple[k]
+            G[sel, 1, :, 0] = _fixed.matvec(F, np.asarray(d.wall_normal_tuple[k]))
 
 
 def _assemble_kernels(model, state, contacts, cohesion, gyro) -> Assembly:
@@ -497,8 +497,9 @@ def _assemble_kernels(model, state, contacts, cohesion, gyro) -> Assembly:
         _f64(state.R), d.n, d.wall_mode, wv, d.wall_normal, d.wall_dof, d.wall_mu, float(model.mu))
     if d.driven.size:
         _driven_wall_terms(d, contacts, wv, G, w, w_walls)
-    # the force-driven walls' speeds with numpy's dot, as generalized_velocity (same rounding)
-    fw_speed = np.array([wv[k] @ d.wall_normal_tuple[k] for k in d.fw_index], dtype=np.float64)
+    # the force-driven walls' speeds as generalized_velocity computes them (same rounding)
+    fw_speed = np.array([_fixed.dot(wv[k], np.asarray(d.wall_normal_tuple[k])) for k in d.fw_index],
+                        dtype=np.float64)
     _, f, fg, v_free = _K._free_velocity(_f64(state.v), _f64(state.R), _f64(state.w), d.mass, d.inertia,
                                          d.inv_inertia, _f64(model.gravity), fw_speed, d.fw_force, d.fw_mass,
                                          float(model.dt), bool(gyro))

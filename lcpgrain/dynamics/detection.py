@@ -133,6 +133,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from lcpgrain import _fixed
 from lcpgrain.dynamics._numba import NJIT, NJIT_PARALLEL, njit, prange
 from lcpgrain.dynamics.shapes import ShapeTable
 from lcpgrain.geometry import GeometryError
@@ -1734,8 +1735,9 @@ def _reach_factor(shapes: ShapeTable) -> float:
         u = V[prev] - V[fv]
         v = V[nxt] - V[fv]
         cos = np.einsum("ij,ij->i", u, v) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
-        theta = float(np.arccos(np.clip(cos, -1.0, 1.0)).min()) if cos.size else np.pi
-        c = 1.0 / max(np.sin(0.5 * theta), 1e-12) + 2.0
+        # sin(theta / 2) of the sharpest corner, sqrt((1 - cos theta) / 2) (no libm call)
+        half = float(np.sqrt(0.5 * (1.0 - np.clip(cos, -1.0, 1.0).max()))) if cos.size else 1.0
+        c = 1.0 / max(half, 1e-12) + 2.0
         _REACH[shapes] = c
     return c
 
@@ -1890,7 +1892,7 @@ def _narrow(shapes: ShapeTable, w: _World, pairs: np.ndarray, alert: float, opts
     if pface is None:
         pface = np.full((n_pairs, 2), -1, dtype=np.int64)
     bufs = _alloc(4 * n_pairs + 4)
-    cos_face = float(np.cos(opts.face_angle))
+    cos_face = _fixed.cos(opts.face_angle)
     max_faces = int(np.diff(shapes.face_start).max())
     max_edges = int(np.diff(shapes.edge_start).max())
     args = (w.positions, w.vertices, w.normals, w.offsets, shapes.vertex_start, shapes.face_start,
@@ -1918,7 +1920,7 @@ def _narrow(shapes: ShapeTable, w: _World, pairs: np.ndarray, alert: float, opts
 def _plane_contacts(shapes: ShapeTable, w: _World, pos, planes: Planes, alert, opts) -> Contacts:
     args = (pos, shapes.radius, w.vertices, w.normals, shapes.face_start, shapes.face_loop_start,
             shapes.face_vertices, shapes.face_areas, shapes.vertex_start, shapes.n_bodies, planes.points,
-            planes.normals, alert, float(np.cos(opts.face_angle)))
+            planes.normals, alert, _fixed.cos(opts.face_angle))
     m = _planes_kernel(False, *args, *_alloc(0)[:9])
     out = _alloc(m)
     _planes_kernel(True, *args, *out[:9])

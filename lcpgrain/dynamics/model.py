@@ -13,6 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
+from lcpgrain import _fixed
 from lcpgrain.dynamics.shapes import ShapeTable
 from lcpgrain.geometry import GeometryError
 
@@ -78,7 +79,7 @@ class Wall:
             raise ModelError(f"{label}: point, normal and velocity must have 3 components")
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n)) and np.all(np.isfinite(v))):
             raise ModelError(f"{label}: point, normal and velocity must be finite")
-        nn = np.linalg.norm(n)
+        nn = _fixed.norm(n)
         if nn == 0:
             raise ModelError(f"{label}: normal is zero")
         if self.mode not in ("fixed", "velocity", "force"):
@@ -196,9 +197,9 @@ class Model:
             nrm = np.asarray(w.normal)
             F = w.force
             if w.stiffness > 0 or w.damping > 0:
-                vd = float(np.dot(w.velocity, nrm))
-                s = float((state.wall_point[k] - np.asarray(w.point)) @ nrm)
-                V = float(state.wall_velocity[k] @ nrm)
+                vd = float(_fixed.dot(w.velocity, nrm))
+                s = float(_fixed.dot(state.wall_point[k] - np.asarray(w.point), nrm))
+                V = float(_fixed.dot(state.wall_velocity[k], nrm))
                 F += w.stiffness * (vd * state.t - s) + w.damping * (vd - V)
             out[j] = F
         return out
@@ -330,10 +331,9 @@ def make_model(shapes: ShapeTable, *, density: float = DEFAULT_DENSITY, walls=()
         raise ModelError(f"density must be > 0 and finite, got {density!r}")
     mass = rho * shapes.volume
     inertia = rho[:, None, None] * shapes.inertia
-    try:
-        inv_inertia = np.linalg.inv(inertia)
-    except np.linalg.LinAlgError:
-        raise ModelError("a body has a singular inertia tensor (degenerate shape)") from None
+    inv_inertia = _fixed.inv3(inertia)
+    if not np.all(np.isfinite(inv_inertia)):
+        raise ModelError("a body has a singular inertia tensor (degenerate shape)")
     walls = tuple(walls)
     for k, w in enumerate(walls):
         if not isinstance(w, Wall):
@@ -415,7 +415,7 @@ def initial_state(model: Model, v=None, w=None) -> State:
         raise ModelError("initial velocities must be finite")
     wp = np.array([wl.point for wl in model.walls], dtype=float).reshape(-1, 3)
     wv = np.array([wl.velocity if wl.mode == "velocity" else
-                   (np.dot(wl.velocity, wl.normal) * np.asarray(wl.normal)
+                   (_fixed.dot(wl.velocity, wl.normal) * np.asarray(wl.normal)
                     if (wl.mode == "force" and wl.stiffness == 0 and wl.damping == 0) else (0.0, 0.0, 0.0))
                    for wl in model.walls], dtype=float).reshape(-1, 3)
     bond_state = None if model.bonds is None else model.bonds.initial_state()
@@ -426,17 +426,15 @@ def initial_state(model: Model, v=None, w=None) -> State:
 def rodrigues(omega_h: np.ndarray) -> np.ndarray:
     """Rotation matrices exp(skew(phi)) for rotation vectors phi (n, 3) (radians).
 
-    Rodrigues' formula, with the series form for tiny angles so that the result
-    stays orthonormal to round-off.
+    Rodrigues' formula exp(K) = 1 + a K + b K^2, with a = sin(theta) / theta and
+    b = (1 - cos(theta)) / theta^2 from :func:`lcpgrain._fixed.rodrigues_coefficients`
+    (series below pi / 4: no cancellation at small angles, the same bits on every CPU).
     """
     phi = np.asarray(omega_h, dtype=float).reshape(-1, 3)
     th = np.linalg.norm(phi, axis=1)
-    small = th < 1e-8
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th ** 2 / 6.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th ** 2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
+    a, b = _fixed.rodrigues_coefficients(th)
     K = np.zeros((phi.shape[0], 3, 3))
     K[:, 0, 1], K[:, 0, 2] = -phi[:, 2], phi[:, 1]
     K[:, 1, 0], K[:, 1, 2] = phi[:, 2], -phi[:, 0]
     K[:, 2, 0], K[:, 2, 1] = -phi[:, 1], phi[:, 0]
-    return np.eye(3)[None] + a[:, None, None] * K + b[:, None, None] * (K @ K)
+    return np.eye(3)[None] + a[:, None, None] * K + b[:, None, None] * _fixed.matmul(K, K)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lcpgrain import _fixed
 from lcpgrain.geometry import GeometryError
 from lcpgrain.geometry.polyhedron import ConvexPolyhedron, tetrahedra_mass_properties
 
@@ -123,8 +124,8 @@ class ShapeTable:
                 raise GeometryError(f"polyhedra[{b}] has more than {MAX_FEATURES} vertices/faces/edges")
             r = p.principal_frame()[1] if principal else np.eye(3)
             c = p.centroid
-            vb = (p.vertices - c) @ r
-            nb = p.normals @ r
+            vb = _fixed.vecmat(p.vertices - c, r)
+            nb = _fixed.vecmat(p.normals, r)
             v0, e0 = vstart[-1], estart[-1]
             edge_id = {(int(i), int(j)): k for k, (i, j) in enumerate(p.edges)}
             for f, lp in enumerate(p.faces):
@@ -136,7 +137,7 @@ class ShapeTable:
                 maxfv = max(maxfv, len(lp))
             verts.append(vb)
             normals.append(nb)
-            offsets.append(p.offsets - p.normals @ c)
+            offsets.append(p.offsets - _fixed.matvec(p.normals, c))
             areas.append(p.face_areas)
             edges.append(p.edges + v0)
             vstart.append(v0 + p.n_vertices)
@@ -144,7 +145,7 @@ class ShapeTable:
             estart.append(e0 + p.n_edges)
             radius.append(np.linalg.norm(vb, axis=1).max())
             volume.append(p.volume)
-            inertia.append(r.T @ (p.inertia / p.density) @ r)
+            inertia.append(_fixed.matmul(_fixed.matmul(r.T, p.inertia / p.density), r))
             centroid.append(c)
             rotation.append(r)
         return cls._make(
@@ -177,7 +178,7 @@ class ShapeTable:
         if not np.all(np.isfinite(p)):
             raise GeometryError("tetrahedra coordinates must be finite")
         nt = p.shape[0]
-        det = np.linalg.det(p[:, 1:] - p[:, :1])
+        det = _fixed.det3(p[:, 1:] - p[:, :1])
         neg = det < 0
         p[neg, 2], p[neg, 3] = p[neg, 3].copy(), p[neg, 2].copy()
         e = p[:, _TET_EDGES[:, 1]] - p[:, _TET_EDGES[:, 0]]
@@ -188,12 +189,12 @@ class ShapeTable:
             t = int(np.argmax(flat))
             raise GeometryError(f"tetrahedron {t} is flat: volume {vol[t]:.6g} m^3 for size {size[t]:.6g} m")
         if principal:
-            w, r = np.linalg.eigh(inert)
+            w, r = _fixed.eigh3(inert)
             # deterministic signs: largest component of each axis positive, det +1
             idx = np.argmax(np.abs(r), axis=1)
             sgn = np.sign(np.take_along_axis(r, idx[:, None, :], axis=1))
             r = r * np.where(sgn == 0, 1.0, sgn)
-            r[np.linalg.det(r) < 0, :, 2] *= -1.0
+            r[_fixed.det3(r) < 0, :, 2] *= -1.0
         else:
             r = np.repeat(np.eye(3)[None], nt, axis=0)
         vb = np.einsum("tkj,tji->tki", p - c[:, None, :], r)  # (p - c) @ r per body
@@ -242,7 +243,7 @@ class ShapeTable:
     def world_vertices(self, body: int, position, rotation) -> np.ndarray:
         """(k, 3) world coordinates of one body's vertices for the pose (position, rotation)."""
         v = self.vertices[self.vertex_start[body]:self.vertex_start[body + 1]]
-        return v @ np.asarray(rotation, dtype=np.float64).T + np.asarray(position, dtype=np.float64)
+        return _fixed.vecmat(v, np.asarray(rotation, dtype=np.float64).T) + np.asarray(position, dtype=np.float64)
 
     def polyhedron(self, body: int, density: float = 1.0) -> ConvexPolyhedron:
         """One body's shape as a ConvexPolyhedron in its body frame (for checks)."""

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lcpgrain import _fixed
 from lcpgrain.dynamics.energy import Ledger
 from lcpgrain.dynamics.model import Model, ModelError, State, initial_state
 from lcpgrain.dynamics.step import StepReport, step, wall_planes
@@ -96,8 +97,8 @@ def validate_state(model: Model, state: State) -> None:
             raise _state_error(name, f"has a non-finite value (row {i})")
     if n:
         err = np.abs(np.einsum("nji,njk->nik", state.R, state.R) - np.eye(3)).max(axis=(1, 2))
-        if (err > 1e-6).any() or (np.linalg.det(state.R) <= 0).any():
-            i = int(np.argmax(np.maximum(err, (np.linalg.det(state.R) <= 0) * 1.0)))
+        if (err > 1e-6).any() or (_fixed.det3(state.R) <= 0).any():
+            i = int(np.argmax(np.maximum(err, (_fixed.det3(state.R) <= 0) * 1.0)))
             raise _state_error("R", f"is not a proper rotation for body {i} (|R^T R - I| = {err[i]:.3g})")
     bs = state.bond_state
     if model.bonds is None:

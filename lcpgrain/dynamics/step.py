@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import lcpgrain
+from lcpgrain import _fixed
 from lcpgrain.dynamics.assembly import assemble, generalized_velocity
 from lcpgrain.dynamics.detection import Contacts, Planes, detect
 from lcpgrain.dynamics.energy import StepEnergy, kinetic_energy, step_energy
@@ -308,7 +309,7 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     Vb = V_theta[:6 * n].reshape(n, 6)
     Vp = v_plus[:6 * n].reshape(n, 6)
     new.x = state.x + h * Vb[:, :3]
-    new.R = state.R @ rodrigues(h * Vb[:, 3:])
+    new.R = _fixed.matmul(state.R, rodrigues(h * Vb[:, 3:]))
     new.v = Vp[:, :3].copy()
     new.w = np.einsum("nij,nj->ni", new.R, Vp[:, 3:])
     for j, k in enumerate(model.force_walls):

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull, Delaunay, QhullError
 
+from lcpgrain import _fixed
 from lcpgrain.geometry import GeometryError
 from lcpgrain.geometry.polyhedron import (
     DEFAULT_DENSITY,
@@ -173,7 +174,7 @@ class Grain:
     @property
     def equivalent_diameter(self) -> float:
         """Diameter of the sphere of the same volume, m."""
-        return float((6.0 * self.hull.volume / np.pi) ** (1.0 / 3.0))
+        return float(np.cbrt(6.0 * self.hull.volume / np.pi))
 
     def tetrahedra(self, density: float | None = None) -> list[ConvexPolyhedron]:
         """The tetrahedra as polyhedra (exact mass properties), density default the hull's."""
@@ -185,9 +186,9 @@ class Grain:
         r = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
         t = np.zeros(3) if translation is None else np.asarray(translation, dtype=np.float64)
         hull = self.hull.transformed(r, t)
-        pts = self.points @ r.T + t
+        pts = _fixed.vecmat(self.points, r.T) + t
         b = self.bonds
-        bonds = Bonds(b.tet_i, b.tet_j, pts[b.point_index], b.point_index, b.area, b.normal @ r.T)
+        bonds = Bonds(b.tet_i, b.tet_j, pts[b.point_index], b.point_index, b.area, _fixed.vecmat(b.normal, r.T))
         return Grain(hull, pts, self.tets, self.tet_volume, bonds, self.quality, self.split, self.d, self.seed)
 
 
@@ -235,7 +236,7 @@ def random_hull_points(seed, n_vertices: int = 8, d: float = 0.04, elongation: f
     if not (0 < lo <= hi):
         raise GeometryError(f"jitter must satisfy 0 < lo <= hi, got {jitter!r}")
     rng = _rng(seed)
-    cos_min = np.cos(0.5 * np.sqrt(4.0 * np.pi / n))
+    cos_min = _fixed.cos(0.5 * np.sqrt(4.0 * np.pi / n))
     for _attempt in range(200):
         dirs = np.empty((n, 3))
         k = 0
@@ -243,8 +244,8 @@ def random_hull_points(seed, n_vertices: int = 8, d: float = 0.04, elongation: f
         while k < n and tries < 1000 * n:
             tries += 1
             u = rng.normal(size=3)
-            u /= np.linalg.norm(u)
-            if k == 0 or np.max(dirs[:k] @ u) <= cos_min:
+            u /= _fixed.norm(u)
+            if k == 0 or np.max(_fixed.matvec(dirs[:k], u)) <= cos_min:
                 dirs[k] = u
                 k += 1
         if k < n:
@@ -292,13 +293,13 @@ def dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
         # edge ij is shared by the faces opposite the two other vertices
         k, m = [v for v in range(4) if v != i and v != j]
         c = np.clip(-np.einsum("ij,ij->i", normals[:, k], normals[:, m]), -1.0, 1.0)
-        out[:, e] = np.arccos(c)
+        out[:, e] = _fixed.acos(c)
     return out
 
 
 def _orient(points: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     p = points[tets]
-    det = np.linalg.det(p[:, 1:] - p[:, :1])
+    det = _fixed.det3(p[:, 1:] - p[:, :1])
     t = tets.copy()
     neg = det < 0
     t[neg, 2], t[neg, 3] = tets[neg, 3], tets[neg, 2]
@@ -373,12 +374,12 @@ def _surface_points(hull: ConvexPolyhedron, s: float, rng: np.random.Generator) 
     edges = np.unique(np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1), axis=0)
     out = []
     for a, b in edges:
-        n_seg = int(np.ceil(np.linalg.norm(v[b] - v[a]) / s))
+        n_seg = int(np.ceil(_fixed.norm(v[b] - v[a]) / s))
         for k in range(1, n_seg):
             out.append(v[a] + (k / n_seg) * (v[b] - v[a]))
     for tri in tris:
         a, b, c = v[tri]
-        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a))
+        area = 0.5 * _fixed.norm(np.cross(b - a, c - a))
         n_target = int(round(area / (0.6 * s * s)))
         placed = 0
         for _ in range(200 * max(n_target, 1)):
@@ -400,8 +401,8 @@ def _surface_points(hull: ConvexPolyhedron, s: float, rng: np.random.Generator) 
 
 def _seg_dist(x, a, b) -> float:
     ab = b - a
-    t = min(max(float((x - a) @ ab) / float(ab @ ab), 0.0), 1.0)
-    return float(np.linalg.norm(x - (a + t * ab)))
+    t = min(max(float(_fixed.dot(x - a, ab)) / float(_fixed.dot(ab, ab)), 0.0), 1.0)
+    return _fixed.norm(x - (a + t * ab))
 
 
 def _tetrahedralize(hull: ConvexPolyhedron, interior: np.ndarray, fixed: np.ndarray | None = None):
@@ -443,7 +444,7 @@ def _delaunay(hull: ConvexPolyhedron, subgrain_size: float, rng: np.random.Gener
     while len(interior) < n_int and tries < 200 * n_int:
         tries += 1
         x = rng.uniform(lo, hi)
-        if not np.all(hull.normals @ x - hull.offsets <= -margin):
+        if not np.all(_fixed.matvec(hull.normals, x) - hull.offsets <= -margin):
             continue
         if np.min(np.linalg.norm(np.asarray(interior) - x, axis=1)) < spacing:
             continue
@@ -469,7 +470,7 @@ def _delaunay(hull: ConvexPolyhedron, subgrain_size: float, rng: np.random.Gener
             cands.append(np.delete(interior, i, axis=0))
             for _ in range(4):
                 q = interior[i] + rng.normal(scale=0.2 * s, size=3)
-                if np.all(hull.normals @ q - hull.offsets <= -inside_margin):
+                if np.all(_fixed.matvec(hull.normals, q) - hull.offsets <= -inside_margin):
                     moved = interior.copy()
                     moved[i] = q
                     cands.append(moved)
@@ -478,15 +479,14 @@ def _delaunay(hull: ConvexPolyhedron, subgrain_size: float, rng: np.random.Gener
         if q is not None:
             cands.append(np.vstack([interior, q]))
         a = p[1:] - p[0]
-        try:
-            cc = np.linalg.solve(a, 0.5 * (a * a).sum(axis=1)) + p[0]
-            r = float(np.linalg.norm(cc - p[0]))
-        except np.linalg.LinAlgError:
+        cc = _fixed.solve3(a, 0.5 * (a * a).sum(axis=1)) + p[0]
+        r = _fixed.norm(cc - p[0])
+        if not np.isfinite(r):  # a flat tetrahedron: no circumsphere
             cc, r = p.mean(axis=0), 0.0
         for _ in range(6):
             q = p.mean(axis=0) + rng.uniform(0.1, 0.9) * (hull.centroid - p.mean(axis=0))
             q = q + rng.normal(scale=0.1 * min(s, hull.radius), size=3)
-            if np.linalg.norm(q - cc) < r and np.all(hull.normals @ q - hull.offsets <= -inside_margin):
+            if _fixed.norm(q - cc) < r and np.all(_fixed.matvec(hull.normals, q) - hull.offsets <= -inside_margin):
                 cands.append(np.vstack([interior, q]))
         rounds += 1
         best, best_int = cur, None
@@ -511,25 +511,24 @@ def _sliver_point(p: np.ndarray, hull: ConvexPolyhedron):
     leaves the circumsphere (or halfway to the hull centroid if it is inside).
     """
     a = p[1:] - p[0]
-    try:
-        cc = np.linalg.solve(a, 0.5 * (a * a).sum(axis=1)) + p[0]
-    except np.linalg.LinAlgError:
+    cc = _fixed.solve3(a, 0.5 * (a * a).sum(axis=1)) + p[0]
+    if not np.all(np.isfinite(cc)):  # a flat tetrahedron: no circumsphere
         return None
     r2 = float(((cc - p[0]) ** 2).sum())
     s0 = p.mean(axis=0)
     u = hull.centroid - s0
-    nu = float(np.linalg.norm(u))
+    nu = _fixed.norm(u)
     if not (nu > 0 and np.isfinite(r2)):
         return None
     u /= nu
     w = s0 - cc
-    b = float(u @ w)
-    disc = b * b - (float(w @ w) - r2)
+    b = float(_fixed.dot(u, w))
+    disc = b * b - (float(_fixed.dot(w, w)) - r2)
     t = -b + np.sqrt(max(disc, 0.0))
     margin = 1e-3 * hull.radius
     for frac in (0.5, 0.3, 0.7, 0.15, 0.9):
         q = s0 + frac * min(t, nu) * u
-        if np.all(hull.normals @ q - hull.offsets <= -margin):
+        if np.all(_fixed.matvec(hull.normals, q) - hull.offsets <= -margin):
             return q
     return None
 

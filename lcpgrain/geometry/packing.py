@@ -70,6 +70,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lcpgrain import _fixed
 from lcpgrain.dynamics._numba import NJIT, njit
 from lcpgrain.geometry import GeometryError
 from lcpgrain.geometry.grains import Grain, random_grain
@@ -563,11 +564,11 @@ def pack_grains(n_grains: int, box=(0.3, 0.3, None), d=0.046, seed: int = 0, *, 
     shapes = ShapeTable.from_polyhedra([g.hull for g in grains0])
     cref = shapes.centroid  # each grain's centroid as drawn (about the origin)
     invm = 1.0 / shapes.volume
-    invI_b = np.linalg.inv(shapes.inertia)
+    invI_b = _fixed.inv3(shapes.inertia)
     rad = shapes.radius
     target = np.array([lx, ly, h])
 
-    s = (lx * ly * h / n) ** (1.0 / 3.0)
+    s = float(np.cbrt(lx * ly * h / n))
     nx, ny = max(1, int(round(lx / s))), max(1, int(round(ly / s)))
     nz = max(1, int(math.ceil(n / (nx * ny))))
     cell0 = target / np.array([nx, ny, nz])
@@ -625,7 +626,7 @@ def pack_grains(n_grains: int, box=(0.3, 0.3, None), d=0.046, seed: int = 0, *, 
                                   np.ascontiguousarray(pt), np.ascontiguousarray(gap), np.ascontiguousarray(pos_),
                                   invm, invI, n, margin, int(max_sweeps), sweep_tol)
             pos_ = pos_ + dx
-            R_ = _rodrigues(dth) @ R_
+            R_ = _fixed.matmul(_rodrigues(dth), R_)
         return pos_, R_, max_rounds, worst
 
     def compress(rng_a):
@@ -686,7 +687,7 @@ def pack_grains(n_grains: int, box=(0.3, 0.3, None), d=0.046, seed: int = 0, *, 
     t_compress = time.perf_counter() - t0
 
     # place the grains: x -> R (x - c_ref) + pos
-    grains = tuple(g.transformed(R[k], pos[k] - R[k] @ cref[k]) for k, g in enumerate(grains0))
+    grains = tuple(g.transformed(R[k], pos[k] - _fixed.matvec(R[k], cref[k])) for k, g in enumerate(grains0))
     box_out = (lx, ly, h)
     t0 = time.perf_counter()
     wall_gap = _wall_gaps(grains, box_out)

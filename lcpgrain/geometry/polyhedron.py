@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from lcpgrain import _fixed
 from lcpgrain.geometry import GeometryError
 
 __all__ = ["DEFAULT_DENSITY", "ConvexPolyhedron", "mass_properties", "tetrahedra_mass_properties"]
@@ -121,7 +122,7 @@ def tetrahedra_mass_properties(points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     c = p.mean(axis=1)
     y = p - c[:, None, :]
     e = p[:, 1:, :] - p[:, :1, :]
-    vol = np.abs(np.linalg.det(e)) / 6.0
+    vol = np.abs(_fixed.det3(e)) / 6.0
     # For a tetrahedron centred at its centroid, sum of y_i = 0, so the covariance
     # det/120 (sum v v^T + s s^T) about a vertex reduces to V/20 sum y_i y_i^T.
     cov = np.einsum("n,nij,nik->njk", vol / 20.0, y, y)
@@ -189,7 +190,7 @@ class ConvexPolyhedron:
         """
         p = _check_points(points)
         _check_density(density)
-        size = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
+        size = _fixed.norm(p.max(axis=0) - p.min(axis=0))
         if not size > 0.0:
             raise GeometryError(f"points are all coincident at {p[0]}: zero volume")
         try:
@@ -218,8 +219,8 @@ class ConvexPolyhedron:
         _check_density(density)
         if p.shape[0] != 4:
             raise GeometryError(f"a tetrahedron has 4 vertices, got {p.shape[0]}")
-        det = float(np.linalg.det(p[1:] - p[0]))
-        size = float(max(np.linalg.norm(p[i] - p[j]) for i in range(4) for j in range(i)))
+        det = float(_fixed.det3(p[1:] - p[0]))
+        size = float(max(_fixed.norm(p[i] - p[j]) for i in range(4) for j in range(i)))
         if not abs(det) / 6.0 > VOLUME_RTOL * size**3:
             raise GeometryError(f"flat tetrahedron: volume {abs(det) / 6.0:.6g} m^3 for size {size:.6g} m")
         if det > 0:
@@ -312,11 +313,11 @@ class ConvexPolyhedron:
             ``inertia == axes @ diag(moments) @ axes.T``. Each column is signed so that
             its largest component is positive (deterministic).
         """
-        w, q = np.linalg.eigh(self.inertia)
+        w, q = _fixed.eigh3(self.inertia)
         for k in range(3):
             if q[np.argmax(np.abs(q[:, k])), k] < 0:
                 q[:, k] = -q[:, k]
-        if np.linalg.det(q) < 0:
+        if _fixed.det3(q) < 0:
             q[:, 2] = -q[:, 2]
         return w, q
 
@@ -331,15 +332,15 @@ class ConvexPolyhedron:
         """
         r = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
         t = np.zeros(3) if translation is None else np.asarray(translation, dtype=np.float64)
-        if r.shape != (3, 3) or not np.allclose(r.T @ r, np.eye(3), atol=1e-12) or np.linalg.det(r) < 0:
+        if r.shape != (3, 3) or not np.allclose(_fixed.matmul(r.T, r), np.eye(3), atol=1e-12) or _fixed.det3(r) < 0:
             raise GeometryError(f"rotation must be a proper 3x3 rotation, got {r!r}")
         if t.shape != (3,) or not np.all(np.isfinite(t)):
             raise GeometryError(f"translation must be a finite (3,) vector, got {t!r}")
-        verts = self.vertices @ r.T + t
-        normals = self.normals @ r.T
-        offsets = self.offsets + normals @ t
-        centroid = r @ self.centroid + t
-        inertia = r @ self.inertia @ r.T
+        verts = _fixed.vecmat(self.vertices, r.T) + t
+        normals = _fixed.vecmat(self.normals, r.T)
+        offsets = self.offsets + _fixed.matvec(normals, t)
+        centroid = _fixed.matvec(r, self.centroid) + t
+        inertia = _fixed.matmul(_fixed.matmul(r, self.inertia), r.T)
         inertia = 0.5 * (inertia + inertia.T)
         for a in (verts, normals, offsets, centroid, inertia):
             a.setflags(write=False)
@@ -349,7 +350,7 @@ class ConvexPolyhedron:
     def contains(self, x, tol: float = 0.0) -> np.ndarray:
         """(k,) bool: which points x (k, 3) satisfy n_f . x <= offset_f + tol for all faces."""
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-        return np.all(x @ self.normals.T <= self.offsets + tol, axis=1)
+        return np.all(_fixed.vecmat(x, self.normals.T) <= self.offsets + tol, axis=1)
 
 
 # ---------------------------------------------------------------------- helpers
@@ -408,7 +409,7 @@ def _merge_faces(p: np.ndarray, hull: ConvexHull, tol: float) -> list:
         # third vertices
         ot = [int(v) for v in simp[t] if v != i and v != j][0]
         ou = [int(v) for v in simp[u] if v != i and v != j][0]
-        if abs(eq[t, :3] @ p[ou] + eq[t, 3]) <= tol and abs(eq[u, :3] @ p[ot] + eq[u, 3]) <= tol:
+        if abs(_fixed.dot(eq[t, :3], p[ou]) + eq[t, 3]) <= tol and abs(_fixed.dot(eq[u, :3], p[ot]) + eq[u, 3]) <= tol:
             ra, rb = find(t), find(u)
             if ra != rb:
                 parent[max(ra, rb)] = min(ra, rb)
@@ -448,7 +449,7 @@ def _drop_collinear(p: np.ndarray, loop: list, tol: float) -> list:
         for k in range(len(loop)):
             a, b, c = p[loop[k - 1]], p[loop[k]], p[loop[(k + 1) % len(loop)]]
             ac = c - a
-            dist = np.linalg.norm(np.cross(b - a, ac)) / max(np.linalg.norm(ac), 1e-300)
+            dist = _fixed.norm(np.cross(b - a, ac)) / max(_fixed.norm(ac), 1e-300)
             if dist <= tol:
                 loop = loop[:k] + loop[k + 1:]
                 changed = True

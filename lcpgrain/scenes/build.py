@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lcpgrain import _fixed
 from lcpgrain.dynamics.bonds import HOLD_FACTOR, BondError, build_bonds
 from lcpgrain.dynamics.model import make_model
 from lcpgrain.dynamics.shapes import ShapeTable
@@ -125,16 +126,16 @@ def grain_model(grains, breakable=True, *, walls=(), C_n: float = 1e6, mu: float
 
 def rotation_to(a, b) -> np.ndarray:
     """Proper rotation taking unit vector a to unit vector b (Rodrigues)."""
-    a = np.asarray(a, float) / np.linalg.norm(a)
-    b = np.asarray(b, float) / np.linalg.norm(b)
+    a = np.asarray(a, float) / _fixed.norm(a)
+    b = np.asarray(b, float) / _fixed.norm(b)
     v = np.cross(a, b)
-    c = float(a @ b)
+    c = float(_fixed.dot(a, b))
     if c < -1 + 1e-12:  # opposite: rotate by pi about any axis normal to a
         axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
+        axis /= _fixed.norm(axis)
         return 2 * np.outer(axis, axis) - np.eye(3)
     K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + K + K @ K / (1 + c)
+    return np.eye(3) + K + _fixed.matmul(K, K) / (1 + c)
 
 
 def rest_on_largest_face(grain, z: float = 0.0):

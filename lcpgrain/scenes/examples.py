@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from lcpgrain import _fixed
 from lcpgrain.dynamics.model import Wall, initial_state, make_model
 from lcpgrain.dynamics.shapes import ShapeTable
 from lcpgrain.dynamics.simulation import Simulation
@@ -81,7 +82,7 @@ def incline(angle: float = 30.0, mu: float = 0.4, L: float = 0.02, duration: flo
     t0 = time.perf_counter()
     g = 9.81
     a = math.radians(angle)
-    gravity = (g * math.sin(a), 0.0, -g * math.cos(a))
+    gravity = (g * _fixed.sin(a), 0.0, -g * _fixed.cos(a))
     model = make_model(ShapeTable.from_polyhedra([cube(L)]), walls=[Wall((0, 0, 0), (0, 0, 1), name="slope")],
                        gravity=gravity, dt=dt, mu=mu, tol=tol)
     sim = Simulation(model, keep_history=False)
@@ -93,7 +94,7 @@ def incline(angle: float = 30.0, mu: float = 0.4, L: float = 0.02, duration: flo
     half = len(ts) // 2
     a_meas = float(np.polyfit(ts[half:], vs[half:], 1)[0])
     sticks = math.tan(a) < mu
-    a_ana = 0.0 if sticks else g * (math.sin(a) - mu * math.cos(a))
+    a_ana = 0.0 if sticks else g * (_fixed.sin(a) - mu * _fixed.cos(a))
     if sticks:
         ok = abs(a_meas) <= 1e-6 * g
     else:
@@ -160,10 +161,10 @@ def plate(n: int = 12, d: float = 0.02, speed: float = 0.1, duration: float = 0.
     for k in range(n):
         layer, kk = divmod(k, per_layer)
         i, j = divmod(kk, side)
-        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
-        if np.linalg.det(R) < 0:
+        R = _fixed.polar3(rng.normal(size=(3, 3)))
+        if _fixed.det3(R) < 0:
             R[:, 0] *= -1
-        pts = base @ R.T
+        pts = _fixed.vecmat(base, R.T)
         c = np.array([(i + 0.5 + 0.5 * layer) * 1.05 * d, (j + 0.5 + 0.5 * layer) * 1.05 * d,
                       -pts[:, 2].min() + layer * 1.0 * d + 1e-4 * d])
         tets.append(ConvexPolyhedron.from_points(pts + c))

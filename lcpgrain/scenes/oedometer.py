@@ -59,6 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lcpgrain import _fixed
 from lcpgrain.dynamics.bonds import HOLD_FACTOR
 from lcpgrain.dynamics.model import Wall, spring_step_limit
 from lcpgrain.dynamics.simulation import Simulation
@@ -81,10 +82,10 @@ class OedometerError(ValueError):
 def _kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation R and translation t minimising |R P + t - Q| (rows are points)."""
     cp, cq = P.mean(axis=0), Q.mean(axis=0)
-    U, _, Vt = np.linalg.svd((P - cp).T @ (Q - cq))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, cq - R @ cp
+    # Q - cq = (P - cp) R^T: the covariance (P - cp)^T (Q - cq) = C R^T, C symmetric positive,
+    # so R^T is its polar factor (the same bits on every CPU: lcpgrain._fixed)
+    R = _fixed.polar3(_fixed.matmul((P - cp).T, Q - cq)).T
+    return R, cq - _fixed.matvec(R, cp)
 
 
 @dataclass
@@ -214,8 +215,8 @@ def _moved(grains, model, state) -> list:
     """The grains moved as the rigid bodies 0..n-1 of an unbreakable ``model`` are in ``state``."""
     moved = []
     for k, g in enumerate(grains):
-        Rd = state.R[k] @ model.shapes.rotation[k].T
-        td = state.x[k] - Rd @ model.shapes.centroid[k]
+        Rd = _fixed.matmul(state.R[k], model.shapes.rotation[k].T)
+        td = state.x[k] - _fixed.matvec(Rd, model.shapes.centroid[k])
         moved.append(g.transformed(rotation=Rd, translation=td))
     return moved
 
@@ -371,7 +372,7 @@ def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
         _, lab = bonds.fragments(bstate)  # labels every body (an unbreakable grain is its own fragment)
     v = np.bincount(lab, weights=vol)
     v = v[v > 0]
-    return (6.0 * v / np.pi) ** (1.0 / 3.0)
+    return np.cbrt(6.0 * v / np.pi)
 
 
 def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float, tol: float, solver: str,
@@ -706,7 +707,7 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, pai
 
 def default_box_side(n_grains: int) -> float:
     """Box side (m) for ``n_grains``: the study's 30 cm for 850 grains, scaled by (n / 850)^(1/3)."""
-    return 0.30 * (n_grains / 850.0) ** (1.0 / 3.0)
+    return 0.30 * float(np.cbrt(n_grains / 850.0))
 
 
 def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: OedometerResult | None = None,

@@ -63,6 +63,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from lcpgrain._fixed import _log, _sincos
 from lcpgrain._numba import njit
 from lcpgrain.laws import _proj_cone
 from lcpgrain.residual import _errors
@@ -291,8 +292,8 @@ def _slide_fallback(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu,
     prev_valid = False
     for k in range(nring + 1):
         t = -math.pi + 2.0 * math.pi * k / nring
-        D, rn, g, dg, lam = _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu,
-                                        math.cos(t), math.sin(t))
+        st, ct = _sincos(t)
+        D, rn, g, dg, lam = _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, ct, st)
         valid = D > 0.0 and lam >= 0.0
         if valid and prev_valid and g * prev_g <= 0.0:
             lo = prev_th
@@ -300,16 +301,15 @@ def _slide_fallback(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu,
             glo = prev_g
             for _ in range(80):
                 mid = 0.5 * (lo + hi)
-                D, rn, gm, dg, lam = _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu,
-                                                 math.cos(mid), math.sin(mid))
+                sm, cm = _sincos(mid)
+                D, rn, gm, dg, lam = _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, cm, sm)
                 if gm * glo <= 0.0:
                     hi = mid
                 else:
                     lo = mid
                     glo = gm
             th = 0.5 * (lo + hi)
-            c = math.cos(th)
-            s = math.sin(th)
+            s, c = _sincos(th)
             D, rn, g, dg, lam = _slide_eval(A00, A01, A02, A10, A11, A12, A20, A21, A22, b0, b1, b2, mu, c, s)
             if D > 0.0 and rn >= 0.0 and lam >= -1e-12 * scale:
                 return rn, mu * rn * c, mu * rn * s, 3
@@ -781,8 +781,9 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
             while j > h0 and hs[j] > mid:
                 j -= 1
             if hs[j] < sweeps and he[j] > 0.0 and err > 0.0:
-                rate = (err / he[j]) ** (1.0 / (sweeps - hs[j]))
-                if rate >= 1.0 or math.log(tol / err) / math.log(rate) > predict_sweeps:
+                # rate = (err / he[j])^(1 / (sweeps - hs[j])), compared through its logarithm
+                lr = _log(err / he[j]) / (sweeps - hs[j])
+                if lr >= 0.0 or _log(tol / err) / lr > predict_sweeps:
                     stalled = True
         if stalled:
             if remedy_omega <= 0.0 or remedy_at >= 0:
@@ -810,10 +811,10 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
         # did not fall
         k = sweeps - last_check
         step = 2 * k
-        if last_err > 0.0 and err > 0.0 and err < last_err:
-            rate = (err / last_err) ** (1.0 / k)
-            if rate < 1.0:
-                step = int(math.log(tol / err) / math.log(rate))
+        if last_err > 0.0 and err > 0.0 and err / last_err < 1.0:
+            # sweeps to tol at the rate (err / last_err)^(1 / k): k log(tol / err) / log(err / last_err)
+            est = k * (_log(tol / err) / _log(err / last_err))
+            step = int(est) if est < max_check else max_check
         if step < 1:
             step = 1
         if step > max_check:

@@ -1,0 +1,418 @@
+"""Small dense linear algebra and elementary functions with the same rounding on every CPU.
+
+numpy's ``@``, ``np.dot``, ``np.linalg.norm`` of a vector and ``np.linalg`` hand
+their work to BLAS and LAPACK, whose kernels are chosen at run time for the CPU
+(OpenBLAS: Haswell, SkylakeX, Zen, ...): with fused multiply-adds or not, other
+blockings, other summation orders. The results then differ in the last bits from
+one machine to another, and a trajectory that crosses a threshold (a bond that
+breaks, a contact that opens) parts from there on. The functions here compute
+the products the engine needs as sums of elementwise numpy products in a fixed
+order (every product and sum rounded once, never fused), so a run gives the same
+bits wherever the same numpy is installed. They are meant for small inner
+dimensions (3, 4, 6): the arrays may be large, the contracted axis is short.
+
+The C library's ``sin``, ``cos``, ``exp``, ``log``, ``pow`` and ``acos`` (which numpy and
+numba call) come in variants chosen for the CPU too (glibc has FMA builds of them), which
+differ in the last bit on about one argument in 1,500. :func:`sin`, :func:`cos`,
+:func:`log`, :func:`acos` and :func:`rodrigues_coefficients` are written here with
+IEEE additions, multiplications, divisions and square roots only (Cody-Waite argument
+reduction and Taylor series evaluated by Horner's rule), accurate to a few units in the
+last place; the ``_``-prefixed scalar versions are for numba kernels.
+
+Every function broadcasts over leading axes like its numpy counterpart.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lcpgrain._numba import njit
+
+__all__ = ["sin", "cos", "log", "acos", "rodrigues_coefficients", "dot", "matvec", "vecmat", "matmul", "norm", "det3", "inv3", "solve3", "eigh3", "polar3"]
+
+
+def dot(a, b) -> np.ndarray:
+    """Sum over the last axis of ``a * b``, left to right (``(a * b).sum(-1)`` in a fixed order).
+
+    Parameters
+    ----------
+    a, b : (..., k) array_like
+        Broadcast against each other.
+
+    Returns
+    -------
+    (...) ndarray, or float for 1-D inputs.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    k = a.shape[-1]
+    if b.shape[-1] != k:
+        raise ValueError(f"dot: last axes differ ({k} and {b.shape[-1]})")
+    if k == 0:
+        return np.zeros(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]))
+    out = a[..., 0] * b[..., 0]
+    for i in range(1, k):
+        out = out + a[..., i] * b[..., i]
+    return out
+
+
+def matvec(A, x) -> np.ndarray:
+    """``A @ x`` for A (..., n, k) and x (..., k): (..., n), each entry :func:`dot` of a row with x."""
+    A = np.asarray(A, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    return dot(A, x[..., None, :])
+
+
+def vecmat(x, A) -> np.ndarray:
+    """``x @ A`` for x (..., k) and A (..., k, n): (..., n); ``points @ R.T`` rotates rows of points by R."""
+    x = np.asarray(x, dtype=np.float64)
+    A = np.asarray(A, dtype=np.float64)
+    k = A.shape[-2]
+    if x.shape[-1] != k:
+        raise ValueError(f"vecmat: x has {x.shape[-1]} components, A has {k} rows")
+    out = x[..., 0, None] * A[..., 0, :]
+    for i in range(1, k):
+        out = out + x[..., i, None] * A[..., i, :]
+    return out
+
+
+def matmul(A, B) -> np.ndarray:
+    """``A @ B`` for A (..., n, k) and B (..., k, p): (..., n, p), sums over k left to right."""
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    k = A.shape[-1]
+    if B.shape[-2] != k:
+        raise ValueError(f"matmul: inner dimensions differ ({k} and {B.shape[-2]})")
+    out = A[..., :, 0, None] * B[..., None, 0, :]
+    for i in range(1, k):
+        out = out + A[..., :, i, None] * B[..., None, i, :]
+    return out
+
+
+def norm(x, axis=None):
+    """Euclidean norm: of the whole array (axis None) or along ``axis``, as sqrt of a fixed-order sum of squares.
+
+    Returns
+    -------
+    float (axis None) or ndarray.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if axis is None:
+        return float(math.sqrt(_sumsq(np.ascontiguousarray(x).reshape(-1))))
+    return np.sqrt(dot(np.moveaxis(x, axis, -1), np.moveaxis(x, axis, -1)))
+
+
+@njit
+def _sumsq(x):
+    s = 0.0
+    for i in range(x.shape[0]):
+        s += x[i] * x[i]
+    return s
+
+
+def det3(A) -> np.ndarray:
+    """Determinants of (..., 3, 3) matrices (the rule of Sarrus, cofactors of the first row)."""
+    A = np.asarray(A, dtype=np.float64)
+    c0 = A[..., 1, 1] * A[..., 2, 2] - A[..., 1, 2] * A[..., 2, 1]
+    c1 = A[..., 1, 2] * A[..., 2, 0] - A[..., 1, 0] * A[..., 2, 2]
+    c2 = A[..., 1, 0] * A[..., 2, 1] - A[..., 1, 1] * A[..., 2, 0]
+    return A[..., 0, 0] * c0 + A[..., 0, 1] * c1 + A[..., 0, 2] * c2
+
+
+def inv3(A) -> np.ndarray:
+    """Inverses of (..., 3, 3) matrices by the adjugate; a singular one gives inf or nan entries."""
+    A = np.asarray(A, dtype=np.float64)
+    a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 0, 2]
+    d, e, f = A[..., 1, 0], A[..., 1, 1], A[..., 1, 2]
+    g, h, i = A[..., 2, 0], A[..., 2, 1], A[..., 2, 2]
+    adj = np.empty(A.shape)
+    adj[..., 0, 0] = e * i - f * h
+    adj[..., 0, 1] = c * h - b * i
+    adj[..., 0, 2] = b * f - c * e
+    adj[..., 1, 0] = f * g - d * i
+    adj[..., 1, 1] = a * i - c * g
+    adj[..., 1, 2] = c * d - a * f
+    adj[..., 2, 0] = d * h - e * g
+    adj[..., 2, 1] = b * g - a * h
+    adj[..., 2, 2] = a * e - b * d
+    det = a * adj[..., 0, 0] + b * adj[..., 1, 0] + c * adj[..., 2, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return adj / det[..., None, None]
+
+
+def solve3(A, b) -> np.ndarray:
+    """x with A x = b for (..., 3, 3) A and (..., 3) b (Cramer's rule); non-finite where A is singular."""
+    return matvec(inv3(A), b)
+
+
+def polar3(A, max_iter: int = 60) -> np.ndarray:
+    """The orthogonal factor U of the polar decomposition A = U P of one invertible 3x3 A.
+
+    Newton's iteration X <- (X + X^-T) / 2 from X = A, scaled by |det X|^(-1/3) for
+    the first steps; it stops when a step changes X by less than 4 eps.
+    """
+    X = np.array(A, dtype=np.float64).reshape(3, 3)
+    for k in range(max_iter):
+        Xi = inv3(X).T
+        if not np.all(np.isfinite(Xi)):
+            raise ValueError("polar3: singular matrix")
+        g = 1.0 / float(np.cbrt(abs(float(det3(X))))) if k < 6 else 1.0
+        Y = 0.5 * (g * X + Xi / g)
+        if float(np.abs(Y - X).max()) <= 4.0 * np.finfo(np.float64).eps:
+            return Y
+        X = Y
+    return X
+
+
+@njit
+def _jacobi3(A, w, V):
+    """Cyclic Jacobi on one symmetric 3x3 A (overwritten): eigenvalues w, eigenvectors columns of V."""
+    for i in range(3):
+        for j in range(3):
+            V[i, j] = 1.0 if i == j else 0.0
+    for _sweep in range(50):
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        scale = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
+        if off <= 1e-36 * scale or off == 0.0:
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            apq = A[p, q]
+            if apq == 0.0:
+                continue
+            theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+            t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            c = 1.0 / math.sqrt(t * t + 1.0)
+            s = t * c
+            for k in range(3):
+                akp = A[k, p]
+                akq = A[k, q]
+                A[k, p] = c * akp - s * akq
+                A[k, q] = s * akp + c * akq
+            for k in range(3):
+                apk = A[p, k]
+                aqk = A[q, k]
+                A[p, k] = c * apk - s * aqk
+                A[q, k] = s * apk + c * aqk
+            for k in range(3):
+                vkp = V[k, p]
+                vkq = V[k, q]
+                V[k, p] = c * vkp - s * vkq
+                V[k, q] = s * vkp + c * vkq
+    for i in range(3):
+        w[i] = A[i, i]
+
+
+@njit
+def _eigh3_all(A, w, V):
+    B = np.empty((3, 3))
+    for n in range(A.shape[0]):
+        for i in range(3):
+            for j in range(3):
+                B[i, j] = 0.5 * (A[n, i, j] + A[n, j, i])
+        _jacobi3(B, w[n], V[n])
+        # ascending order (insertion sort of 3, columns follow)
+        for i in range(1, 3):
+            j = i
+            while j > 0 and w[n, j - 1] > w[n, j]:
+                tmp = w[n, j - 1]
+                w[n, j - 1] = w[n, j]
+                w[n, j] = tmp
+                for k in range(3):
+                    tmp = V[n, k, j - 1]
+                    V[n, k, j - 1] = V[n, k, j]
+                    V[n, k, j] = tmp
+                j -= 1
+
+
+def eigh3(A) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and eigenvectors (columns) of symmetric (..., 3, 3) matrices, by cyclic Jacobi.
+
+    Returns ``(w, V)`` with ``A == V @ diag(w) @ V.T`` to rounding, like ``np.linalg.eigh``
+    (the signs of the columns are Jacobi's: fix them where they matter).
+    """
+    A = np.asarray(A, dtype=np.float64)
+    lead = A.shape[:-2]
+    flat = np.ascontiguousarray(A.reshape(-1, 3, 3))
+    w = np.empty((flat.shape[0], 3))
+    V = np.empty((flat.shape[0], 3, 3))
+    _eigh3_all(flat, w, V)
+    return w.reshape(*lead, 3), V.reshape(*lead, 3, 3)
+
+
+
+# --------------------------------------------------------------------------- elementary functions
+
+# pi / 2 in three 33-bit pieces: k * _PIO2_1 and k * _PIO2_2 are exact for |k| < 2^20
+_PIO2_1 = 1.57079632673412561417e+00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_3 = 2.02226624871116645580e-21
+_TWO_OVER_PI = 0.63661977236758134308
+# ln 2 in two pieces: e * _LN2_HI is exact for |e| < 2^11
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_SQRT_HALF = 0.70710678118654752440
+_SQRT3 = 1.73205080756887729353
+_TAN_PI_12 = 0.26794919243112270647
+_PI = 3.14159265358979311600e+00
+_PI_2 = 1.57079632679489655800e+00
+_PI_6 = 0.52359877559829881566
+
+
+_INV_FACT = np.array([1.0 / math.factorial(k) for k in range(24)])
+
+
+@njit(inline="always")
+def _sin_tail(z):
+    """(sin r / r - 1) / r^2 as a polynomial in z = r^2 (terms to r^22)."""
+    p = -_INV_FACT[23]
+    for k in (21, 19, 17, 15, 13, 11, 9, 7, 5):
+        p = p * z + (_INV_FACT[k] if (k // 2) % 2 == 0 else -_INV_FACT[k])
+    return p * z - _INV_FACT[3]
+
+
+@njit(inline="always")
+def _cos_tail(z):
+    """(cos r - 1 + r^2 / 2) / r^4 as a polynomial in z = r^2 (terms to r^22)."""
+    p = -_INV_FACT[22]
+    for k in (20, 18, 16, 14, 12, 10, 8, 6):
+        p = p * z + (_INV_FACT[k] if (k // 2) % 2 == 0 else -_INV_FACT[k])
+    return p * z + _INV_FACT[4]
+
+
+@njit
+def _sincos(x):
+    """(sin x, cos x) of a float (radians), by reduction to |r| <= pi / 4."""
+    if not math.isfinite(x):
+        return math.nan, math.nan
+    k = math.floor(x * _TWO_OVER_PI + 0.5)
+    r = x - k * _PIO2_1
+    r = r - k * _PIO2_2
+    r = r - k * _PIO2_3
+    z = r * r
+    s = r + r * z * _sin_tail(z)
+    c = 1.0 - 0.5 * z + z * z * _cos_tail(z)
+    q = int(k) & 3
+    if q == 0:
+        return s, c
+    if q == 1:
+        return c, -s
+    if q == 2:
+        return -s, -c
+    return -c, s
+
+
+@njit
+def _log(x):
+    """Natural logarithm of a float: x = m 2^e with m in [sqrt(1/2), sqrt(2)), then atanh's series."""
+    if not x > 0.0:
+        return -math.inf if x == 0.0 else math.nan
+    if x == math.inf:
+        return math.inf
+    m, e = math.frexp(x)
+    if m < _SQRT_HALF:
+        m *= 2.0
+        e -= 1
+    s = (m - 1.0) / (m + 1.0)
+    z = s * s
+    p = 1.0 / 25.0
+    for k in (23, 21, 19, 17, 15, 13, 11, 9, 7, 5, 3):
+        p = p * z + 1.0 / k
+    return e * _LN2_HI + (e * _LN2_LO + 2.0 * s * (1.0 + z * p))
+
+
+@njit(inline="always")
+def _atan_unit(t):
+    """atan t for 0 <= t <= 1."""
+    base = 0.0
+    if t > _TAN_PI_12:  # atan t = pi/6 + atan((sqrt3 t - 1) / (t + sqrt3))
+        t = (_SQRT3 * t - 1.0) / (t + _SQRT3)
+        base = _PI_6
+    z = t * t
+    p = 1.0 / 33.0
+    for k in (31, 29, 27, 25, 23, 21, 19, 17, 15, 13, 11, 9, 7, 5, 3):
+        p = p * z + (1.0 / k if (k // 2) % 2 == 0 else -1.0 / k)
+    return base + (t + t * z * p)
+
+
+@njit
+def _acos(x):
+    """acos x (radians) for -1 <= x <= 1: 2 atan(sqrt((1 - x) / (1 + x)))."""
+    if not (-1.0 <= x <= 1.0):
+        return math.nan
+    if x == -1.0:
+        return _PI
+    t = math.sqrt((1.0 - x) / (1.0 + x))
+    if t <= 1.0:
+        return 2.0 * _atan_unit(t)
+    return 2.0 * (_PI_2 - _atan_unit(1.0 / t))
+
+
+@njit
+def _rodrigues_ab(th):
+    """(sin th / th, (1 - cos th) / th^2) for th >= 0, by their series below pi / 4."""
+    if th <= 0.78539816339744830962:
+        z = th * th
+        return 1.0 + z * _sin_tail(z), 0.5 - z * _cos_tail(z)
+    s, c = _sincos(th)
+    return s / th, (1.0 - c) / (th * th)
+
+
+@njit
+def _map1(fn_id, x, out):
+    for i in range(x.shape[0]):
+        if fn_id == 0:
+            out[i] = _sincos(x[i])[0]
+        elif fn_id == 1:
+            out[i] = _sincos(x[i])[1]
+        elif fn_id == 2:
+            out[i] = _log(x[i])
+        else:
+            out[i] = _acos(x[i])
+    return out
+
+
+def _apply(fn_id, x):
+    a = np.asarray(x, dtype=np.float64)
+    flat = np.ascontiguousarray(a).reshape(-1)
+    out = _map1(fn_id, flat, np.empty_like(flat)).reshape(a.shape)
+    return float(out) if a.ndim == 0 else out
+
+
+def sin(x):
+    """sin x (radians), elementwise; float for a scalar."""
+    return _apply(0, x)
+
+
+def cos(x):
+    """cos x (radians), elementwise; float for a scalar."""
+    return _apply(1, x)
+
+
+def log(x):
+    """Natural logarithm, elementwise (-inf at 0, nan below); float for a scalar."""
+    return _apply(2, x)
+
+
+def acos(x):
+    """acos x (radians) for -1 <= x <= 1 (nan outside), elementwise; float for a scalar."""
+    return _apply(3, x)
+
+
+@njit
+def _rodrigues_all(th, a, b):
+    for i in range(th.shape[0]):
+        a[i], b[i] = _rodrigues_ab(th[i])
+
+
+def rodrigues_coefficients(theta) -> tuple[np.ndarray, np.ndarray]:
+    """(sin theta / theta, (1 - cos theta) / theta^2) for rotation angles theta >= 0 (n,), radians.
+
+    The coefficients of Rodrigues' formula exp(K) = 1 + a K + b K^2 (K the skew matrix of
+    a rotation vector of length theta); 1 and 1/2 at theta = 0.
+    """
+    th = np.ascontiguousarray(theta, dtype=np.float64).reshape(-1)
+    a = np.empty_like(th)
+    b = np.empty_like(th)
+    _rodrigues_all(th, a, b)
+    return a, b
