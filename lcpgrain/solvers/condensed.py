@@ -27,7 +27,8 @@ the rigid fragments, then recovers the bond reactions:
    block graph of W (two bond points share a block when they share a body;
    bond points of different fragments never do). All other contacts form E.
 2. Per fragment, a pivoted Cholesky of the diagonally scaled W_FF
-   (LAPACK ``dpstrf``: D^-1 W_FF D^-1 = L_f L_f^T with rank k) gives, exactly on
+   (:func:`lcpgrain._fixed.pivoted_cholesky`, the factor of LAPACK's ``dpstrf`` in a
+   fixed order of operations: D^-1 W_FF D^-1 = L_f L_f^T with rank k) gives, exactly on
    the range of W_FF (where W_FE and, up to round-off, q_F lie),
 
        W_EF W_FF^+ W_FE = C^T C,   C = L11^-1 (D^-1 W_FE)[piv]     (k x 3|E_F|)
@@ -113,11 +114,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
-from scipy.linalg.lapack import dpotrf, dpotri, dpstrf, dtrtri
 from scipy.sparse.csgraph import connected_components
 
+from lcpgrain import _fixed
+from lcpgrain._fixed import (gram, gram_into, lower_inverse, lower_matmul, matvec_nb, pivoted_cholesky, spd_inverse,
+                             tmatvec_nb)
 from lcpgrain._numba import njit
 from lcpgrain.problem import ContactProblem
 from lcpgrain.residual import fc3d_error, natural_map
@@ -450,7 +452,7 @@ class _Factor:
     that arbitrary basis). Pivoted Cholesky D^-1 W_FF D^-1 = L_f L_f^T (rank k, L11
     its k x k pivot block), G = L_f^T L_f: C = L11^-1 (D^-1 W_FE)[piv],
     g = L11^-1 (D^-1 q_F)[piv], r_F = -D^-1 L_f G^-1 (g + C r_E). L11^-1 and G^-1
-    are kept explicitly (dtrtri, dpotri: 66 x 66 on star grains, G's condition that
+    are kept explicitly (66 x 66 on star grains, G's condition that
     of the scaled W_FF on its range, 35 there), so that a reused factor costs two
     small products per step.
 
@@ -483,33 +485,34 @@ class _Factor:
         d = np.sqrt(s.reshape(-1))
         dinv = 1.0 / d
         A = WFF * dinv[:, None] * dinv[None, :]
-        c, piv, k, info = dpstrf(A, tol=rank_tol, lower=1)
-        if info < 0 or k < 1:
+        Lf, pk, Li, Gi, ok = _factor_kernel(A, float(rank_tol))
+        if not ok:
             raise _Singular
-        p = piv - 1                      # A[p][:, p] = L L^T, L (3f, k) in pivot order
-        L = np.tril(c[:, :k])
-        Lf = np.empty((A.shape[0], k))
-        Lf[p] = L                        # A = Lf Lf^T
-        Li, info = dtrtri(np.ascontiguousarray(L[:k]), lower=1)
-        if info != 0:
-            raise _Singular
-        cf, info = dpotrf(Lf.T @ Lf, lower=1, clean=1)
-        if info != 0:
-            raise _Singular
-        Gi, info = dpotri(cf, lower=1)
-        if info != 0:
-            raise _Singular
-        Gi = np.tril(Gi)
-        Gi += np.tril(Gi, -1).T
+        k = pk.shape[0]
         self.W = WFF
         self.scale = float(np.abs(WFF).max())
         self.d = d
         self.dinv = dinv
-        self.pk = np.ascontiguousarray(p[:k])
-        self.Li = np.ascontiguousarray(np.tril(Li))
+        self.pk = pk
+        self.Li = Li
         self.Gi = Gi
         self.Lf = Lf
         self.rank = int(k)
+
+
+@njit
+def _factor_kernel(A, rank_tol):
+    """Pivoted Cholesky A = Lf Lf^T (rank k, pivots pk), L11^-1 and G^-1 = (Lf^T Lf)^-1; (Lf, pk, Li, Gi, ok)."""
+    Lf, pk, k = pivoted_cholesky(A, rank_tol)
+    if k < 1:
+        return Lf, pk, np.zeros((0, 0)), np.zeros((0, 0)), False
+    L11 = np.empty((k, k))
+    for t in range(k):
+        for c in range(k):
+            L11[t, c] = Lf[pk[t], c]
+    Li = lower_inverse(L11)
+    Gi, ok = spd_inverse(gram(Lf))
+    return Lf, pk, Li, Gi, ok
 
 
 class _Fragment:
@@ -538,10 +541,19 @@ class _Fragment:
     def recover(self, rE: np.ndarray) -> np.ndarray:
         """r_F = -D^-1 L_f G^-1 (g + C r_E): the minimum-norm reactions that keep F rigid."""
         fa = self.factor
-        r = -(fa.dinv * (fa.Lf @ (fa.Gi @ (self.g + self.C @ rE))))
+        r = -(fa.dinv * _recover(fa.Lf, fa.Gi, self.g, self.C, np.ascontiguousarray(rE, dtype=np.float64)))
         if self.cs is not None:          # back into the problem's frames
             r = _rotate_rows(r.reshape(-1, 1), self.cs, -1.0).reshape(-1)
         return r
+
+
+@njit
+def _recover(Lf, Gi, g, C, rE):
+    """Lf G^-1 (g + C r_E)."""
+    y = matvec_nb(C, rE)
+    for i in range(y.shape[0]):
+        y[i] += g[i]
+    return matvec_nb(Lf, matvec_nb(Gi, y))
 
 
 @njit
@@ -567,7 +579,7 @@ def _rotate_rows(X, cs, sign):
 
 @njit
 def _within(A, B, tol):
-    """max |A - B| <= tol on the lower triangle of two square arrays (what dpstrf(lower) reads)."""
+    """max |A - B| <= tol on the lower triangle of two square arrays (what :func:`lcpgrain._fixed.pivoted_cholesky` reads)."""
     for i in range(A.shape[0]):
         for j in range(i + 1):
             if abs(A[i, j] - B[i, j]) > tol:
@@ -667,9 +679,9 @@ def _couple(Li, pk, dinv, d, Lf, WFE, qF, cs, rotate):
             else:
                 for j in range(e):
                     X[t, j] = dinv[r] * (s * WFE[a1, j] + c * WFE[a1 + 1, j])
-    C = Li @ X
-    g = Li @ yk
-    res = y - Lf @ g
+    C = lower_matmul(Li, X)
+    g = matvec_nb(Li, yk)
+    res = y - matvec_nb(Lf, g)
     defect = 0.0
     for i in range(n):
         defect += (d[i] * res[i]) ** 2
@@ -970,8 +982,8 @@ def _coarse_problem(problem: ContactProblem, frs: list, condensed: np.ndarray):
     Cg_all = np.empty(3 * int(pe_ptr[-1]))
     for j, fr in enumerate(on):
         n3 = 3 * int(sizes[j])
-        np.dot(fr.C.T, fr.C, out=S_all[s_ptr[j]:s_ptr[j + 1]].reshape(n3, n3))
-        Cg_all[3 * pe_ptr[j]:3 * pe_ptr[j + 1]] = fr.C.T @ fr.g
+        gram_into(fr.C, S_all[s_ptr[j]:s_ptr[j + 1]].reshape(n3, n3))
+        Cg_all[3 * pe_ptr[j]:3 * pe_ptr[j + 1]] = tmatvec_nb(fr.C, fr.g)
     indptr, ucol, data, diag = _assemble_coarse(nE, r0_, c0_, d0_, pe_all, pe_ptr, S_all, s_ptr, Cg_all, qc)
     Wc = sp.bsr_matrix((data, ucol, indptr), shape=(3 * nE, 3 * nE)).tocsr()
     cohesion = None if problem.cohesion is None else problem.cohesion[E]
@@ -1169,7 +1181,7 @@ def _clusters(form, frs, condensed):
                                       - db[:, :, None] * db[:, None, :])
     Ic = np.zeros((nc, 3, 3))
     np.add.at(Ic, cb, Iw)
-    return _Clusters(form, clus, d, 1.0 / M, np.ascontiguousarray(np.linalg.inv(Ic)), nc), bad
+    return _Clusters(form, clus, d, 1.0 / M, np.ascontiguousarray(_fixed.inv3(Ic)), nc), bad
 
 
 def _body_problem(bf, q, mu, c, ids, source) -> ContactProblem:
@@ -1222,7 +1234,7 @@ def _coarse_from_clusters(problem: ContactProblem, frs: list, condensed: np.ndar
     qc = problem.q[_dofs(E)].copy()
     for fr, on in zip(frs, condensed):
         if on and fr.E.size:
-            qc[_dofs(posE[fr.E])] -= fr.C.T @ fr.g
+            qc[_dofs(posE[fr.E])] -= tmatvec_nb(fr.C, fr.g)
     bf = cl.slots(E)
     mu = problem.mu[E]
     c = problem.c[E]
@@ -1230,7 +1242,7 @@ def _coarse_from_clusters(problem: ContactProblem, frs: list, condensed: np.ndar
     cohesion = None if problem.cohesion is None else c
     merge = None
     if q_rel is not None and not internal.any():
-        a, b = _body_duplicate_pairs(bf.node, bf.G, bf.X, mu, c, qc, q_rel * float(np.linalg.norm(qc)))
+        a, b = _body_duplicate_pairs(bf.node, bf.G, bf.X, mu, c, qc, q_rel * _fixed.norm(qc))
         if a.size:
             group, count, reps = _groups(a, b, nE)
             merged = _body_problem(bf.take(reps), qc[_dofs(reps)], mu[reps],
@@ -1409,7 +1421,7 @@ def _merge_duplicates(coarse: ContactProblem, q_rel: float) -> _Merge | None:
     B = coarse.blocks
     m = coarse.m
     a, b = _duplicate_pairs(B.indptr, B.indices, B.data, B.diag, coarse.mu, coarse.c, coarse.q,
-                            q_rel * float(np.linalg.norm(coarse.q)))
+                            q_rel * _fixed.norm(coarse.q))
     if a.size == 0:
         return None
     rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(B.indptr))
@@ -1440,7 +1452,7 @@ def _norms(problem: ContactProblem, r: np.ndarray, u: np.ndarray) -> float:
     """The normaliser of the fc3d error, max(||q||, ||r + c e_n||, ||u||)."""
     rt = r.copy()
     rt[0::3] += problem.c
-    return max(float(np.linalg.norm(problem.q)), float(np.linalg.norm(rt)), float(np.linalg.norm(u)))
+    return max(_fixed.norm(problem.q), _fixed.norm(rt), _fixed.norm(u))
 
 
 def _fix_fragment(problem: ContactProblem, fr: _Fragment, r: np.ndarray, target: float, sweeps: int):
@@ -1462,9 +1474,9 @@ def _fix_fragment(problem: ContactProblem, fr: _Fragment, r: np.ndarray, target:
     scale = _norms(sub, rF, uF)
     res = solve_nsgs(sub, tol=max(target / max(scale, 1e-300), 1e-15), max_iter=int(sweeps), r0=rF,
                      time_limit=None, history=False)
-    e = float(np.linalg.norm(natural_map(sub, res.r, res.u)))
+    e = _fixed.norm(natural_map(sub, res.r, res.u))
     bound = max(target, 10.0 * fr.range_defect)
-    ok = e <= bound and float(np.linalg.norm(res.u)) <= bound
+    ok = e <= bound and _fixed.norm(res.u) <= bound
     return res.r, ok, res.iterations
 
 
