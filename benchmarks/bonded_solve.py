@@ -380,4 +380,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    from lcpgrain.provenance import describe as _describe
+
+    print(_describe(), flush=True)
     sys.exit(main())

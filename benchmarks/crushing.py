@@ -74,11 +74,16 @@ def main(argv=None) -> int:
                   flush=True)
     load = os.getloadavg()
     if a.json:
-        print(json.dumps({"rows": rows, "loadavg": load}, default=float))
+        from lcpgrain.provenance import environment
+
+        print(json.dumps({"rows": rows, "loadavg": load, "environment": environment()}, default=float))
     else:
         print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (2 cores)")
     return 0
 
 
 if __name__ == "__main__":
+    from lcpgrain.provenance import describe
+
+    print(describe(), file=sys.stderr, flush=True)
     sys.exit(main())

@@ -31,6 +31,8 @@ Run: ``python benchmarks/detection.py [--repeat 7] [--threads 2] [--broken 0.3] 
 """
 from __future__ import annotations
 
+import sys
+
 import argparse
 import os
 import time
@@ -185,4 +187,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    from lcpgrain.provenance import describe
+
+    print(describe(), file=sys.stdout, flush=True)
     main()

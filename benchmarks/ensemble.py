@@ -108,4 +108,7 @@ def _bench(args, sweep, params: dict, folder: Path) -> int:
 
 
 if __name__ == "__main__":
+    from lcpgrain.provenance import describe
+
+    print(describe(), file=sys.stdout, flush=True)
     sys.exit(main())

@@ -116,4 +116,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    from lcpgrain.provenance import describe
+
+    print(describe(), file=sys.stdout, flush=True)
     sys.exit(main())

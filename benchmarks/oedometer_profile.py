@@ -204,4 +204,7 @@ def profile(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    from lcpgrain.provenance import describe
+
+    print(describe(), file=sys.stdout, flush=True)
     profile()

@@ -197,6 +197,9 @@ def run_demo(n_bodies: int = 2000, seed: int = 0, out_dir: Path = Path("out/demo
         print(s, flush=True)
         lines.append(s)
 
+    from lcpgrain.provenance import describe
+
+    say(describe())
     t0 = time.perf_counter()
     g = granular_problem(n_bodies=n_bodies, seed=seed, mu=0.3)
     p = g.to_local()

@@ -45,14 +45,15 @@ Results file layout (``schema = "lcpgrain sweep 1"``)
 -----------------------------------------------------
 ::
 
-    /                        attrs: schema, lcpgrain_version,
+    /                        attrs: schema, lcpgrain_version, environment (JSON, the writer's),
                                     sweep  (JSON of the last sweep submitted: scene, points, seeds, label),
                                     sweeps (JSON list of every distinct sweep submitted to this file)
     /runs/<key>/             one group per finished run
         attrs  run.scene (str), run.params (JSON), run.seed (int), run.status = "done",
                run.attempts (int), run.errors (JSON list of the errors of earlier attempts),
                run.wall_s (float, s, measured around the scene call), run.worker (host:pid),
-               run.lcpgrain_version, and every scalar of the result: bool, int64,
+               run.lcpgrain_version, run.environment (JSON: lcpgrain.provenance.environment
+               of the worker), and every scalar of the result: bool, int64,
                float64, str, 1-D arrays for lists, an empty attribute for None,
                nested dicts as "outer.inner"
         <name>               one dataset per curve array (e.g. t, displacement, force)
@@ -97,6 +98,8 @@ from typing import Any
 
 import h5py
 import numpy as np
+
+from lcpgrain.provenance import environment_json
 
 __all__ = ["EnsembleError", "SceneError", "ResultsFileError", "register_scene", "unregister_scene", "get_scene",
            "scene_names", "GAMMA_SCENE", "NONDETERMINISTIC_SCALARS", "run_key", "RunSpec", "Sweep", "RunRecord",
@@ -419,17 +422,23 @@ def _error_text(exc: BaseException, tb=None) -> str:
 def _execute_run(fn: Callable, params: dict, seed: int) -> dict:
     """Run one scene call and return a plain outcome dict (never raises an Exception).
 
-    ``{"ok": True, "scalars": {...}, "curve": {...}, "wall_s", "worker"}`` or
-    ``{"ok": False, "error": text with traceback, "wall_s", "worker"}``.
+    ``{"ok": True, "scalars": {...}, "curve": {...}, "wall_s", "worker", "environment"}`` or
+    ``{"ok": False, "error": text with traceback, "wall_s", "worker", "environment"}``; environment:
+    :func:`lcpgrain.provenance.environment_json` of the process that ran it.
     """
+    from lcpgrain.provenance import environment_json
+
     t0 = time.perf_counter()
     worker = f"{socket.gethostname()}:{os.getpid()}"
+    env = environment_json()
     try:
         res = fn(**params, seed=seed)
         scalars, curve = _payload(res)
     except Exception as exc:  # reported as a failed attempt, the sweep goes on
-        return {"ok": False, "error": _error_text(exc), "wall_s": time.perf_counter() - t0, "worker": worker}
-    return {"ok": True, "scalars": scalars, "curve": curve, "wall_s": time.perf_counter() - t0, "worker": worker}
+        return {"ok": False, "error": _error_text(exc), "wall_s": time.perf_counter() - t0, "worker": worker,
+                "environment": env}
+    return {"ok": True, "scalars": scalars, "curve": curve, "wall_s": time.perf_counter() - t0, "worker": worker,
+            "environment": env}
 
 
 # --------------------------------------------------------------------------- the results file
@@ -481,7 +490,8 @@ def _write_run(h: h5py.File, p: _Pending) -> None:
     meta = {"run.scene": p.spec.scene, "run.params": _dumps(p.spec.params), "run.seed": p.spec.seed,
             "run.status": "done" if ok else "failed", "run.attempts": p.attempts,
             "run.errors": json.dumps(p.errors), "run.wall_s": float(p.outcome["wall_s"]),
-            "run.worker": p.outcome["worker"], "run.lcpgrain_version": _version()}
+            "run.worker": p.outcome["worker"], "run.lcpgrain_version": _version(),
+            "run.environment": p.outcome.get("environment", "")}
     if ok:
         _write_attrs(g, {k: _attr_value(v) for k, v in p.outcome["scalars"].items()})
         for name, arr in p.outcome["curve"].items():
@@ -545,6 +555,7 @@ class _ResultsFile:
                         history.append(json.loads(text))
                     h.attrs["sweeps"] = json.dumps(history)
                 h.attrs["lcpgrain_version"] = _version()
+                h.attrs["environment"] = environment_json()  # the process that wrote the file
                 h.require_group("runs")
                 h.require_group("failed")
                 for p in runs:
@@ -581,6 +592,9 @@ class RunRecord:
         Error text of every failed attempt (the last one is the failure of a failed run).
     wall_s : float, s
     worker : str
+    environment : dict
+        What the run was computed with (:func:`lcpgrain.provenance.environment` of the
+        worker process); empty for runs written without it.
     """
 
     key: str
@@ -594,6 +608,7 @@ class RunRecord:
     errors: list
     wall_s: float
     worker: str
+    environment: dict = field(default_factory=dict)
 
     @property
     def error(self) -> str:
@@ -624,6 +639,8 @@ def _read_group(key: str, g: h5py.Group, curves: bool) -> RunRecord:
         raise ResultsFileError(f"group {g.name}: missing or bad run metadata ({exc})") from None
     attrs.pop("run.error", None)
     attrs.pop("run.lcpgrain_version", None)
+    env = attrs.pop("run.environment", "")
+    rec.environment = json.loads(env) if env else {}
     rec.scalars = _unflatten(attrs)
     if curves:
         rec.curve = {name: ds[()] for name, ds in g.items() if isinstance(ds, h5py.Dataset)}

@@ -42,15 +42,20 @@ def atomic_hdf5(path):
 
     The file is built in memory, written durably to a temporary file beside
     ``path`` and renamed into place; on any error nothing is left (the temporary
-    file is removed, a previous ``path`` stays intact). The folder is created.
+    file is removed, a previous ``path`` stays intact). The folder is created. The
+    root carries the attribute ``environment``: what the content was computed with
+    (:func:`lcpgrain.provenance.environment`, JSON).
     """
     import h5py
+
+    from lcpgrain.provenance import environment_json
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
     try:
         with h5py.File(tmp, "w", driver="core", backing_store=False) as h:
+            h.attrs["environment"] = environment_json()
             yield h
             h.flush()
             image = h.id.get_file_image()

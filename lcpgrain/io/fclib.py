@@ -107,6 +107,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lcpgrain.io._atomic import write_bytes_durably
+from lcpgrain.provenance import environment_json
 from lcpgrain.problem import ContactProblem, GlobalContactProblem, ProblemError
 
 __all__ = ["FclibError", "read_problem", "write_problem", "read_solution", "read_guesses",
@@ -932,6 +933,8 @@ def write_problem(path, problem: ContactProblem | GlobalContactProblem, solution
         # built in memory, written by Python (see lcpgrain.io._atomic: a full disk crashed h5py)
         with h5py.File(tmp, "w", driver="core", backing_store=False) as f:
             _emit(f, plan)
+            if "solution" in f:  # a solved problem: what the solution was computed with
+                f.attrs["environment"] = environment_json()
             f.flush()
             image = f.id.get_file_image()
         write_bytes_durably(tmp, image)
