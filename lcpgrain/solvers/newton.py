@@ -91,6 +91,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from lcpgrain._fixed import refine
 from lcpgrain._numba import njit
 from lcpgrain.problem import ContactProblem
 from lcpgrain.residual import fc3d_error
@@ -177,6 +178,11 @@ class Options:
     pivot_threshold : float
         SuperLU ``diag_pivot_thresh`` in [0, 1] (with symmetric mode: prefer diagonal
         pivots, which keep the fill of the minimum-degree ordering).
+    refine_steps : int
+        Iterative-refinement steps at most per Newton direction, on residuals summed in
+        double-double (:func:`lcpgrain._fixed.refine`): the direction becomes the
+        correctly rounded solution of J_s d = -phi, the same bits whatever BLAS kernel
+        SuperLU ran on (it calls BLAS for its supernodes). 0: SuperLU's solution as it is.
     """
 
     rho_scale: float = 1.0
@@ -198,6 +204,7 @@ class Options:
     check_above: float = math.inf
     permc_spec: str = "MMD_AT_PLUS_A"
     pivot_threshold: float = 0.1
+    refine_steps: int = 30
 
     def __post_init__(self):
         for name in ("rho_scale", "prox_init", "prox_min", "prox_max", "prox_error_factor"):
@@ -219,6 +226,7 @@ class Options:
                 or not 0 < self.stall_factor <= 1:
             raise SolverOptionError(f"newton option 'stall_factor' must be in (0, 1], got {self.stall_factor!r}")
         _count("check_at", self.check_at, 0)
+        _count("refine_steps", self.refine_steps, 0)
         if isinstance(self.check_above, bool) or not isinstance(self.check_above, (int, float)) \
                 or math.isnan(self.check_above) or self.check_above <= 0:
             raise SolverOptionError(f"newton option 'check_above' must be a number > 0, got {self.check_above!r}")
@@ -411,7 +419,7 @@ class _Structure:
     non-trivial rows (see :func:`_assemble_reduced`) and factorised by SuperLU.
     """
 
-    def __init__(self, W: sp.csr_matrix, m: int, permc_spec: str, pivot_threshold: float):
+    def __init__(self, W: sp.csr_matrix, m: int, permc_spec: str, pivot_threshold: float, refine_steps: int = 0):
         n = 3 * m
         # explicit zeros on the diagonal (exact: W_ii + 0.0 == W_ii) so that every
         # diagonal block is stored; coo -> csr -> bsr keeps explicit zeros
@@ -441,6 +449,8 @@ class _Structure:
         self.n = n
         self.permc_spec = permc_spec
         self.pivot_threshold = pivot_threshold
+        self.refine_steps = int(refine_steps)
+        self.refined = [0, 0, 0]          # directions refined, refinement steps, not converged
 
     def direction(self, A, B, sig, phi) -> tuple[np.ndarray, int]:
         """Solve J_s d = -phi; returns (d, size of the factorised system).
@@ -457,7 +467,16 @@ class _Structure:
         JT = sp.csc_matrix((self.data[:nnz], self.indices[:nnz], self.indptr[:nr + 1]), shape=(nr, nr))
         lu = spla.splu(JT, permc_spec=self.permc_spec, diag_pivot_thresh=self.pivot_threshold,
                        options={"SymmetricMode": True})
-        d[self.keep] = lu.solve(self.rhs[:nr], trans="T")
+        rhs = self.rhs[:nr]
+        x = lu.solve(rhs, trans="T")
+        if self.refine_steps > 0 and np.all(np.isfinite(x)):
+            # the CSR arrays of J_RR are those of J^T read as CSC
+            x, steps, ok = refine(self.indptr[:nr + 1], self.indices[:nnz], self.data[:nnz], rhs, x,
+                                  lambda v: lu.solve(v, trans="T"), self.refine_steps)
+            self.refined[0] += 1
+            self.refined[1] += steps
+            self.refined[2] += not ok
+        d[self.keep] = x
         return d, nr
 
 
@@ -519,7 +538,7 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
     q = problem.q
     mu = problem.mu
     c = problem.c
-    st = _Structure(W, m, opt.permc_spec, opt.pivot_threshold)
+    st = _Structure(W, m, opt.permc_spec, opt.pivot_threshold, opt.refine_steps)
     rho_n, rho_t = _rho(st.diag_blocks, opt.rho_scale)
     inv_rho = np.empty(n)
     inv_rho[0::3] = 1.0 / rho_n
@@ -643,6 +662,7 @@ def solve_newton(problem: ContactProblem, *, tol: float, max_iter: int | None, r
         r = best_r
     info = {"prox": s, "recentres": n_recentre, "watchdog": n_watchdog, "line_search_failures": n_ls_fail,
             "factor_failures": n_fact_fail, "max_system": max_system,
+            "refined": {"directions": st.refined[0], "steps": st.refined[1], "not_converged": st.refined[2]},
             "rho_n_median": float(np.median(rho_n)), "rho_t_median": float(np.median(rho_t))}
     return finish(problem, r, tol=tol, iterations=k, status=status, t0=t0, history=hist, method="newton",
                   info=info)
