@@ -4,7 +4,7 @@
                    [--out OUT.hdf5] [--json]
     lcpgrain demo [--bodies N] [--seed S] [--out DIR]
     lcpgrain example NAME [--json] [--param VALUE ...]
-    lcpgrain crush [--size D] [--seed S] [--grains N] [--json] [--out FILE] ...
+    lcpgrain crush [--size D] [--seed S] [--grains N] [--mesh FILE [--mesh-scale F]] [--json] [--out FILE] ...
     lcpgrain oedometer [--grains N] [--breakable | --unbreakable] [--strain E] [--resume] [--json] ...
     lcpgrain gamma [--runs K] [--grains N] [--json] ...
     lcpgrain sweep crushing|gamma ...
@@ -159,10 +159,55 @@ def _check_bond_modulus(args) -> None:
         raise CliError(f"--bond-modulus must be > 0 (inf for rigid bonds), got {args.bond_modulus!r}")
 
 
+#: default grain size of ``lcpgrain crush``, m (a random grain's d; a mesh is rescaled to it unless --mesh-scale)
+_CRUSH_SIZE = 0.04
+
+
+def _mesh_grains(args) -> list:
+    """The grains of ``crush --mesh``: one per seed (the seed drives the split's points), warnings on stderr."""
+    import warnings
+
+    from lcpgrain.geometry.mesh import MeshWarning, grain_from_mesh
+
+    if args.mesh_scale is not None and args.size is not None:
+        raise CliError("--mesh-scale and --size both set the mesh's size: give one (--size D rescales the hull to "
+                       "a largest dimension D, --mesh-scale F multiplies the file's coordinates by F)")
+    if args.mesh_scale is not None:
+        scale = {"scale": args.mesh_scale}
+    else:
+        scale = {"size": args.size if args.size is not None else _CRUSH_SIZE}
+    grains = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MeshWarning)
+            for k in range(args.grains):
+                grains.append(grain_from_mesh(args.mesh, split=args.split, subgrain_size=args.tetra_size,
+                                              seed=args.seed + k, **scale))
+    except ImportError as exc:
+        raise CliError(str(exc)) from None
+    seen = set()
+    for w in caught:
+        text = str(w.message)
+        if isinstance(w.message, MeshWarning) and text not in seen:
+            seen.add(text)
+            print(f"lcpgrain crush: warning: {text}", file=sys.stderr)
+        elif not isinstance(w.message, MeshWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return grains
+
+
 def _crush_cmd(args) -> int:
     from lcpgrain.scenes.crushing import crush, plot_force_displacement, save_results, write_vtk
 
-    for name in ("size", "cohesion", "velocity", "dt", "tol", "max_travel"):
+    if args.out:
+        _check_out(args.out)
+    for name in ("size", "mesh_scale"):
+        v = getattr(args, name)
+        if v is not None and not (np.isfinite(v) and v > 0):
+            raise CliError(f"--{name.replace('_', '-')} must be > 0, got {v!r}")
+    if args.mesh_scale is not None and not args.mesh:
+        raise CliError("--mesh-scale needs --mesh FILE")
+    for name in ("cohesion", "velocity", "dt", "tol", "max_travel"):
         v = getattr(args, name)
         if not (np.isfinite(v) and v > 0):
             raise CliError(f"--{name.replace('_', '-')} must be > 0, got {v!r}")
@@ -173,20 +218,25 @@ def _crush_cmd(args) -> int:
     if args.tetra_size is not None and not (np.isfinite(args.tetra_size) and args.tetra_size > 0):
         raise CliError(f"--tetra-size must be > 0, got {args.tetra_size!r}")
     _check_bond_modulus(args)
-    params = {"size": args.size, "cohesion": args.cohesion, "friction": args.friction, "velocity": args.velocity,
+    mesh_grains = _mesh_grains(args) if args.mesh else None
+    size = args.size if args.size is not None else _CRUSH_SIZE
+    params = {"size": size if mesh_grains is None else mesh_grains[0].d, "cohesion": args.cohesion,
+              "friction": args.friction, "velocity": args.velocity,
               "dt": args.dt, "tol": args.tol, "max_travel": args.max_travel, "split": args.split,
               "subgrain_size": args.tetra_size, "solver": args.method, "bond_modulus": args.bond_modulus}
+    extra = {} if mesh_grains is None else {"mesh": str(args.mesh), "mesh_scale": args.mesh_scale}
     results = []
     for k in range(args.grains):
         try:
             res = crush(seed=args.seed + k, progress=not args.json, frame_every=args.frame_every if args.vtk else 0,
-                        **params)
+                        grain=None if mesh_grains is None else mesh_grains[k], **params)
         except ValueError as exc:
             raise CliError(str(exc)) from None
         results.append(res)
     if args.out:
         out = Path(args.out)
-        save_results(results, out, params={**params, "seeds": [args.seed + k for k in range(args.grains)]})
+        save_results(results, out, params={**params, **extra,
+                                           "seeds": [args.seed + k for k in range(args.grains)]})
         plot_force_displacement(results, out.with_suffix(".png"))
     if args.vtk:
         for k, res in enumerate(results):
@@ -388,7 +438,15 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     e.set_defaults(fn=_example_cmd)
     c = sub.add_parser("crush", help="crush breakable grains between two plates (F_R, sigma_R, energy split)")
-    c.add_argument("--size", type=float, default=0.04, help="largest grain dimension d, m (default 0.04)")
+    c.add_argument("--size", type=float, default=None,
+                   help=f"largest grain dimension d, m (default {_CRUSH_SIZE}; with --mesh the hull is rescaled to it "
+                        "unless --mesh-scale is given)")
+    c.add_argument("--mesh", default=None, metavar="FILE",
+                   help="crush the convex hull of this mesh (STL, OBJ, PLY, ...; needs the extra 'mesh') instead of "
+                        "a random grain; a warning gives the volume the hull adds to a non-convex mesh")
+    c.add_argument("--mesh-scale", type=float, default=None, metavar="F",
+                   help="with --mesh: factor from the file's units to metres (e.g. 0.001 for mm), keeping the "
+                        "scanned size (not with --size)")
     c.add_argument("--cohesion", type=float, default=1e6, help="normal cohesion C_n, Pa (default 1e6)")
     c.add_argument("--friction", type=float, default=0.4, help="friction mu (default 0.4)")
     c.add_argument("--grains", type=int, default=1, help="number of grains (seeds seed, seed+1, ...)")

@@ -27,6 +27,7 @@ from lcpgrain.geometry.grains import (  # noqa: E402
     random_grain,
     random_hull_points,
 )
+from lcpgrain.geometry.mesh import MeshError, MeshWarning, grain_from_mesh  # noqa: E402
 
 __all__ = [
     "GeometryError",
@@ -41,4 +42,7 @@ __all__ = [
     "grain_from_points",
     "random_grain",
     "random_hull_points",
+    "MeshError",
+    "MeshWarning",
+    "grain_from_mesh",
 ]
