@@ -15,6 +15,13 @@ Exit codes: 0 converged (or done), 2 not converged (said so), 1 bad input
 option, a missing argument, a value that does not parse), 130 interrupted.
 Nothing is written when the input is bad (output files are checked first and
 written atomically).
+
+Long commands (crush, oedometer, gamma, sweep: ``interruptible`` in their parser
+defaults) run in a :func:`lcpgrain.interrupt.graceful_stop` scope: SIGINT or SIGTERM
+finishes the step under way, the command writes its partial results and figures,
+prints its JSON with ``"interrupted": true`` and exits 130; a second signal aborts.
+With ``--out F``, crush and oedometer checkpoint beside it (``F.checkpoint.*.h5``,
+removed once the command completes) so that ``--resume`` goes on after a kill -9.
 """
 from __future__ import annotations
 
@@ -25,6 +32,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from lcpgrain.interrupt import Interrupted, graceful_stop, stop_requested
 
 __all__ = ["main"]
 
@@ -47,6 +56,51 @@ def _check_out(path: str) -> None:
         raise CliError(f"--out {path}: is a directory")
     if not out.parent.is_dir():
         raise CliError(f"--out {path}: folder {str(out.parent)!r} does not exist")
+
+
+def _check_out_file(path: str) -> None:
+    """Refuse an --out that is a directory before any work (its folder is created when written)."""
+    if Path(path).is_dir():
+        raise CliError(f"--out {path}: is a directory")
+
+
+def _checkpoint_prefix(args, out: Path | None, fallback: str | None = None) -> tuple[str | None, bool]:
+    """(checkpoint prefix or None, whether it is the default one beside --out).
+
+    ``--checkpoint P``: P; else, with ``--out F``, F without its suffix + ".checkpoint"
+    (unless ``--no-checkpoint``); else, with ``--resume``, ``fallback``.
+    """
+    if args.no_checkpoint:
+        if args.checkpoint or args.resume:
+            raise CliError("--no-checkpoint cannot go with --checkpoint or --resume")
+        return None, False
+    if args.checkpoint:
+        return args.checkpoint, False
+    if out is not None:
+        return str(out.with_suffix("")) + ".checkpoint", True
+    if args.resume:
+        if fallback is None:
+            raise CliError("--resume needs --out FILE (the checkpoint is beside it) or --checkpoint PREFIX")
+        return fallback, False
+    return None, False
+
+
+def _check_checkpoint_every(args) -> None:
+    if args.checkpoint_every < 1:
+        raise CliError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+
+
+def _remove_checkpoints(paths) -> None:
+    """Remove the default checkpoints of a finished command (its results are written)."""
+    for p in paths:
+        try:
+            Path(p).unlink()
+        except FileNotFoundError:
+            pass
+
+
+def _say_interrupted(args, reason: str, what: str) -> None:
+    print(f"lcpgrain {args.cmd}: interrupted by {reason}: {what}", file=sys.stderr)
 
 
 def _read(path: str):
@@ -200,7 +254,9 @@ def _crush_cmd(args) -> int:
     from lcpgrain.scenes.crushing import crush, plot_force_displacement, save_results, write_vtk
 
     if args.out:
-        _check_out(args.out)
+        _check_out_file(args.out)
+    _check_checkpoint_every(args)
+    prefix, default_ck = _checkpoint_prefix(args, Path(args.out) if args.out else None)
     for name in ("size", "mesh_scale"):
         v = getattr(args, name)
         if v is not None and not (np.isfinite(v) and v > 0):
@@ -225,22 +281,42 @@ def _crush_cmd(args) -> int:
               "dt": args.dt, "tol": args.tol, "max_travel": args.max_travel, "split": args.split,
               "subgrain_size": args.tetra_size, "solver": args.method, "bond_modulus": args.bond_modulus}
     extra = {} if mesh_grains is None else {"mesh": str(args.mesh), "mesh_scale": args.mesh_scale}
-    results = []
+    results, cks = [], []
     for k in range(args.grains):
+        if stop_requested():
+            break
+        ck = None
+        if prefix is not None:
+            ck = Path(f"{prefix}.grain_{args.seed + k}.h5")
+            ck.parent.mkdir(parents=True, exist_ok=True)
+            cks.append(ck)
         try:
             res = crush(seed=args.seed + k, progress=not args.json, frame_every=args.frame_every if args.vtk else 0,
-                        grain=None if mesh_grains is None else mesh_grains[k], **params)
+                        grain=None if mesh_grains is None else mesh_grains[k], checkpoint=ck,
+                        checkpoint_every=args.checkpoint_every, resume=args.resume, **params)
         except ValueError as exc:
             raise CliError(str(exc)) from None
         results.append(res)
+    reason = stop_requested()
+    if reason is not None and not results:
+        raise Interrupted(reason, "the grain's preparation")
+    interrupted = reason is not None and (len(results) < args.grains or any(r.interrupted for r in results))
     if args.out:
         out = Path(args.out)
-        save_results(results, out, params={**params, **extra,
+        save_results(results, out, params={**params, **extra, "interrupted": interrupted,
                                            "seeds": [args.seed + k for k in range(args.grains)]})
         plot_force_displacement(results, out.with_suffix(".png"))
     if args.vtk:
         for k, res in enumerate(results):
-            write_vtk(res, Path(args.vtk) / f"grain_{args.seed + k}")
+            if res.frames:
+                write_vtk(res, Path(args.vtk) / f"grain_{args.seed + k}")
+    if interrupted:
+        where = f"results in {args.out}" if args.out else "nothing written (no --out)"
+        more = f"; --resume continues from {prefix}.grain_*.h5" if prefix else ""
+        _say_interrupted(args, reason, f"{len(results)} of {args.grains} grains, the last one at step "
+                                       f"{results[-1].steps if results else 0}; {where}{more}")
+    elif default_ck:
+        _remove_checkpoints(cks)
     if args.json:
         rows = [_nan_to_none(r.scalars()) for r in results]
         print(json.dumps(rows[0] if len(rows) == 1 else rows))
@@ -253,11 +329,17 @@ def _crush_cmd(args) -> int:
                   f"E_rupt {res.E_rupt_ledger:.3g} J, W_ext {res.W_ext:.3g} J, {res.steps} steps, {res.wall_s:.1f} s")
         if args.out:
             print(f"results: {args.out} (figure {Path(args.out).with_suffix('.png')})")
-    return 0
+    return 130 if interrupted else 0
 
 
 def _sample_for(args):
-    """The sample of ``args`` (reused from its file when it exists, else made and saved)."""
+    """The sample of ``args``: read from its file, made and saved first when there is none.
+
+    A new sample is read back from its file too: the file holds the grains as fitted
+    rigid motions of their seeds' shapes, which differ from the settled ones in the last
+    bits, so a run that made the sample and the later runs (``--resume``, whose
+    checkpoint is checked against the model's exact bits) use the same grains.
+    """
     from lcpgrain.scenes.oedometer import default_box_side, load_sample, make_sample
 
     if args.grains < 1:
@@ -273,7 +355,7 @@ def _sample_for(args):
         return smp, path
     smp = make_sample(args.grains, seed=args.seed, box=(side, side), progress=not args.json)
     smp.save(path)
-    return smp, path
+    return load_sample(path), path
 
 
 def _oed_kwargs(args) -> dict:
@@ -317,36 +399,62 @@ def _oedometer_cmd(args) -> int:
     from lcpgrain.scenes.oedometer import OedometerError, energy_split, oedometer, plot_energy_split, plot_oedometer, save_result
 
     kw = _oed_kwargs(args)
+    _check_checkpoint_every(args)
     gam = _gamma_arg(args.gamma) if args.gamma is not None else None
     if gam is not None and (args.breakable or args.unbreakable):
         raise CliError("--gamma needs both forms (leave out --breakable / --unbreakable)")
-    try:
-        smp, spath = _sample_for(args)
-        forms = {"breakable": True, "unbreakable": False}
-        if args.breakable:
-            forms = {"breakable": True}
-        elif args.unbreakable:
-            forms = {"unbreakable": False}
-        results = {}
-        for name, flag in forms.items():
-            ck = None
-            if args.resume or args.checkpoint:
-                ck = Path(f"{args.checkpoint or 'out/oedometer/checkpoint'}.{name}.h5")
-                ck.parent.mkdir(parents=True, exist_ok=True)
-            results[name] = oedometer(smp, flag, progress=not args.json, checkpoint=ck, resume=args.resume, **kw)
-    except OedometerError as exc:
-        raise CliError(str(exc)) from None
     out = Path(args.out) if args.out else None
     if out is not None:
-        save_result(results, out, params={**kw, "grains": args.grains, "seed": args.seed, "sample": str(spath)})
+        _check_out_file(args.out)
+    prefix, default_ck = _checkpoint_prefix(args, out, fallback="out/oedometer/checkpoint")
+    forms = {"breakable": True, "unbreakable": False}
+    if args.breakable:
+        forms = {"breakable": True}
+    elif args.unbreakable:
+        forms = {"unbreakable": False}
+    results, cks = {}, []
+    try:
+        smp, spath = _sample_for(args)
+        for name, flag in forms.items():
+            if stop_requested():
+                break
+            ck = None
+            if prefix is not None:
+                ck = Path(f"{prefix}.{name}.h5")
+                ck.parent.mkdir(parents=True, exist_ok=True)
+                cks.append(ck)
+            results[name] = oedometer(smp, flag, progress=not args.json, checkpoint=ck, resume=args.resume,
+                                      checkpoint_every=args.checkpoint_every, **kw)
+    except OedometerError as exc:
+        raise CliError(str(exc)) from None
+    reason = stop_requested()
+    if reason is not None and not results:
+        raise Interrupted(reason, "the sample's loading")
+    interrupted = reason is not None and (len(results) < len(forms)
+                                          or any(r.summary["interrupted"] for r in results.values()))
+    if out is not None:
+        save_result(results, out, params={**kw, "grains": args.grains, "seed": args.seed, "sample": str(spath),
+                                          "interrupted": interrupted})
         plot_oedometer(results, out.with_suffix(""))
     rows = {}
     for name, res in results.items():
         sc = res.scalars()
         sc.pop("times", None)
         rows[name] = _nan_to_none(sc)
+    if interrupted:
+        steps = ", ".join(f"{n} at step {r.summary['steps']}" for n, r in results.items())
+        where = f"partial results in {out}" if out is not None else "nothing written (no --out)"
+        more = f"; --resume continues from {prefix}.*.h5" if prefix else ""
+        _say_interrupted(args, reason, f"{steps}; {where}{more}")
+    elif default_ck:
+        _remove_checkpoints(cks)
     if args.json:
-        print(json.dumps(next(iter(rows.values())) if len(rows) == 1 else rows, default=float))
+        if len(forms) == 1:
+            row = rows[next(iter(forms))]
+            row["interrupted"] = bool(interrupted)
+        else:
+            row = {**rows, "interrupted": True} if interrupted else rows
+        print(json.dumps(row, default=float))
     else:
         for name, sc in rows.items():
             print(f"{name}: {sc['n_grains']} grains, {sc['n_bodies']} bodies, e0 {sc['e0']:.3f} -> {sc['e_final']:.3f}, "
@@ -356,7 +464,7 @@ def _oedometer_cmd(args) -> int:
                   f"{sc['steps']} steps, {sc['wall_s']:.1f} s")
         if out is not None:
             print(f"results: {out}; figures {out.with_suffix('')}_*.png")
-    if gam is not None:
+    if gam is not None and len(results) == 2:
         sp = energy_split(results["breakable"], results["unbreakable"], *gam)
         if out is not None:
             plot_energy_split(sp, out.with_name(f"{out.stem}_split.png"))
@@ -368,6 +476,8 @@ def _oedometer_cmd(args) -> int:
                   f"{sp['E_rupt'][k]:.4g} J, E_surf "
                   f"{sp['E_surf'][k]:.4g} J, E_redist {sp['E_redist'][k]:.4g} J; slopes (J per unit strain) "
                   f"E_surf {'-' if fs is None else f'{fs[0]:.4g}'}, E_redist {'-' if fr is None else f'{fr[0]:.4g}'}")
+    if interrupted:
+        return 130
     return 0 if all(r.summary["reached_strain"] for r in results.values()) else 2
 
 
@@ -388,6 +498,10 @@ def _gamma_cmd(args) -> int:
         tmp = out.with_name(f".{out.name}.tmp")
         tmp.write_text(json.dumps(res, indent=1, default=float))
         tmp.replace(out)
+    if res["interrupted"]:
+        where = f"partial results in {args.out}" if args.out else "nothing written (no --out)"
+        _say_interrupted(args, stop_requested() or "request",
+                         f"{len(res['runs'])} of {res['runs_requested']} runs done; {where}")
     if args.json:
         print(json.dumps(res, default=float))
     else:
@@ -401,7 +515,7 @@ def _gamma_cmd(args) -> int:
                   f"{res['gamma_paired_fit']} +- {res['gamma_paired_fit_se']} N/m"
                   + (f"; its noise (two controls): {res['noise_E_paired']} J, {res['noise_gamma_paired']} N/m"
                      if args.control_noise else ""))
-    return 0
+    return 130 if res["interrupted"] else 0
 
 
 def _methods_cmd(args) -> int:
@@ -467,7 +581,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--vtk", default=None, help="folder for VTK frames of the fragments (ParaView .pvd)")
     c.add_argument("--frame-every", type=int, default=10, help="steps between VTK frames (default 10)")
     c.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
-    c.set_defaults(fn=_crush_cmd)
+    _add_checkpoint_options(c, "checkpoint file prefix (default: beside --out, F.h5 -> F.checkpoint.grain_<seed>.h5)")
+    c.set_defaults(fn=_crush_cmd, interruptible=True)
     m = sub.add_parser("methods", help="list the solver methods")
     m.set_defaults(fn=_methods_cmd)
     for name, fn, hlp in (("oedometer", _oedometer_cmd, "oedometric compression of a breakable and/or unbreakable "
@@ -495,8 +610,8 @@ def build_parser() -> argparse.ArgumentParser:
             grp = o.add_mutually_exclusive_group()
             grp.add_argument("--breakable", action="store_true", help="only the breakable sample")
             grp.add_argument("--unbreakable", action="store_true", help="only the unbreakable sample")
-            o.add_argument("--checkpoint", default=None, help="checkpoint file prefix (written every 1000 steps)")
-            o.add_argument("--resume", action="store_true", help="continue from the checkpoint when there is one")
+            _add_checkpoint_options(o, "checkpoint file prefix (default: beside --out, F.h5 -> "
+                                       "F.checkpoint.<form>.h5; with --resume and no --out, out/oedometer/checkpoint)")
             o.add_argument("--gamma", default=None,
                            help="Gamma for the surface / redistribution split (both forms): a value in N/m, "
                                 "'MEAN,STD', or the JSON file of `lcpgrain gamma --out`")
@@ -508,11 +623,19 @@ def build_parser() -> argparse.ArgumentParser:
             o.add_argument("--control-noise", action="store_true",
                            help="a second control per broken run (another cohesion factor on the held bonds): "
                                 "the noise of the paired method")
-        o.set_defaults(fn=fn)
+        o.set_defaults(fn=fn, interruptible=True)
     from lcpgrain.ensemble import add_sweep_parser  # `lcpgrain sweep` (issue 8)
 
-    add_sweep_parser(sub)
+    add_sweep_parser(sub).set_defaults(interruptible=True)
     return p
+
+
+def _add_checkpoint_options(parser, prefix_help: str) -> None:
+    parser.add_argument("--checkpoint", default=None, metavar="PREFIX", help=prefix_help)
+    parser.add_argument("--checkpoint-every", type=int, default=1000, metavar="N",
+                        help="steps between checkpoints (default 1000; one more when a run ends or is stopped)")
+    parser.add_argument("--no-checkpoint", action="store_true", help="no checkpoint beside --out")
+    parser.add_argument("--resume", action="store_true", help="continue from the checkpoint when there is one")
 
 
 def _is_input_error(exc: BaseException) -> bool:
@@ -536,7 +659,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.params = extra
     try:
+        if getattr(args, "interruptible", False):
+            with graceful_stop():
+                return args.fn(args)
         return args.fn(args)
+    except Interrupted as exc:  # stopped while nothing could be kept (e.g. the sample's settling)
+        print(f"lcpgrain {args.cmd}: {exc}: nothing written", file=sys.stderr)
+        if getattr(args, "json", False):
+            print(json.dumps({"interrupted": True, "reason": exc.reason, "stage": exc.stage}))
+        return 130
     except (ProblemError, SolverOptionError, CliError, FileNotFoundError, IsADirectoryError,
             PermissionError, OSError) as exc:
         print(f"lcpgrain {args.cmd}: error: {_one_line(exc)}", file=sys.stderr)

@@ -98,6 +98,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from lcpgrain.interrupt import stop_requested
+
 __all__ = ["EnsembleError", "SceneError", "ResultsFileError", "register_scene", "unregister_scene", "get_scene",
            "scene_names", "GAMMA_SCENE", "NONDETERMINISTIC_SCALARS", "run_key", "RunSpec", "Sweep", "RunRecord",
            "SweepResults", "SweepReport", "run_sweep", "read_results", "local_cluster", "dask_available",
@@ -787,14 +789,29 @@ class _Collector:
 
 
 def _run_in_process(todo: list[RunSpec], fns: dict, col: _Collector) -> None:
+    """One run after the other; a stop request (:mod:`lcpgrain.interrupt`) ends the sweep after the step under
+    way, and the run it cut short is not recorded (it runs again when the sweep is submitted again)."""
     for spec in todo:
         attempt = 1
-        while col.add(spec, attempt, _execute_run(fns[spec.scene], spec.params, spec.seed)):
+        while True:
+            if stop_requested():
+                return
+            outcome = _execute_run(fns[spec.scene], spec.params, spec.seed)
+            if stop_requested():
+                return
+            if not col.add(spec, attempt, outcome):
+                break
             attempt += 1
         col.flush()
 
 
+#: seconds between two looks at the finished tasks and the stop request of a Dask sweep
+_POLL_S = 0.2
+
+
 def _run_dask(client, todo: list[RunSpec], fns: dict, col: _Collector) -> None:
+    """Every run a task; results written as they arrive. A stop request (:mod:`lcpgrain.interrupt`) cancels the
+    tasks not finished (not recorded: they run again when the sweep is submitted again)."""
     from distributed import as_completed
 
     tag = uuid.uuid4().hex[:8]
@@ -807,12 +824,24 @@ def _run_dask(client, todo: list[RunSpec], fns: dict, col: _Collector) -> None:
         return fut
 
     ac = as_completed([submit(s, 1) for s in todo])
-    for batch in ac.batches():
+    while not ac.is_empty():
+        if stop_requested():  # runs under way are cancelled (not recorded: they run again on resubmission)
+            futs = list(ac.futures)
+            ac.clear()
+            client.cancel(futs)
+            return
+        if not ac.has_ready():
+            time.sleep(_POLL_S)
+            continue
+        batch = ac.next_batch(block=False)
         again = []
         for fut in batch:
             spec, attempt = meta.pop(fut.key)
             if fut.status == "finished":
                 outcome = fut.result()
+            elif stop_requested():  # a worker stopped by the same signal: not a failure of the run
+                fut.release()
+                continue
             else:  # KilledWorker (the task took its workers down), cancelled, lost
                 try:
                     exc = fut.exception()
@@ -854,6 +883,9 @@ class SweepReport:
         :func:`crushing_aggregates` for a crushing sweep.
     figures : list of str
         Files written beside the results file.
+    interrupted : bool
+        A stop was requested (SIGINT, SIGTERM under the command line) before every run
+        was done: the file holds the runs finished until then.
     """
 
     results_file: Path
@@ -867,6 +899,7 @@ class SweepReport:
     executor: str
     aggregates: dict | None = None
     figures: list = field(default_factory=list)
+    interrupted: bool = False
 
     @property
     def failed(self) -> int:
@@ -876,7 +909,8 @@ class SweepReport:
         """JSON-able summary (non-finite numbers as None)."""
         out = {"runs": self.runs, "failed": self.failed, "wall_s": self.wall_s,
                "results_file": str(self.results_file), "ran": self.ran, "skipped": self.skipped,
-               "done": self.done, "retried": self.retried, "executor": self.executor, "failures": self.failures}
+               "done": self.done, "retried": self.retried, "executor": self.executor, "failures": self.failures,
+               "interrupted": self.interrupted}
         if self.aggregates is not None:
             out["aggregates"] = self.aggregates
             out["figures"] = list(self.figures)
@@ -1007,9 +1041,11 @@ def run_sweep(sweep: Sweep, out, *, workers: int | None = None, scheduler: str |
     recs = res.of(sweep)
     failures = [{"key": r.key, "seed": r.seed, "params": r.params, "attempts": r.attempts,
                  "error": r.error.splitlines()[0] if r.error else ""} for r in recs if r.status == "failed"]
+    done = sum(r.status == "done" for r in recs)
     report = SweepReport(results_file=path, runs=len(specs), ran=col.done + len(col.failed),
-                         skipped=len(done_before), done=sum(r.status == "done" for r in recs), failures=failures,
-                         retried=col.retried, wall_s=time.perf_counter() - t0, executor=executor)
+                         skipped=len(done_before), done=done, failures=failures,
+                         retried=col.retried, wall_s=time.perf_counter() - t0, executor=executor,
+                         interrupted=stop_requested() is not None and done + len(failures) < len(specs))
     if aggregate and sweep.scene == "crushing":
         report.aggregates = crushing_aggregates([r for r in recs if r.status == "done"])
         report.figures = [str(p) for p in _write_aggregates(report.aggregates, path)]
@@ -1246,6 +1282,9 @@ def sweep_command(args) -> int:
                            aggregate=not args.no_figures)
     except EnsembleError as exc:
         return _fail(str(exc))
+    if report.interrupted:
+        print(f"lcpgrain sweep: interrupted by {stop_requested()}: {report.done} of {report.runs} runs done in "
+              f"{report.results_file} (submit the same sweep again to run the others)", file=sys.stderr)
     if args.json:
         print(json.dumps(report.as_dict()))
     else:
@@ -1266,4 +1305,6 @@ def sweep_command(args) -> int:
                   else f"  size effect: not fitted ({agg['size_effect_note']})")
             for f in report.figures:
                 print(f"  wrote {f}")
+    if report.interrupted:
+        return 130
     return 0 if report.failed == 0 else 2

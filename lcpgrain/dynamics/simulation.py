@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
-import threading
 import time
 import warnings
 from pathlib import Path
@@ -34,6 +32,7 @@ import numpy as np
 from lcpgrain.dynamics.energy import Ledger
 from lcpgrain.dynamics.model import Model, ModelError, State, initial_state
 from lcpgrain.dynamics.step import StepReport, step, wall_planes
+from lcpgrain.interrupt import graceful_stop
 
 __all__ = ["Simulation", "SimulationError", "validate_state", "check_overlaps"]
 
@@ -157,50 +156,6 @@ def check_overlaps(model: Model, state: State, rel: float = 0.01) -> None:
     raise ModelError(f"initial configuration: bodies {a} and {b} overlap by {-c.gap[k]:.3g} m (more than {rel:g} "
                      f"of the smaller radius {min(ra[k], rb[k]):.3g} m; Simulation(..., check_overlap=None) "
                      "accepts it)")
-
-
-class _GracefulStop:
-    """While active, SIGINT and SIGTERM set ``requested`` instead of stopping the process.
-
-    Only in the main thread, and only for signals whose handler is Python's default
-    (an application's own handler is left alone). The first signal restores the
-    previous handlers, so that a second one interrupts as usual.
-    """
-
-    SIGNALS = ("SIGINT", "SIGTERM")
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled and threading.current_thread() is threading.main_thread()
-        self.requested: str | None = None
-        self._old: dict = {}
-
-    def _handler(self, signum, frame):
-        self.requested = signal.Signals(signum).name
-        self._restore()
-
-    def _restore(self):
-        for s, h in self._old.items():
-            try:
-                signal.signal(s, h)
-            except (ValueError, OSError):
-                pass
-        self._old = {}
-
-    def __enter__(self):
-        if self.enabled:
-            for name in self.SIGNALS:
-                s = getattr(signal, name, None)
-                if s is None:
-                    continue
-                cur = signal.getsignal(s)
-                if cur in (signal.default_int_handler, signal.SIG_DFL):
-                    self._old[s] = cur
-                    signal.signal(s, self._handler)
-        return self
-
-    def __exit__(self, *exc):
-        self._restore()
-        return False
 
 
 class Simulation:
@@ -344,7 +299,9 @@ class Simulation:
         handle_signals : bool, optional
             Stop cleanly on SIGINT / SIGTERM (finish the step, write the checkpoint,
             return with ``self.interrupted`` True). Default: True when ``checkpoint``
-            is given, else False (KeyboardInterrupt propagates as before).
+            is given, else False (KeyboardInterrupt propagates as before). Inside an
+            enclosing :func:`lcpgrain.interrupt.graceful_stop` scope (the command line's)
+            the run stops at its request whatever this is: the scope handles the signals.
 
         Returns
         -------
@@ -383,9 +340,9 @@ class Simulation:
 
             bar = tqdm(total=n, desc=desc, unit="step", dynamic_ncols=True)
         try:
-            with _GracefulStop(bool(handle_signals)) as stop:
+            with graceful_stop(bool(handle_signals)) as stop:
                 for _ in range(n):
-                    if stop.requested:
+                    if stop():
                         break
                     rep = self.step()
                     if bar is not None:
@@ -399,9 +356,9 @@ class Simulation:
                         self.save_checkpoint(checkpoint, extra=None if checkpoint_extra is None
                                              else checkpoint_extra(self))
                         saved_at = self.state.step
-                if stop.requested:
+                if stop():
                     self.interrupted = True
-                    self.stop_reason = stop.requested
+                    self.stop_reason = stop()
                 if checkpoint is not None and saved_at != self.state.step:
                     self.save_checkpoint(checkpoint, extra=None if checkpoint_extra is None
                                          else checkpoint_extra(self))

@@ -94,7 +94,7 @@ __all__ = ["CrushResult", "crush", "save_results", "load_results", "write_vtk", 
 SCHEMA = "lcpgrain.crush/2"
 _SCALARS = ("F_R", "sigma_R", "d", "n_tetra", "n_bonds", "bonds_broken", "dS", "E_rupt_ledger", "E_fric",
             "E_shock", "E_bond", "W_ext", "dK", "failed", "failure_mode", "F_first_break", "travel_at_failure", "steps",
-            "wall_s", "fragments", "ledger_closure", "steps_not_converged", "seed", "columns")
+            "wall_s", "fragments", "ledger_closure", "steps_not_converged", "seed", "columns", "interrupted")
 
 
 @dataclass
@@ -141,6 +141,9 @@ class CrushResult:
     columns : int
         Tetrahedra reaching from the lower plate to the upper one at the start
         (:func:`plate_columns`); a grain with one is not crushed through its bonds.
+    interrupted : bool
+        The test was stopped (SIGINT or SIGTERM, :mod:`lcpgrain.interrupt`) before its
+        end: the values are those of the steps made.
     curve : dict
         Per step: t (s), displacement (m), force (N), broken_faces, largest_fragment.
     grain : Grain
@@ -174,6 +177,7 @@ class CrushResult:
     steps_not_converged: int = 0
     seed: int | None = None
     columns: int = 0
+    interrupted: bool = False
     curve: dict = field(default_factory=dict, repr=False)
     grain: object = field(default=None, repr=False)
     frames: dict = field(default_factory=dict, repr=False)
@@ -212,7 +216,8 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
           subgrain_size: float | None = 0.02, drop: float = 0.9, split_fraction: float = 0.2,
           post_failure: float = 0.01, jam: float = 2.0, max_travel: float = 0.1, solver: str = "auto",
           progress: bool = False, grain=None, machine_stiffness: float | None = None, plate_mass: float = 0.1,
-          frame_every: int = 0, max_iter: int | None = None, bond_modulus: float | None = 1e10) -> CrushResult:
+          frame_every: int = 0, max_iter: int | None = None, bond_modulus: float | None = 1e10,
+          checkpoint=None, checkpoint_every: int = 1000, resume: bool = False) -> CrushResult:
     """Crush one grain (see the module docstring).
 
     Parameters
@@ -267,6 +272,16 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
         (:meth:`lcpgrain.dynamics.bonds.BondTable.compliance`); inf: rigid bonds
         (the study's model, whose F_R is not unique: see the module docstring); None
         is the same as inf (for sweeps, whose parameters are strict JSON).
+    checkpoint : path, optional
+        Checkpoint file (:mod:`lcpgrain.dynamics.checkpoint`, with the force curve,
+        the failure test's state and the frames), written every ``checkpoint_every``
+        steps and when the test ends or is stopped; with ``resume`` the test goes on
+        from it (a finished test's checkpoint gives the finished result) or starts
+        when there is none. The grain and every parameter must be the same (the
+        model's fingerprint is checked).
+    checkpoint_every : int
+        Steps between checkpoints.
+    resume : bool
     """
     for name, v in (("size", size), ("cohesion", cohesion), ("velocity", velocity), ("dt", dt), ("tol", tol),
                     ("plate_mass", plate_mass)):
@@ -297,7 +312,6 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
                   mass=plate_mass, stiffness=k_m, damping=2.0 * np.sqrt(k_m * plate_mass), name="upper plate")]
     model, info = grain_model([g], True, walls=walls, C_n=cohesion, mu=friction, dt=dt, solver=solver, tol=tol,
                               bond_modulus=bond_modulus, **({} if max_iter is None else {"max_iter": max_iter}))
-    sim = Simulation(model, keep_history=False)
     B = model.bonds
     vol = np.asarray(g.tet_volume, dtype=np.float64)
     vtot = float(vol.sum())
@@ -305,6 +319,40 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
     fr_step, fr_x, fr_R, fr_lab = [], [], [], []
     st = {"peak": 0.0, "failed_at": None, "mode": "none", "energy": None, "F_first": float("nan"), "F_R": None}
     stop_travel = max_travel * d
+    if resume and checkpoint is not None:
+        sim = Simulation.resume(checkpoint, model, missing_ok=True, keep_history=False)
+        ex = sim.checkpoint_extra or {}
+        if ex:
+            for lst, key in ((ts, "t"), (disp, "displacement"), (force, "force"), (broken, "broken_faces"),
+                             (largest, "largest_fragment")):
+                lst.extend(np.asarray(ex[f"curve_{key}"]).tolist())
+            fr = ex.get("frames", {})
+            if fr:
+                fr_step.extend(int(k) for k in fr["step"])
+                fr_x.extend(np.asarray(fr["x"]))
+                fr_R.extend(np.asarray(fr["R"]))
+                fr_lab.extend(np.asarray(fr["fragment"], dtype=np.int32))
+            t = ex["test"]
+            st.update(peak=float(t["peak"]), mode=str(t["mode"]), F_first=float(t["F_first"]),
+                      failed_at=None if np.isnan(t["failed_at"]) else float(t["failed_at"]),
+                      F_R=None if np.isnan(t["F_R"]) else float(t["F_R"]),
+                      energy=dict(t["energy"]) if "energy" in t else None)
+    else:
+        sim = Simulation(model, keep_history=False)
+
+    def extra(s):
+        t = {"peak": st["peak"], "mode": st["mode"], "F_first": st["F_first"],
+             "failed_at": float("nan") if st["failed_at"] is None else st["failed_at"],
+             "F_R": float("nan") if st["F_R"] is None else st["F_R"]}
+        if st["energy"] is not None:
+            t["energy"] = dict(st["energy"])
+        out = {"test": t, "curve_t": np.asarray(ts, dtype=float), "curve_displacement": np.asarray(disp, dtype=float),
+               "curve_force": np.asarray(force, dtype=float), "curve_broken_faces": np.asarray(broken, dtype=np.int64),
+               "curve_largest_fragment": np.asarray(largest, dtype=float)}
+        if fr_step:
+            out["frames"] = {"step": np.asarray(fr_step, dtype=np.int64), "x": np.asarray(fr_x),
+                             "R": np.asarray(fr_R), "fragment": np.asarray(fr_lab)}
+        return out
 
     def record_frame(s, label):
         fr_step.append(s.state.step)
@@ -340,12 +388,20 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
                 st["failed_at"], st["mode"], st["F_R"] = u, mode, st["peak"]
                 if mode == "split":
                     st["energy"] = s.ledger.total.as_dict()
+        return finished(u, F)
+
+    def finished(u, F):
         if st["failed_at"] is not None:
             return u >= st["failed_at"] + post_failure * d or F >= jam * st["F_R"]
         return u >= stop_travel + gap0
 
     n_max = int(np.ceil((stop_travel + gap0) / (velocity * dt))) + 1
-    sim.run(n_max, callback=cb, progress=progress, desc=f"crush d={d * 100:.1f} cm")
+    ck = {} if checkpoint is None else {"checkpoint": checkpoint, "checkpoint_every": checkpoint_every,
+                                        "checkpoint_extra": extra}
+    # a finished test's checkpoint (by this call's criteria) resumes to the same result: no step more
+    done = bool(disp) and finished(disp[-1], force[-1])
+    sim.run(0 if done else max(0, n_max - sim.state.step), callback=cb, progress=progress,
+            desc=f"crush d={d * 100:.1f} cm", **ck)
     if frame_every:
         record_frame(sim, B.fragments(sim.state.bond_state)[1])
     failed = st["failed_at"] is not None
@@ -368,6 +424,7 @@ def crush(size: float = 0.04, seed: int = 0, cohesion: float = 1e6, friction: fl
                        ledger_closure=abs(led.E_drift + led.W_gyro + led.W_stab) / max(led.scale, 1e-300),
                        steps_not_converged=sim.steps_not_converged,
                        seed=None if grain is not None else int(seed), columns=plate_columns(g),
+                       interrupted=bool(sim.interrupted),
                        curve={"t": np.array(ts), "displacement": np.array(disp), "force": np.array(force),
                               "broken_faces": np.array(broken), "largest_fragment": np.array(largest)},
                        grain=g, frames=frames, shapes=model.shapes)

@@ -64,6 +64,7 @@ from lcpgrain.dynamics.model import Wall, spring_step_limit
 from lcpgrain.dynamics.simulation import Simulation
 from lcpgrain.geometry.grains import random_grain
 from lcpgrain.geometry.packing import pack_grains
+from lcpgrain.interrupt import Interrupted, stop_requested
 from lcpgrain.output import save_figure
 from lcpgrain.scenes.build import grain_model
 
@@ -277,6 +278,12 @@ def make_sample(n_grains: int = 850, seed: int = 0, box=(0.3, 0.3), d=0.046, *, 
         Settling run's time step, solver tolerance and friction.
     **grain_kw
         n_vertices, elongation, split, subgrain_size (see :func:`pack_grains`).
+
+    Raises
+    ------
+    lcpgrain.interrupt.Interrupted
+        A stop was requested (SIGINT, SIGTERM in a :func:`lcpgrain.interrupt.graceful_stop`
+        scope) during the settling.
     """
     if n_grains < 1:
         raise OedometerError(f"n_grains must be >= 1, got {n_grains}")
@@ -294,6 +301,8 @@ def make_sample(n_grains: int = 850, seed: int = 0, box=(0.3, 0.3), d=0.046, *, 
         model, _ = grain_model(grains, False, walls=_box_walls(box), mu=mu, dt=dt, tol=tol)
         sim = Simulation(model, keep_history=False)
         sim.run(int(round(settle_time / dt)), progress=progress, desc="settling")
+        if sim.interrupted:  # a partly settled sample is no sample (it would be saved and reused)
+            raise Interrupted(sim.stop_reason or "request", "the sample's settling")
         st = sim.state
         grains = _moved(grains, model, st)
         K = 0.5 * float(np.sum(model.mass * np.einsum("ij,ij->i", st.v, st.v)))
@@ -453,8 +462,10 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     max_steps : int, optional
         Stop after this many loading steps (a partial run).
     checkpoint : path, optional
-        Checkpoint file written every ``checkpoint_every`` steps; with ``resume``
-        the run continues from it.
+        Checkpoint file written every ``checkpoint_every`` steps and when the run ends
+        or is stopped (SIGINT, SIGTERM: the result's ``summary["interrupted"]``); with
+        ``resume`` the run continues from it (a finished run's checkpoint gives the
+        finished result).
     bond_modulus : float, Pa, optional
         None or inf (default): the study's rigid bonds; finite: elastic bonds
         (:meth:`lcpgrain.dynamics.bonds.BondTable.compliance`), as in the crushing test.
@@ -544,7 +555,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         out["s_prev"] = acc["s_prev"]
         return out
 
-    n_left = max(0, n_max - sim.state.step)
+    # a checkpoint at the target strain (a finished run) resumes to the same result: no step more
+    at_target = sim.state.step > 0 and acc["s_prev"] >= target
+    n_left = 0 if at_target else max(0, n_max - sim.state.step)
     ck = {} if checkpoint is None else {"checkpoint": checkpoint, "checkpoint_every": checkpoint_every,
                                         "checkpoint_extra": extra}
     sim.run(n_left, callback=cb, progress=progress, desc=f"oedometer {'breakable' if flags.any() else 'rigid'}",
@@ -674,6 +687,8 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, pai
     flags[grain] = True
     res = oedometer(sample, flags, **kw)
     c = res.curves
+    if not len(c["strain"]):  # stopped before its first record (a stop request): nothing to measure
+        return {"grain": int(grain)}, res
     eps_end = float(c["strain"][-1])
     eps, E = _differential(c, ref_curves)
     dS = float(_at_strain(c, "dS", eps))
@@ -682,7 +697,7 @@ def _one_grain_run(sample: OedometerSample, grain: int, ref_curves: dict, *, pai
            "gamma_ledger": El / dS if dS > 0 else None,
            "bonds_broken": int(round(float(_at_strain(c, "bonds_broken", eps)))), "strain": eps,
            "strain_end": eps_end, "sigma_v": float(_at_strain(c, "sigma_v", eps))}
-    if paired:
+    if paired and not stop_requested():
         if res.summary["bond_points_broken"] == 0:
             eps_p, E_p, wall, scale, eps_ctl = eps_end, 0.0, 0.0, 1.0, eps_end
         else:
@@ -721,8 +736,12 @@ def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: 
     Returns the dict of :func:`gamma_summary` (gamma_mean, gamma_std, the ledger's,
     the paired method's, the noise floor from the runs whose grain did not break,
     runs: per run grain, E_rupt, E_rupt_ledger, dS, gamma, gamma_ledger,
-    bonds_broken, strain, and the paired values) and reference (scalars of the
-    all-unbreakable run).
+    bonds_broken, strain, and the paired values), reference (scalars of the
+    all-unbreakable run), runs_requested and interrupted: a stop requested
+    (:func:`lcpgrain.interrupt.stop_requested`: SIGINT or SIGTERM under the command
+    line) ends the protocol after the step under way; the run it cut short is left
+    out, the summary is over the runs done (none when the reference was cut short,
+    whose scalars then say ``interrupted``).
     """
     if runs < 1 or runs > sample.n_grains:
         raise OedometerError(f"runs must be in [1, {sample.n_grains}], got {runs}")
@@ -731,10 +750,15 @@ def gamma(sample: OedometerSample, runs: int = 11, seed: int = 0, *, reference: 
     ref = reference if reference is not None else oedometer(sample, False, progress=progress, **kw)
     rows = []
     for g in chosen:
+        if stop_requested():
+            break
         row, res = _one_grain_run(sample, int(g), ref.curves, paired=paired, paired_noise=paired_noise,
                                   progress=progress, **kw)
+        if stop_requested():  # the run (or its control) was cut short: not a measurement
+            break
         rows.append({**row, "wall_s": res.summary["wall_s"]})
-    return {**gamma_summary(rows), "reference": ref.scalars()}
+    return {**gamma_summary(rows), "reference": ref.scalars(), "runs_requested": int(runs),
+            "interrupted": bool(stop_requested()) and len(rows) < runs}
 
 
 def gamma_summary(rows: list) -> dict:
@@ -977,7 +1001,7 @@ def _cached_sample(grains: int, sample_seed: int, box, folder: Path, settle_time
     side = box if box is not None else default_box_side(grains)
     smp = make_sample(grains, seed=sample_seed, box=(side, side), settle_time=settle_time)
     smp.save(path)
-    return smp
+    return load_sample(path)  # the file's bits, as every other run reads them
 
 
 def gamma_run(seed: int = 0, *, grains: int = 60, sample_seed: int = 0, box: float | None = None,
@@ -1009,6 +1033,8 @@ def gamma_run(seed: int = 0, *, grains: int = 60, sample_seed: int = 0, box: flo
             ref_curves = {k: h[f"unbreakable/curves/{k}"][()] for k in ("strain", "W_ext")}
     else:
         ref = oedometer(smp, False, strain=strain, **kw)
+        if ref.summary["interrupted"]:  # a cut-short reference must not be cached for the other runs
+            raise Interrupted(stop_requested() or "request", "the reference run")
         save_result({"unbreakable": ref}, ref_path, params={"strain": strain, **kw})
         ref_curves = ref.curves
     vals, res = _one_grain_run(smp, g, ref_curves, paired=bool(paired), paired_noise=bool(paired_noise),
