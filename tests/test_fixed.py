@@ -154,3 +154,57 @@ def _calls(path: Path):
 def test_engine_path_calls_no_blas_lapack_or_libm(module):
     """BLAS, LAPACK and libm round differently by CPU: the engine uses lcpgrain._fixed instead."""
     assert list(_calls(PKG / module)) == []
+
+
+def _sparse_system(n=400, seed=5):
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(seed)
+    A = (sp.random(n, n, density=0.02, random_state=seed, format="csr") + sp.eye(n) * 3).tocsr()
+    return A, rng.normal(size=n)
+
+
+def test_refinement_reaches_the_same_bits_from_differently_rounded_starts():
+    import scipy.sparse.linalg as spla
+
+    A, b = _sparse_system()
+    lu = spla.splu(A.tocsc())
+    x0 = lu.solve(b)
+    noisy = x0 * (1.0 + 1e-12 * np.random.default_rng(0).standard_normal(x0.size))  # another kernel's rounding
+    x1, k1, ok1 = _fixed.refine(A.indptr, A.indices, A.data, b, x0, lu.solve)
+    x2, k2, ok2 = _fixed.refine(A.indptr, A.indices, A.data, b, noisy, lu.solve)
+    assert ok1 and ok2 and not np.array_equal(x0, noisy)
+    assert np.array_equal(x1, x2)
+    # and it is the solution: the residual, summed in double-double, is at rounding level
+    r = np.empty_like(b)
+    _fixed.csr_residual_dd(A.indptr, A.indices, A.data, x1, np.zeros_like(x1), b, r)
+    assert np.abs(r).max() <= 4 * np.finfo(float).eps * np.abs(b).max()
+
+
+def test_newton_iterates_do_not_depend_on_the_rounding_of_superlu(monkeypatch):
+    """A factorisation whose solves round differently (as another BLAS kernel does) gives the same Newton bits."""
+    import scipy.sparse.linalg as spla
+
+    import lcpgrain
+    from lcpgrain.generate import granular_problem
+
+    p = granular_problem(n_bodies=40, seed=1, mu=0.3).to_local()
+    base = lcpgrain.solve(p, method="newton", tol=1e-10)
+    plain = lcpgrain.solve(p, method="newton", tol=1e-10, refine_steps=0)
+    real = spla.splu
+
+    class Noisy:
+        def __init__(self, lu):
+            self.lu = lu
+            self.rng = np.random.default_rng(1)
+
+        def solve(self, rhs, trans="N"):
+            x = self.lu.solve(rhs, trans=trans)
+            return x * (1.0 + 1e-13 * self.rng.standard_normal(x.size))
+
+    monkeypatch.setattr(spla, "splu", lambda *a, **k: Noisy(real(*a, **k)))
+    noisy = lcpgrain.solve(p, method="newton", tol=1e-10)
+    noisy_plain = lcpgrain.solve(p, method="newton", tol=1e-10, refine_steps=0)
+    assert base.converged and base.info["refined"]["directions"] == base.iterations
+    assert np.array_equal(noisy.r, base.r) and noisy.iterations == base.iterations
+    assert not np.array_equal(noisy_plain.r, plain.r)   # without refinement the rounding shows
