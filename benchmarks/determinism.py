@@ -226,6 +226,37 @@ def _table(names, results) -> tuple[list[str], int, int]:
     return lines, same, differ
 
 
+_EXPLANATION = [
+    "## Why figures used to move between machines, and what keeps them in place",
+    "",
+    "Traced stage by stage (digests of every stage's output under two OpenBLAS kernels): the first",
+    "difference was in the grain's geometry, `normals @ t` in `ConvexPolyhedron.transformed`, a BLAS",
+    "product that the Haswell kernel computes with fused multiply-adds and the Sandybridge one without;",
+    "from there on every step differed in the last bits. With rigid bonds the reactions are not unique,",
+    "so which bond reaches its cone first follows those bits. Measured before the changes below: the 4",
+    "tiny crushing runs broke 2, 9, 7 and 0 bond faces under the Haswell kernel and 8, 7, 6 and 5 under",
+    "Sandybridge; with the engine in fixed order but Newton's solves not yet refined, the demo's",
+    "breakable oedometer broke 58 faces under one and 41 under the other.",
+    "",
+    "- Products, norms and 3x3 algebra of the engine (geometry, shapes, model, assembly, step, packing,",
+    "  sample loading) are sums of elementwise products in a fixed order (`lcpgrain._fixed`), not BLAS.",
+    "- The condensation's factorisations (pivoted Cholesky, inverses) and products are numba loops in a",
+    "  fixed order, not LAPACK.",
+    "- sin, cos, log and acos are computed with IEEE operations only: glibc's libm has FMA builds that",
+    "  differ in the last bit on about one argument in 1,500.",
+    "- Newton's directions are refined with double-double residuals to the correctly rounded solution",
+    "  of their system: SuperLU calls BLAS, so its solution rounds by the kernel; the refinement takes",
+    "  any rounding of it to the same bits (`info['refined']` counts the directions whose refinement",
+    "  did not converge; those may still differ).",
+    "- numba kernels are compiled without fastmath (no reassociation, no contraction into FMA), so the",
+    "  CPU numba compiles for does not change their results; prange loops write fixed partitions.",
+    "",
+    "What can still differ: another version of numpy, scipy, numba or llvmlite (install the lock);",
+    "another architecture than x86-64 (not measured); the cross-checks (Clarabel, cvxpy), which are",
+    "not on the engine's path.",
+]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
@@ -260,7 +291,7 @@ def main(argv=None) -> int:
                "Configurations (each a child process; see the script's docstring):", ""]
         doc += [f"- `{n}`: {' '.join(f'{k}={v}' for k, v in CONFIGS[n].items()) or 'as installed'} "
                 f"({results[n]['total_s']:.0f} s)" for n in a.configs]
-        doc += ["", *head, "", *lines, ""]
+        doc += ["", *head, "", *lines, "", *_EXPLANATION]
         path = Path(a.write)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmpf = path.with_name(f".{path.name}.tmp")
