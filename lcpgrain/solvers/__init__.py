@@ -27,6 +27,34 @@ class SolverOptionError(ValueError):
     """An unknown method, an unknown option, or an option with a bad value."""
 
 
+class _Formatted:
+    """A message kept as (format, args) until it is read (formatting floats costs about 1 us)."""
+
+    __slots__ = ("fmt", "args")
+
+    def __init__(self, fmt: str, args: tuple):
+        self.fmt, self.args = fmt, args
+
+
+class _Message:
+    """Descriptor of :attr:`SolveResult.message`: a str, a :class:`_Formatted` is formatted on first read.
+
+    A required field: ``__get__`` on the class raises AttributeError, which tells
+    :mod:`dataclasses` that the field has no default.
+    """
+
+    def __get__(self, obj, cls=None):
+        if obj is None:
+            raise AttributeError("message")
+        m = obj.__dict__["_message"]
+        if m.__class__ is _Formatted:
+            m = obj.__dict__["_message"] = m.fmt % m.args
+        return m
+
+    def __set__(self, obj, value):
+        obj.__dict__["_message"] = value
+
+
 @dataclass
 class SolveResult:
     """What every solver returns.
@@ -66,7 +94,7 @@ class SolveResult:
     iterations: int
     converged: bool
     status: str
-    message: str
+    message: str = _Message()
     wall_s: float
     history: list = field(default_factory=list)
     method: str = ""
@@ -180,10 +208,11 @@ def _check_option_type(method: str, f, value) -> None:
                                 f"{kind}{' (not NaN)' if kind == 'float' else ''}, got {value!r}")
 
 
-_MESSAGES = {"converged": "converged to {err:.2e} <= tol {tol:.1e} in {it} iterations",
-             "max_iter": "not converged: error {err:.2e} > tol {tol:.1e} after {it} iterations",
-             "time_limit": "time limit reached: error {err:.2e} after {it} iterations",
-             "stalled": "stalled at error {err:.2e} after {it} iterations"}
+# the message of each status, %-formatted with (error, tol, iterations) or (error, iterations)
+_MESSAGES = {"converged": ("converged to %.2e <= tol %.1e in %d iterations", True),
+             "max_iter": ("not converged: error %.2e > tol %.1e after %d iterations", True),
+             "time_limit": ("time limit reached: error %.2e after %d iterations", False),
+             "stalled": ("stalled at error %.2e after %d iterations", False)}
 
 
 def finish(problem: ContactProblem, r: np.ndarray, *, tol: float, iterations: int, status: str | None,
@@ -202,6 +231,7 @@ def finish(problem: ContactProblem, r: np.ndarray, *, tol: float, iterations: in
         errors = None
     err, err_q = fc3d_error(problem, r, u) if errors is None else errors
     err, err_q = float(err), float(err_q)
+    iterations = int(iterations)
     finite = math.isfinite(err) and math.isfinite(err_q)
     converged = finite and err <= tol
     if not finite:
@@ -210,12 +240,14 @@ def finish(problem: ContactProblem, r: np.ndarray, *, tol: float, iterations: in
         status = "converged"
     elif status is None or status == "converged":
         status = "max_iter"
-    if not message:  # only the message needed is formatted (formatting all four cost ~2 us)
+    if not message:  # only the message needed is formatted
         fmt = _MESSAGES.get(status)
-        message = status if fmt is None else fmt.format(err=err, tol=tol, it=iterations)
-    return SolveResult(r=r, u=u, error=err, error_q=err_q, iterations=int(iterations),
-                       converged=converged, status=status, message=message,
-                       wall_s=time.perf_counter() - t0, history=history, method=method, info=info or {})
+        if fmt is None:
+            message = status
+        else:
+            message = _Formatted(fmt[0], (err, tol, iterations) if fmt[1] else (err, iterations))
+    return SolveResult(r, u, err, err_q, iterations, converged, status, message, time.perf_counter() - t0,
+                       history, method, info or {})
 
 
 def _check_common(tol, max_iter, time_limit, r0, m, history=True):

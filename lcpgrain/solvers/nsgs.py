@@ -833,6 +833,51 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
     return sweeps, nh, status, err, errq
 
 
+@njit(error_model="numpy")
+def _nsgs_entry(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, tol, max_sweeps, t0, time_limit,
+                kf, ki, fw, iw, body, node, G, X, D):
+    """:func:`_nsgs_loop` on packed arguments (a numba call costs about 0.1 us per array argument).
+
+    ``kf`` = (omega, remedy_omega), ``ki`` = (order, max_check, stall_sweeps, predict_sweeps,
+    remedy_sweeps, Anderson memory, anderson_every): the options (:func:`_check`). ``fw``
+    holds the float work arrays one after the other (history times and errors, the best
+    iterate, the Anderson arrays, the body-form node velocities; :meth:`_Work.buffers`),
+    ``iw`` the history sweeps and the branch counts.
+    """
+    m3 = r.shape[0]
+    mem = ki[5]
+    n = m3 if mem > 0 else 1
+    k = mem if mem > 0 else 1
+    ht = fw[0:_NH]
+    he = fw[_NH:2 * _NH]
+    o = 2 * _NH
+    rbest = fw[o:o + m3]
+    o += m3
+    xa = fw[o:o + n]
+    o += n
+    gp = fw[o:o + n]
+    o += n
+    fp = fw[o:o + n]
+    o += n
+    dF = fw[o:o + k * n].reshape((k, n))
+    o += k * n
+    dG = fw[o:o + k * n].reshape((k, n))
+    o += k * n
+    gram = fw[o:o + k * k].reshape((k, k))
+    o += k * k
+    gam = fw[o:o + k]
+    o += k
+    aa = fw[o:o + 4]
+    o += 4
+    v = fw[o:]
+    hs = iw[0:_NH]
+    stats = iw[_NH:_NH + 9]
+    aa_every = ki[6] if mem > 0 else 0
+    return _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, kf[0], ki[0], tol, max_sweeps,
+                      ki[1], ki[2], ki[3], kf[1], ki[4], t0, time_limit, ht, he, hs, rbest, stats,
+                      aa_every, xa, gp, fp, dF, dG, gram, gam, aa, body, node, G, X, D, v)
+
+
 # ----------------------------------------------------------------------------- Python side
 
 _ORDERS = {"natural": 0, "reverse": 1, "symmetric": 2}
@@ -843,8 +888,8 @@ _NH = 4098   # history rows kept by the kernel (the checkpoints after the 4097th
 class _Work:
     """What NSGS needs of a problem besides q and r, built once per problem object."""
 
-    __slots__ = ("indptr", "indices", "data", "dblocks", "has_diag", "zeros", "P", "sigma_P", "sigma", "rbest",
-                 "ht", "he", "hs", "stats", "aa_vec", "aa_mem", "body")
+    __slots__ = ("indptr", "indices", "data", "dblocks", "has_diag", "zeros", "P", "sigma_P", "sigma", "iw",
+                 "hs", "stats", "fws", "body", "nv")
 
     def __init__(self, problem):
         indptr, indices, data, dblocks, has_diag = problem.split_blocks
@@ -860,32 +905,35 @@ class _Work:
         _prepare(dblocks, has_diag, 0.0, self.P)
         self.sigma_P = None
         self.sigma = None
-        self.rbest = np.empty(3 * m)
-        self.ht = np.empty(_NH)
-        self.he = np.empty(_NH)
-        self.hs = np.empty(_NH, dtype=np.int64)
-        self.stats = np.zeros(9, dtype=np.int64)
-        self.aa_vec = None
-        self.aa_mem = None
+        self.iw = np.zeros(_NH + 9, dtype=np.int64)
+        self.hs = self.iw[:_NH]
+        self.stats = self.iw[_NH:]
+        self.fws = {}
         bf = problem.body_form
         if bf is None:
             self.body = (False, np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2, 3, 6)), np.zeros((0, 2, 3, 6)),
-                         np.zeros((0, 3, 3)), self.P, np.zeros(0))
+                         np.zeros((0, 3, 3)), self.P)
+            self.nv = 0
         else:
             D = bf.diagonal()
             PB = np.empty((m, _NP))
             _prepare(D, has_diag, 0.0, PB)
-            self.body = (True, bf.node, bf.G, bf.X, D, PB, np.zeros(6 * bf.n_nodes))
+            self.body = (True, bf.node, bf.G, bf.X, D, PB)
+            self.nv = 6 * bf.n_nodes
 
-    def anderson(self, mem):
-        """The Anderson work arrays (xa, gp, fp, dF, dG, gram, gam, aa) for memory ``mem`` (0: dummies)."""
-        if self.aa_mem != mem:
-            n = 3 * (self.indptr.shape[0] - 1) if mem else 1
+    def buffers(self, mem):
+        """The float work buffer of :func:`_nsgs_entry` for Anderson memory ``mem`` (kept for the
+        last two memories used: ``auto`` and ``nsgs`` calls on one problem alternate)."""
+        fw = self.fws.get(mem)
+        if fw is None:
+            m3 = 3 * (self.indptr.shape[0] - 1)
+            n = m3 if mem else 1
             k = max(mem, 1)
-            self.aa_vec = (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((k, n)), np.zeros((k, n)),
-                           np.zeros((k, k)), np.zeros(k), np.zeros(4))
-            self.aa_mem = mem
-        return self.aa_vec
+            fw = np.zeros(2 * _NH + m3 + 3 * n + 2 * k * n + k * k + k + 4 + self.nv)
+            if len(self.fws) >= 2:
+                del self.fws[next(iter(self.fws))]
+            self.fws[mem] = fw
+        return fw
 
     def __reduce__(self):
         # work arrays are not part of a problem's state: a pickled or deep-copied
@@ -909,8 +957,8 @@ def _no_work():
 
 
 def _check(opts):
-    """Validate the options; returns the kernel's (omega, order, max_check, stall_sweeps,
-    predict_sweeps, remedy_omega, remedy_sweeps)."""
+    """Validate the options; returns the kernel's option arrays (:func:`_nsgs_entry`'s ``kf``
+    and ``ki``), the Anderson memory and ``body_form``."""
     if opts.order not in _ORDERS:
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option order must be one of {sorted(_ORDERS)}, got {opts.order!r}")
@@ -925,13 +973,14 @@ def _check(opts):
         if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
             from lcpgrain.solvers import SolverOptionError
             raise SolverOptionError(f"option {name} must be an int in [{lo}, {hi}], got {v!r}")
-    return (float(opts.omega), _ORDERS[opts.order], int(opts.max_check), int(opts.stall_sweeps),
-            int(opts.predict_sweeps), float(opts.remedy_omega), int(opts.remedy_sweeps), int(opts.anderson),
-            int(opts.anderson_every), bool(opts.body_form))
+    kf = np.array([float(opts.omega), float(opts.remedy_omega)])
+    ki = np.array([_ORDERS[opts.order], int(opts.max_check), int(opts.stall_sweeps), int(opts.predict_sweeps),
+                   int(opts.remedy_sweeps), int(opts.anderson), int(opts.anderson_every)], dtype=np.int64)
+    return kf, ki, int(opts.anderson), bool(opts.body_form)
 
 
 _DEFAULTS = _check(Options())
-_PARAMS: dict = {}   # options (sorted items) -> _check(...), so repeated calls (auto) skip the dataclass
+_PARAMS: dict = {}   # options (items and value types) -> _check(...), so repeated calls (auto) skip the dataclass
 
 
 def _params(options):
@@ -940,7 +989,7 @@ def _params(options):
         return _DEFAULTS
     try:
         # the value's type is part of the key: 1 == True would otherwise reuse body_form=True's check
-        key = tuple(sorted((k, type(v).__name__, v) for k, v in options.items()))
+        key = (tuple(options.items()), tuple(map(type, options.values())))
         params = _PARAMS.get(key)
     except TypeError:   # an unhashable value: validate it the long way (it raises)
         return _check(make_options(Options, "nsgs", options))
@@ -964,20 +1013,25 @@ def _run(problem, *, tol, max_sweeps, r, params, t0, time_limit, sigma=0.0, rk=N
     if ws is None:
         ws = _Work(problem)
     u = np.empty(r.shape[0])
-    # the proximal subproblem: (W + sigma I) r + (q - sigma r_k)
-    q = problem.q if rk is None else problem.q - sigma * rk
-    omega, order, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps, mem, every, bf = params
+    kf, ki, mem, bf = params
     c = problem.cohesion
     has_c = c is not None
-    xa, gp, fp, dF, dG, gram, gam, aa = ws.anderson(mem)
-    body, node, G, X, D, PB, v = ws.body
-    body = body and bf and sigma == 0.0    # the proximal subproblem's W + sigma I: explicit rows
-    sweeps, nh, status, err, errq = _nsgs_loop(
-        ws.indptr, ws.indices, ws.data, PB if body else ws.rows(sigma), q, problem.mu, c if has_c else ws.zeros,
-        has_c, r, u, r_zero, omega, order, tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, remedy_omega,
-        remedy_sweeps, t0, 0.0 if time_limit is None else float(time_limit), ws.ht, ws.he, ws.hs, ws.rbest, ws.stats,
-        every if mem > 0 else 0, xa, gp, fp, dF, dG, gram, gam, aa, body, node, G, X, D, v)
-    hist = list(zip(ws.ht[:nh].tolist(), ws.he[:nh].tolist())) if history else []
+    body, node, G, X, D, PB = ws.body
+    if sigma == 0.0:
+        q = problem.q
+        P = PB if body and bf else ws.P
+    else:   # the proximal subproblem (W + sigma I) r + (q - sigma r_k): explicit rows
+        q = problem.q - sigma * rk
+        P = ws.rows(sigma)
+        body = False
+    body = body and bf
+    fw = ws.fws.get(mem)
+    if fw is None:
+        fw = ws.buffers(mem)
+    sweeps, nh, status, err, errq = _nsgs_entry(
+        ws.indptr, ws.indices, ws.data, P, q, problem.mu, c if has_c else ws.zeros, has_c, r, u, r_zero, tol,
+        max_sweeps, t0, 0.0 if time_limit is None else float(time_limit), kf, ki, fw, ws.iw, body, node, G, X, D)
+    hist = list(zip(fw[:nh].tolist(), fw[_NH:_NH + nh].tolist())) if history else []
     n = ws.stats.tolist()
     local = {"take_off": n[0], "stick": n[1], "slide_newton": n[2], "slide_bracket": n[3], "projection": n[4],
              "frictionless": n[5]}
