@@ -325,7 +325,7 @@ def solve(problem, method: str = "auto", tol: float = 1e-8, max_iter: int | None
         return SolveResult(z, z.copy(), 0.0, 0.0, 0, True, "no_contacts", "no contacts: nothing to solve",
                            time.perf_counter() - t0, [], method)
     if isinstance(problem, GlobalContactProblem) and not getattr(fn, "accepts_global", False):
-        problem = problem.to_local()
+        problem = problem.local_form()
     res = fn(problem, tol=float(tol), max_iter=max_iter, r0=r0, time_limit=time_limit, history=history, **options)
     res.wall_s = time.perf_counter() - t0
     if (time_limit is not None and res.wall_s >= time_limit and not res.converged
