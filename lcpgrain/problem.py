@@ -168,6 +168,74 @@ def _blocks_from_split(off_indptr, off_indices, off_data, dblocks, has):
     return indptr, indices, data, diag
 
 
+@njit
+def _csr_blocks(indptr, indices, data, m):
+    """(indptr, indices, data, diag) of :class:`BlockStructure` from W's CSR arrays (3m x 3m).
+
+    A block exists where W stores an entry (a stored zero included), blocks sorted by
+    column in each block row and their entries summed into zeros: the blocks of
+    scipy's BSR conversion of W (``tobsr`` then ``sort_indices``), in one pass over
+    the non-zeros.
+    """
+    bptr = np.zeros(m + 1, dtype=np.int64)
+    mark = np.full(m, -1, dtype=np.int64)
+    nnz = indptr[3 * m] - indptr[0]
+    bcols = np.empty(max(nnz, 1), dtype=np.int64)
+    nb = 0
+    for a in range(m):
+        start = nb
+        for i in range(3 * a, 3 * a + 3):
+            for p in range(indptr[i], indptr[i + 1]):
+                b = indices[p] // 3
+                if mark[b] != a:
+                    mark[b] = a
+                    bcols[nb] = b
+                    nb += 1
+        bcols[start:nb] = np.sort(bcols[start:nb])
+        bptr[a + 1] = nb
+    bind = bcols[:nb].copy()
+    bdata = np.zeros((nb, 3, 3))
+    diag = np.full(m, -1, dtype=np.int64)
+    slot = np.empty(m, dtype=np.int64)
+    for a in range(m):
+        for k in range(bptr[a], bptr[a + 1]):
+            slot[bind[k]] = k
+            if bind[k] == a:
+                diag[a] = k
+        for i in range(3 * a, 3 * a + 3):
+            for p in range(indptr[i], indptr[i + 1]):
+                j = indices[p]
+                b = j // 3
+                bdata[slot[b], i - 3 * a, j - 3 * b] += data[p]
+    return bptr, bind, bdata, diag
+
+
+@njit
+def _split_of_blocks(indptr, indices, data, diag):
+    """:attr:`ContactProblem.split_blocks` from the block-CSR form: the off-diagonal blocks
+    (indptr, indices, data), the diagonal blocks (m, 3, 3) and the mask of present ones."""
+    m = indptr.shape[0] - 1
+    off_ptr = np.zeros(m + 1, dtype=np.int64)
+    for a in range(m):
+        off_ptr[a + 1] = off_ptr[a] + (indptr[a + 1] - indptr[a]) - (1 if diag[a] >= 0 else 0)
+    nb = off_ptr[m]
+    off_ind = np.empty(nb, dtype=np.int64)
+    off_data = np.empty((nb, 3, 3))
+    dblocks = np.zeros((m, 3, 3))
+    has = np.zeros(m, dtype=np.bool_)
+    k = 0
+    for a in range(m):
+        for p in range(indptr[a], indptr[a + 1]):
+            if indices[p] == a:
+                dblocks[a] = data[p]
+                has[a] = True
+            else:
+                off_ind[k] = indices[p]
+                off_data[k] = data[p]
+                k += 1
+    return off_ptr, off_ind, off_data, dblocks, has
+
+
 class BodyForm:
     """W = J M^-1 J^T kept factored, contact by contact (two slots each): the body form.
 
@@ -370,39 +438,23 @@ class ContactProblem:
     def blocks(self) -> BlockStructure:
         """W as 3x3 block-CSR with the diagonal positions (built once).
 
-        When the split view (:attr:`split_blocks`) is already there (the assembly
-        fills it from its kernels) the diagonal blocks are merged back into it
-        (:func:`_blocks_from_split`: the same blocks as the BSR conversion of W, in
-        about a tenth of its time: 5-8 ms against 50-70 ms on a 49k-contact step).
+        From W's CSR arrays in one pass (:func:`_csr_blocks`, the blocks of scipy's BSR
+        conversion), or, when the split view (:attr:`split_blocks`) is already there
+        (the assembly fills it from its kernels), by merging the diagonal blocks back
+        into it (:func:`_blocks_from_split`).
         """
         sb = self.__dict__.get("split_blocks")
         if sb is not None:
             return BlockStructure(*_blocks_from_split(*sb))
-        B = sp.bsr_matrix(self.W, blocksize=(3, 3))
-        B.sort_indices()
-        indptr = B.indptr.astype(np.int64)
-        indices = B.indices.astype(np.int64)
-        diag = np.full(self.m, -1, dtype=np.int64)
-        rows = np.repeat(np.arange(self.m), np.diff(indptr))
-        on = np.flatnonzero(indices == rows)
-        diag[rows[on]] = on
-        return BlockStructure(indptr, indices, np.ascontiguousarray(B.data, dtype=np.float64), diag)
+        W = self.W
+        return BlockStructure(*_csr_blocks(W.indptr, W.indices, W.data, self.m))
 
     @cached_property
     def split_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """W split as (indptr, indices, data) of the off-diagonal blocks, the
         diagonal blocks (m, 3, 3) and a (m,) bool mask of present diagonal blocks."""
         B = self.blocks
-        m = self.m
-        rows = np.repeat(np.arange(m), np.diff(B.indptr))
-        off = B.indices != rows
-        counts = np.bincount(rows[off], minlength=m)
-        indptr = np.zeros(m + 1, dtype=np.int64)
-        np.cumsum(counts, out=indptr[1:])
-        dblocks = np.zeros((m, 3, 3))
-        has = B.diag >= 0
-        dblocks[has] = B.data[B.diag[has]]
-        return (indptr, np.ascontiguousarray(B.indices[off]), np.ascontiguousarray(B.data[off]), dblocks, has)
+        return _split_of_blocks(B.indptr, B.indices, B.data, B.diag)
 
     def velocity(self, r: np.ndarray) -> np.ndarray:
         """u = W r + q for reactions r (3m,)."""

@@ -318,9 +318,12 @@ def solve(problem, method: str = "auto", tol: float = 1e-8, max_iter: int | None
     if not isinstance(method, str):
         raise SolverOptionError(f"method must be a name (str), got {method!r}; known methods: {', '.join(methods())}")
     fn = _load(method)
-    r0 = _check_common(tol, max_iter, time_limit, r0, problem.m, history)
+    m = problem.m
+    if not (tol.__class__ is float and 0.0 < tol < math.inf and max_iter is None and time_limit is None
+            and r0 is None and history.__class__ is bool):   # else the checks in full
+        r0 = _check_common(tol, max_iter, time_limit, r0, m, history)
     t0 = time.perf_counter()
-    if problem.m == 0:
+    if m == 0:
         z = np.zeros(0)
         return SolveResult(z, z.copy(), 0.0, 0.0, 0, True, "no_contacts", "no contacts: nothing to solve",
                            time.perf_counter() - t0, [], method)

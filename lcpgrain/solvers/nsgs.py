@@ -885,6 +885,10 @@ _WORK_KEY = "_lcpgrain_nsgs_work"
 _NH = 4098   # history rows kept by the kernel (the checkpoints after the 4097th are not recorded)
 
 
+#: the body-form arrays of a problem without a body form (empty; the kernel does not read them)
+_NO_BODY = (np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2, 3, 6)), np.zeros((0, 2, 3, 6)), np.zeros((0, 3, 3)))
+
+
 class _Work:
     """What NSGS needs of a problem besides q and r, built once per problem object."""
 
@@ -911,8 +915,7 @@ class _Work:
         self.fws = {}
         bf = problem.body_form
         if bf is None:
-            self.body = (False, np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2, 3, 6)), np.zeros((0, 2, 3, 6)),
-                         np.zeros((0, 3, 3)), self.P)
+            self.body = (False, *_NO_BODY, self.P)
             self.nv = 0
         else:
             D = bf.diagonal()
@@ -1062,12 +1065,13 @@ def solve_nsgs(problem, *, tol, max_iter, r0, time_limit, history, **options):
     """
     t0 = time.perf_counter()
     params = _params(options)
-    r = np.zeros(3 * problem.m) if r0 is None else np.array(r0, dtype=np.float64)
+    n = problem.q.shape[0]
+    r = np.zeros(n) if r0 is None else np.array(r0, dtype=np.float64)
     sweeps, hist, status, local, u, errors, remedy_at, anderson = _run(
         problem, tol=float(tol), max_sweeps=10000 if max_iter is None else int(max_iter), r=r, params=params,
         t0=t0, time_limit=time_limit, r_zero=r0 is None, history=history)
     return finish(problem, r, tol=tol, iterations=sweeps, status=status, t0=t0, history=hist, method="nsgs",
-                  info={"updates": sweeps * problem.m, "local": local, "remedy_at": remedy_at, "anderson": anderson},
+                  info={"updates": sweeps * (n // 3), "local": local, "remedy_at": remedy_at, "anderson": anderson},
                   u=u, errors=errors)
 
 
