@@ -29,7 +29,8 @@ The breakdown (method "nsgs", history on), each part timed alone in the same way
 - ``convert``: what ``solve`` does to a global problem before the local solver
   (``GlobalContactProblem.local_form`` where it exists, else ``to_local``); 0 for a
   local problem;
-- ``kernel``: the compiled NSGS call alone (``nsgs._nsgs_entry``; n/a where absent);
+- ``kernel``: the compiled NSGS call alone (``nsgs._nsgs_loop`` on its packed arguments; n/a
+  in a version whose kernel takes them one by one);
 - ``run``: ``nsgs._run``: the kernel call with the Python around it (work arrays,
   history list, branch counts);
 - ``finish``: ``solvers.finish`` on the kernel's answer (the SolveResult);
@@ -129,7 +130,7 @@ def breakdown(p, calls, blocks):
     info = {"updates": sweeps * (n // 3), "local": loc, "remedy_at": remedy_at, "anderson": anderson}
     fns["finish"] = lambda: solvers.finish(local, r_out, tol=1e-8, iterations=sweeps, status=status, t0=0.0,
                                            history=hist, method="nsgs", info=info, u=u, errors=errors)
-    entry = getattr(nsgs, "_nsgs_entry", None)
+    entry = nsgs._nsgs_loop if hasattr(nsgs._Work, "buffers") else None   # packed arguments
     if entry is not None:
         run()   # the work arrays are on the problem
         ws = local.__dict__[nsgs._WORK_KEY]

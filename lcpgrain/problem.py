@@ -170,43 +170,61 @@ def _blocks_from_split(off_indptr, off_indices, off_data, dblocks, has):
 
 @njit
 def _csr_blocks(indptr, indices, data, m):
-    """(indptr, indices, data, diag) of :class:`BlockStructure` from W's CSR arrays (3m x 3m).
+    """(indptr, indices, data, diag) of :class:`BlockStructure` from W's CSR arrays (3m x 3m,
+    column indices sorted in each row).
 
     A block exists where W stores an entry (a stored zero included), blocks sorted by
     column in each block row and their entries summed into zeros: the blocks of
     scipy's BSR conversion of W (``tobsr`` then ``sort_indices``), in one pass over
-    the non-zeros.
+    the non-zeros (the block columns of a block row merge its three sorted rows).
     """
     bptr = np.zeros(m + 1, dtype=np.int64)
-    mark = np.full(m, -1, dtype=np.int64)
-    nnz = indptr[3 * m] - indptr[0]
-    bcols = np.empty(max(nnz, 1), dtype=np.int64)
+    bcols = np.empty(max(indptr[3 * m] - indptr[0], 1), dtype=np.int64)
     nb = 0
     for a in range(m):
-        start = nb
-        for i in range(3 * a, 3 * a + 3):
-            for p in range(indptr[i], indptr[i + 1]):
-                b = indices[p] // 3
-                if mark[b] != a:
-                    mark[b] = a
-                    bcols[nb] = b
-                    nb += 1
-        bcols[start:nb] = np.sort(bcols[start:nb])
+        p0 = indptr[3 * a]
+        p1 = indptr[3 * a + 1]
+        p2 = indptr[3 * a + 2]
+        e0 = p1
+        e1 = p2
+        e2 = indptr[3 * a + 3]
+        last = -1
+        while p0 < e0 or p1 < e1 or p2 < e2:
+            b = -1
+            if p0 < e0:
+                b = indices[p0] // 3
+            if p1 < e1 and (b < 0 or indices[p1] // 3 < b):
+                b = indices[p1] // 3
+            if p2 < e2 and (b < 0 or indices[p2] // 3 < b):
+                b = indices[p2] // 3
+            if b != last:
+                bcols[nb] = b
+                nb += 1
+                last = b
+            while p0 < e0 and indices[p0] // 3 == b:
+                p0 += 1
+            while p1 < e1 and indices[p1] // 3 == b:
+                p1 += 1
+            while p2 < e2 and indices[p2] // 3 == b:
+                p2 += 1
         bptr[a + 1] = nb
-    bind = bcols[:nb].copy()
+    bind = np.empty(nb, dtype=np.int64)
+    for k in range(nb):
+        bind[k] = bcols[k]
     bdata = np.zeros((nb, 3, 3))
     diag = np.full(m, -1, dtype=np.int64)
-    slot = np.empty(m, dtype=np.int64)
     for a in range(m):
-        for k in range(bptr[a], bptr[a + 1]):
-            slot[bind[k]] = k
-            if bind[k] == a:
-                diag[a] = k
         for i in range(3 * a, 3 * a + 3):
+            k = bptr[a]
             for p in range(indptr[i], indptr[i + 1]):
                 j = indices[p]
                 b = j // 3
-                bdata[slot[b], i - 3 * a, j - 3 * b] += data[p]
+                while bind[k] != b:
+                    k += 1
+                bdata[k, i - 3 * a, j - 3 * b] += data[p]
+        for k in range(bptr[a], bptr[a + 1]):
+            if bind[k] == a:
+                diag[a] = k
     return bptr, bind, bdata, diag
 
 
@@ -218,20 +236,23 @@ def _split_of_blocks(indptr, indices, data, diag):
     off_ptr = np.zeros(m + 1, dtype=np.int64)
     for a in range(m):
         off_ptr[a + 1] = off_ptr[a] + (indptr[a + 1] - indptr[a]) - (1 if diag[a] >= 0 else 0)
-    nb = off_ptr[m]
-    off_ind = np.empty(nb, dtype=np.int64)
-    off_data = np.empty((nb, 3, 3))
+    off_ind = np.empty(off_ptr[m], dtype=np.int64)
+    off_data = np.empty((off_ptr[m], 3, 3))
     dblocks = np.zeros((m, 3, 3))
     has = np.zeros(m, dtype=np.bool_)
     k = 0
     for a in range(m):
         for p in range(indptr[a], indptr[a + 1]):
             if indices[p] == a:
-                dblocks[a] = data[p]
                 has[a] = True
+                for i in range(3):
+                    for j in range(3):
+                        dblocks[a, i, j] = data[p, i, j]
             else:
                 off_ind[k] = indices[p]
-                off_data[k] = data[p]
+                for i in range(3):
+                    for j in range(3):
+                        off_data[k, i, j] = data[p, i, j]
                 k += 1
     return off_ptr, off_ind, off_data, dblocks, has
 
@@ -446,7 +467,7 @@ class ContactProblem:
         sb = self.__dict__.get("split_blocks")
         if sb is not None:
             return BlockStructure(*_blocks_from_split(*sb))
-        W = self.W
+        W = self.W if self.W.has_sorted_indices else self.W.sorted_indices()
         return BlockStructure(*_csr_blocks(W.indptr, W.indices, W.data, self.m))
 
     @cached_property

@@ -668,19 +668,61 @@ def _anderson(r, mu, c, xa, gp, fp, dF, dG, gram, gam, aa):
 
 
 @njit(error_model="numpy")
-def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, order,
-               tol, max_sweeps, max_check, stall_sweeps, predict_sweeps, remedy_omega, remedy_sweeps,
-               t0, time_limit, ht, he, hs, rbest, stats, aa_every, xa, gp, fp, dF, dG, gram, gam, aa,
-               body, node, G, X, D, v):
+def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, tol, max_sweeps, t0, time_limit,
+               kf, ki, fw, iw, body, node, G, X, D):
     """Sweeps with checkpoints; returns (sweeps, n_hist, status, error, error_q).
 
     On return, u = (W + sigma I) r + q for the returned r (the best iterate met
-    when not converged). ``r_zero``: r is 0 on entry, hence u = q. stats[6] is the
-    sweep where the stall remedy started (-1: not used); stats[7], stats[8] count
-    the Anderson extrapolations and restarts. ``aa_every`` > 0: an Anderson step
-    (:func:`_anderson`, memory dF.shape[0]) after every ``aa_every`` sweeps, until
-    the stall remedy starts (the remedy's sweeps are plain).
+    when not converged). ``r_zero``: r is 0 on entry, hence u = q.
+
+    The arguments are packed (a call from Python costs about 0.1 us per array
+    argument): ``kf`` = (omega, remedy_omega) and ``ki`` = (order, max_check,
+    stall_sweeps, predict_sweeps, remedy_sweeps, Anderson memory, anderson_every), the
+    options (:func:`_check`); ``fw`` holds the float work arrays one after the other
+    (history times ht and errors he, the best iterate, the Anderson arrays, the
+    body-form node velocities v; :meth:`_Work.buffers`), ``iw`` the history sweeps hs
+    and the counts ``stats``: stats[6] is the sweep where the stall remedy started
+    (-1: not used), stats[7], stats[8] count the Anderson extrapolations and
+    restarts. With a memory > 0, an Anderson step (:func:`_anderson`) follows every
+    ``anderson_every`` sweeps until the stall remedy starts (the remedy's sweeps are
+    plain).
     """
+    omega = kf[0]
+    remedy_omega = kf[1]
+    order = ki[0]
+    max_check = ki[1]
+    stall_sweeps = ki[2]
+    predict_sweeps = ki[3]
+    remedy_sweeps = ki[4]
+    mem = ki[5]
+    aa_every = ki[6] if mem > 0 else 0
+    m3 = r.shape[0]
+    n = m3 if mem > 0 else 1
+    km = mem if mem > 0 else 1
+    ht = fw[0:_NH]
+    he = fw[_NH:2 * _NH]
+    o = 2 * _NH
+    rbest = fw[o:o + m3]
+    o += m3
+    xa = fw[o:o + n]
+    o += n
+    gp = fw[o:o + n]
+    o += n
+    fp = fw[o:o + n]
+    o += n
+    dF = fw[o:o + km * n].reshape((km, n))
+    o += km * n
+    dG = fw[o:o + km * n].reshape((km, n))
+    o += km * n
+    gram = fw[o:o + km * km].reshape((km, km))
+    o += km * km
+    gam = fw[o:o + km]
+    o += km
+    aa = fw[o:o + 4]
+    o += 4
+    v = fw[o:]
+    hs = iw[0:_NH]
+    stats = iw[_NH:_NH + 9]
     for i in range(stats.shape[0]):
         stats[i] = 0
     stats[6] = -1
@@ -833,51 +875,6 @@ def _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, omega, o
     return sweeps, nh, status, err, errq
 
 
-@njit(error_model="numpy")
-def _nsgs_entry(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, tol, max_sweeps, t0, time_limit,
-                kf, ki, fw, iw, body, node, G, X, D):
-    """:func:`_nsgs_loop` on packed arguments (a numba call costs about 0.1 us per array argument).
-
-    ``kf`` = (omega, remedy_omega), ``ki`` = (order, max_check, stall_sweeps, predict_sweeps,
-    remedy_sweeps, Anderson memory, anderson_every): the options (:func:`_check`). ``fw``
-    holds the float work arrays one after the other (history times and errors, the best
-    iterate, the Anderson arrays, the body-form node velocities; :meth:`_Work.buffers`),
-    ``iw`` the history sweeps and the branch counts.
-    """
-    m3 = r.shape[0]
-    mem = ki[5]
-    n = m3 if mem > 0 else 1
-    k = mem if mem > 0 else 1
-    ht = fw[0:_NH]
-    he = fw[_NH:2 * _NH]
-    o = 2 * _NH
-    rbest = fw[o:o + m3]
-    o += m3
-    xa = fw[o:o + n]
-    o += n
-    gp = fw[o:o + n]
-    o += n
-    fp = fw[o:o + n]
-    o += n
-    dF = fw[o:o + k * n].reshape((k, n))
-    o += k * n
-    dG = fw[o:o + k * n].reshape((k, n))
-    o += k * n
-    gram = fw[o:o + k * k].reshape((k, k))
-    o += k * k
-    gam = fw[o:o + k]
-    o += k
-    aa = fw[o:o + 4]
-    o += 4
-    v = fw[o:]
-    hs = iw[0:_NH]
-    stats = iw[_NH:_NH + 9]
-    aa_every = ki[6] if mem > 0 else 0
-    return _nsgs_loop(indptr, indices, data, P, q, mu, c, has_c, r, u, r_zero, kf[0], ki[0], tol, max_sweeps,
-                      ki[1], ki[2], ki[3], kf[1], ki[4], t0, time_limit, ht, he, hs, rbest, stats,
-                      aa_every, xa, gp, fp, dF, dG, gram, gam, aa, body, node, G, X, D, v)
-
-
 # ----------------------------------------------------------------------------- Python side
 
 _ORDERS = {"natural": 0, "reverse": 1, "symmetric": 2}
@@ -925,7 +922,7 @@ class _Work:
             self.nv = 6 * bf.n_nodes
 
     def buffers(self, mem):
-        """The float work buffer of :func:`_nsgs_entry` for Anderson memory ``mem`` (kept for the
+        """The float work buffer of :func:`_nsgs_loop` for Anderson memory ``mem`` (kept for the
         last two memories used: ``auto`` and ``nsgs`` calls on one problem alternate)."""
         fw = self.fws.get(mem)
         if fw is None:
@@ -960,7 +957,7 @@ def _no_work():
 
 
 def _check(opts):
-    """Validate the options; returns the kernel's option arrays (:func:`_nsgs_entry`'s ``kf``
+    """Validate the options; returns the kernel's option arrays (:func:`_nsgs_loop`'s ``kf``
     and ``ki``), the Anderson memory and ``body_form``."""
     if opts.order not in _ORDERS:
         from lcpgrain.solvers import SolverOptionError
@@ -1031,7 +1028,7 @@ def _run(problem, *, tol, max_sweeps, r, params, t0, time_limit, sigma=0.0, rk=N
     fw = ws.fws.get(mem)
     if fw is None:
         fw = ws.buffers(mem)
-    sweeps, nh, status, err, errq = _nsgs_entry(
+    sweeps, nh, status, err, errq = _nsgs_loop(
         ws.indptr, ws.indices, ws.data, P, q, problem.mu, c if has_c else ws.zeros, has_c, r, u, r_zero, tol,
         max_sweeps, t0, 0.0 if time_limit is None else float(time_limit), kf, ki, fw, ws.iw, body, node, G, X, D)
     hist = list(zip(fw[:nh].tolist(), fw[_NH:_NH + nh].tolist())) if history else []
