@@ -29,8 +29,8 @@ The breakdown (method "nsgs", history on), each part timed alone in the same way
 - ``convert``: what ``solve`` does to a global problem before the local solver
   (``GlobalContactProblem.local_form`` where it exists, else ``to_local``); 0 for a
   local problem;
-- ``kernel``: the compiled NSGS call alone (``nsgs._nsgs_loop`` on its packed arguments; n/a
-  in a version whose kernel takes them one by one);
+- ``kernel``: the compiled NSGS call alone (``nsgs._nsgs_loop`` on its packed arguments, r
+  reset to 0 before each call; n/a in a version whose kernel takes them one by one);
 - ``run``: ``nsgs._run``: the kernel call with the Python around it (work arrays,
   history list, branch counts);
 - ``finish``: ``solvers.finish`` on the kernel's answer (the SolveResult);
@@ -143,7 +143,7 @@ def breakdown(p, calls, blocks):
                 ws.buffers(mem), ws.iw, bool(body and bf), node, G, X, D)
 
         def kernel():
-            r_k[:] = 0.0
+            r_k.fill(0.0)      # the start r = 0 (about 0.15 us of the figure)
             return entry(*args)
 
         fns["kernel"] = kernel

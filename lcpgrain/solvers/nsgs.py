@@ -48,6 +48,9 @@ Implementation notes (what makes a contact update cost a few tens of ns):
   already is by ``split_blocks``; q, mu and the cohesion are read at every call.
   A call takes the work arrays off the problem while it runs: a concurrent call
   on the same problem builds its own;
+* the kernel takes its options as two small arrays (kept per set of options) and
+  its work arrays as one float and one int buffer: a call from Python costs about
+  0.1 us per array argument;
 * the clock read at checkpoints is ``clock_gettime(CLOCK_MONOTONIC)`` called from
   the compiled code (the clock of :func:`time.perf_counter` on Linux; an
   object-mode callback elsewhere), and from r = 0 the initial velocity is q
