@@ -31,6 +31,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 
+from lcpgrain._fixed import spd_inverse
 from lcpgrain._numba import njit
 
 __all__ = ["ProblemError", "ContactProblem", "GlobalContactProblem", "BlockStructure", "BodyForm"]
@@ -497,6 +498,32 @@ def _block_components(M: sp.csr_matrix, max_block: int):
     return ncomp, labels
 
 
+@njit
+def _spd_inverse_blocks(B):
+    """Inverses of symmetric positive definite blocks B (nb, k, k) in a fixed order of operations.
+
+    1 x 1 blocks are inverted as 1 / b; larger ones by Cholesky (:func:`lcpgrain._fixed.spd_inverse`,
+    not LAPACK: the same bits on every CPU). Returns (inverses, index of the first block
+    that is not positive definite or -1).
+    """
+    nb, k = B.shape[0], B.shape[1]
+    out = np.empty_like(B)
+    for b in range(nb):
+        if k == 1:
+            if not B[b, 0, 0] > 0.0:
+                return out, b
+            out[b, 0, 0] = 1.0 / B[b, 0, 0]
+            continue
+        Gi, ok = spd_inverse(np.ascontiguousarray(B[b]))
+        if not ok:
+            return out, b
+        for i in range(k):
+            for j in range(i + 1):
+                out[b, i, j] = Gi[i, j]
+                out[b, j, i] = Gi[i, j]
+    return out, -1
+
+
 def _block_inverse(M: sp.csr_matrix, labels: np.ndarray, ncomp: int) -> sp.csr_matrix:
     """Inverse of a block-diagonal M (blocks = connected components), batched by block size."""
     n = M.shape[0]
@@ -515,12 +542,16 @@ def _block_inverse(M: sp.csr_matrix, labels: np.ndarray, ncomp: int) -> sp.csr_m
         sel = slot[labels[C.row]] >= 0
         B = np.zeros((comps.size, k, k))
         B[slot[labels[C.row[sel]]], local[C.row[sel]], local[C.col[sel]]] = C.data[sel]
-        with np.errstate(all="ignore"):
-            det_ok = np.abs(np.linalg.det(B)) > 0
-            if not det_ok.all():
-                bad = comps[np.flatnonzero(~det_ok)[0]]
-                raise ProblemError(f"field 'M' is singular in the block of dofs {order[start[bad]:start[bad + 1]].tolist()}")
-            Binv = np.linalg.inv(B)
+        asym = np.abs(B - B.transpose(0, 2, 1)).max(axis=(1, 2)) > 1e-12 * np.abs(B).max(axis=(1, 2))
+        if asym.any():
+            bad = comps[np.flatnonzero(asym)[0]]
+            raise ProblemError(f"field 'M' is not symmetric in the block of dofs "
+                               f"{order[start[bad]:start[bad + 1]].tolist()}")
+        Binv, worst = _spd_inverse_blocks(B)
+        if worst >= 0:
+            bad = comps[worst]
+            raise ProblemError(f"field 'M' is singular (not positive definite) in the block of dofs "
+                               f"{order[start[bad]:start[bad + 1]].tolist()}")
         if not np.all(np.isfinite(Binv)):
             raise ProblemError("field 'M' has a singular diagonal block")
         dofs = order[start[comps][:, None] + np.arange(k)[None, :]]  # (nc, k)
