@@ -12,7 +12,7 @@ and prints where it came from. Parts of the breakdown that the other version lac
 print as "n/a".
 
 Problems: ``random_local_problem(m, seed=1)`` for m = 1, 2, 5 (local form) and the
-two global-form FCLIB files of FOLDER (default ``../shared/data/fclib`` beside the
+two global-form FCLIB files of FOLDER (default ``tests/data/fclib``, the corpus kept with the
 repository): CubeH8 (1 contact) and LMGC_GlobalFrictionContactProblem00046 (9
 contacts), given to ``lcpgrain.solve`` in their global form, as a user would.
 
@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_FOLDER = REPO.parent / "shared" / "data" / "fclib"
+DEFAULT_FOLDER = REPO / "tests" / "data" / "fclib"
 GLOBAL_FILES = ("CubeH8.hdf5", "LMGC_GlobalFrictionContactProblem00046.hdf5")
 
 

@@ -18,7 +18,7 @@ Jobs (the figures of the README and the demo, and the replay corpus):
 - ``crush-tiny``: the 4 tiny crushing runs of tests/test_ensemble.py (rigid bonds, star split);
 - ``crush``: the demo's crushing test (a 4 cm grain, surface split, elastic bonds);
 - ``oedometer``: the demo's 40-grain sample, unbreakable and breakable to 0.3 % strain;
-- ``solve``: the FCLIB files of ../shared/data/fclib with nsgs, prox, auto and newton;
+- ``solve``: the FCLIB files of tests/data/fclib with nsgs, prox, auto and newton;
 - ``engine``: the two-grain breakable scene of tests/_fault_scene.py, 40 steps.
 
 Every figure is compared with the first configuration's: "same bits" or the relative
@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-FCLIB = REPO.parent / "shared" / "data" / "fclib"
+FCLIB = REPO / "tests" / "data" / "fclib"
 NOFMA = "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX2_Usable,-FMA_Usable,-AVX512F_Usable,-AVX512F"
 
 CONFIGS = {

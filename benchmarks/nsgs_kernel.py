@@ -5,7 +5,7 @@ Usage::
     .venv/bin/python benchmarks/nsgs_kernel.py [FOLDER] [--repeat 15] [--updates 20000]
         [--alt path/to/other_nsgs.py ...] [--files SUBSTR ...] [--fixed-calls 2000]
 
-For every ``*.hdf5`` problem of FOLDER (default ``../shared/data/fclib`` beside the
+For every ``*.hdf5`` problem of FOLDER (default ``tests/data/fclib``, the corpus kept with the
 repository; global problems condensed once with ``.to_local()``, outside the timings),
 through the public entry point ``lcpgrain.solve(p, method="nsgs", ...)``, from r = 0:
 
@@ -41,7 +41,7 @@ import scipy.sparse as sp
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-DEFAULT_FOLDER = REPO.parent / "shared" / "data" / "fclib"
+DEFAULT_FOLDER = REPO / "tests" / "data" / "fclib"
 
 
 def parse_args(argv=None):

@@ -6,7 +6,7 @@ Usage::
         [--methods nsgs auto ...] [--siconos NSGS NSGS-PLI FPP PROX] [--repeat 3]
         [--max-iter 10000] [--time-limit 60] [--csv benchmarks/out/solve_vs_siconos.csv]
 
-For every ``*.hdf5`` file of FOLDER (default ``../shared/data/fclib`` beside the
+For every ``*.hdf5`` file of FOLDER (default ``tests/data/fclib``, the corpus kept with the
 repository), the problem is read with :func:`lcpgrain.io.fclib.read_problem`; a global
 problem is condensed to the local form ONCE, outside every timing, so both codes get the
 same W and q. Then, from r = 0 and at each tolerance:
@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_FOLDER = REPO.parent / "shared" / "data" / "fclib"
+DEFAULT_FOLDER = REPO / "tests" / "data" / "fclib"
 DEFAULT_CSV = REPO / "benchmarks" / "out" / "solve_vs_siconos.csv"
 SICONOS_DEFAULT = ["NSGS", "NSGS-FULL", "NSGS-PLI", "FPP", "PROX"]
 

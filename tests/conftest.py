@@ -8,17 +8,18 @@ settings.register_profile("lcpgrain", derandomize=True, deadline=None, max_examp
                           suppress_health_check=[HealthCheck.too_slow], print_blob=True)
 settings.load_profile("lcpgrain")
 
-#: ../shared/data/fclib beside the repository (absent on a user's fresh clone)
-FCLIB_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "fclib"
+#: the FCLIB replay corpus kept with the tests (Siconos' Apache-2.0 test problems, see its README)
+FCLIB_DIR = Path(__file__).resolve().parent / "data" / "fclib"
 
 
 def fclib_files():
-    """The shared FCLIB files, or an empty list."""
-    return sorted(FCLIB_DIR.glob("*.hdf5")) if FCLIB_DIR.is_dir() else []
+    """The corpus' FCLIB files (a missing corpus is an error of the checkout, not a skip)."""
+    files = sorted(FCLIB_DIR.glob("*.hdf5"))
+    assert files, f"the FCLIB corpus {FCLIB_DIR} is empty or missing"
+    return files
 
 
 @pytest.fixture
 def fclib_dir():
-    if not FCLIB_DIR.is_dir():
-        pytest.skip(f"shared FCLIB data not found at {FCLIB_DIR} (a fresh clone has no ../shared)")
+    assert FCLIB_DIR.is_dir(), f"the FCLIB corpus {FCLIB_DIR} is missing"
     return FCLIB_DIR

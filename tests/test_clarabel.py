@@ -223,10 +223,10 @@ def test_polish_reaches_1e10_and_merges_histories():
 FILES = fclib_files()
 
 
-@pytest.mark.skipif(not FILES, reason="shared FCLIB data (../shared/data/fclib) not found: fresh clone")
 @pytest.mark.parametrize("path", FILES, ids=[f.name for f in FILES])
 def test_fclib_clarabel_1e6(path):
-    fclib = pytest.importorskip("lcpgrain.io.fclib", reason="lcpgrain.io.fclib not written yet")
+    from lcpgrain.io import fclib
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         p = fclib.read_problem(path)

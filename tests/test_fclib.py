@@ -18,14 +18,14 @@ from lcpgrain.io.fclib import (FclibError, describe_file, read_guesses, read_pro
                                write_problem)
 from lcpgrain.problem import ContactProblem, GlobalContactProblem
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "fclib"
+from conftest import FCLIB_DIR
+
+SHARED = FCLIB_DIR
 DETERMINISTIC = settings(derandomize=True, deadline=None, max_examples=25)
 STORAGE_NAMES = ("csr", "csc", "triplet")
 
 
 def shared(name: str) -> Path:
-    if not SHARED.is_dir():
-        pytest.skip(f"shared FCLIB files not found at {SHARED} (a fresh clone has no ../shared)")
     path = SHARED / name
     assert path.is_file(), f"{path} is listed in {SHARED / 'README.md'} but missing"
     return path
@@ -188,8 +188,6 @@ FACTS = {
 
 
 def test_shared_folder_lists_the_documented_files():
-    if not SHARED.is_dir():
-        pytest.skip(f"shared FCLIB files not found at {SHARED} (a fresh clone has no ../shared)")
     assert {p.name for p in SHARED.glob("*.hdf5")} == set(FACTS)
 
 

@@ -17,7 +17,7 @@ from lcpgrain.problem import GlobalContactProblem
 from lcpgrain.residual import fc3d_error
 from lcpgrain.solvers import SolverOptionError
 
-FCLIB_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "fclib"
+from conftest import fclib_files
 
 
 def planted_problem(seed, m, rows=None, mu_hi=2.0, cohesive=True, zero_mu=0.2):
@@ -211,11 +211,9 @@ def test_no_progress_in_the_window_reports_stalled_and_the_best_iterate():
     assert res.error == pytest.approx(min(e for _, e in res.history), rel=1e-9)
 
 
-FCLIB_FILES = sorted(FCLIB_DIR.glob("*.hdf5")) if FCLIB_DIR.is_dir() else []
+FCLIB_FILES = fclib_files()
 
 
-@pytest.mark.skipif(not FCLIB_FILES, reason=f"shared FCLIB data not found at {FCLIB_DIR} "
-                                            "(a fresh clone has no ../shared)")
 @pytest.mark.parametrize("path", FCLIB_FILES, ids=[f.stem[:24] for f in FCLIB_FILES])
 def test_shared_fclib_problems_reach_1e_8(path):
     from lcpgrain.io.fclib import read_problem

@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-DEFAULT_FCLIB = ROOT.parent / "shared" / "data" / "fclib"
+DEFAULT_FCLIB = ROOT / "tests" / "data" / "fclib"
 
 
 def load_corpus(folder: Path | None, generated: int = 0, seed: int = 0):

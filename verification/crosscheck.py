@@ -4,7 +4,7 @@
     python verification/crosscheck.py [FOLDER] [--tol 1e-6] [--methods ...] [--generated N]
                                       [--csv PATH] [--markdown PATH]
 
-For each problem (the FCLIB files of FOLDER, default ../shared/data/fclib, plus N
+For each problem (the FCLIB files of FOLDER, default tests/data/fclib, plus N
 built-in generated problems) and each method, solve from r = 0 at ``tol`` and
 check the answer with :func:`lcpgrain.verify.certificates`: primal cone,
 dual cone, complementarity and the Siconos error, each pass/fail. Reactions are
