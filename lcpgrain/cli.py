@@ -135,7 +135,11 @@ def _solve_cmd(args) -> int:
                       attrs={"method": res.method, "error": res.error, "error_q": res.error_q,
                              "iterations": res.iterations, "wall_s": res.wall_s})
     if args.json:
-        out = {"problem": args.problem, "contacts": problem.m, **res.scalars()}
+        out = {"problem": args.problem, "contacts": problem.m, **res.scalars(),
+               "final_method": res.info.get("final_method", res.method)}
+        if "phases" in res.info:
+            out["phases"] = [[name, status, int(it), float(err) if np.isfinite(err) else None]
+                             for name, status, it, err in res.info["phases"]]
         if args.out:
             out["out"] = args.out
         print(json.dumps(out))

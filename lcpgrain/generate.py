@@ -11,6 +11,10 @@ gap term g / h that lets a contact open or close within the step. It has the
 structure of a real NSCD step (3x3 blocks of W coupling the contacts that share
 a body, rank-deficient W when contacts outnumber the body dofs), so it serves
 as the built-in demo and as generated test data for the cross-checks.
+
+:func:`pressed_cubes` is a hard case of the same form: cubes on a lattice, in face
+contact (four points a face), pressed by a heavy plate; the mass ratio and the
+hyperstatic face contacts make NSGS stall where Newton converges.
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ import scipy.sparse as sp
 from lcpgrain import _fixed
 from lcpgrain.problem import ContactProblem, GlobalContactProblem
 
-__all__ = ["granular_problem", "random_local_problem", "contact_frame"]
+__all__ = ["granular_problem", "pressed_cubes", "random_local_problem", "contact_frame"]
 
 
 def contact_frame(n: np.ndarray) -> np.ndarray:
@@ -143,6 +147,125 @@ def granular_problem(n_bodies: int = 400, contacts_per_body: float = 3.0, mu: fl
     return GlobalContactProblem(M, H, f, w, mu_a, c, info={
         "title": f"lcpgrain granular_problem(n_bodies={n_bodies}, seed={seed})",
         "description": "rigid bodies with near-neighbour and floor contacts, one Moreau-Jean step",
+        "math_info": "M v = f + H r, u = H^T v + w"})
+
+
+def pressed_cubes(shape: tuple[int, int, int] = (2, 1, 3), side: float = 0.02, mu: float = 0.4,
+                  rho: float = 2650.0, h: float = 2e-4, plate_mass: float = 1e6, plate_speed: float = 0.01,
+                  jitter: float = 0.2, tilt: float = 0.05, walls: bool = False, seed: int = 0) -> GlobalContactProblem:
+    """Cubes on a lattice in face contact, pressed by a heavy plate: one Moreau-Jean step.
+
+    Every pair of lattice neighbours, the bottom layer and the floor, the top layer and
+    the plate (and, with ``walls``, the outer layers and the side walls) touch on a
+    face through four contact points near its corners, with the face normal slightly
+    tilted: a closed, hyperstatic contact network (W rank-deficient). The plate, of
+    mass ``plate_mass``, moves down at ``plate_speed``; the cubes start with small
+    random velocities. The cube-to-plate mass ratio (about 1e-6 by default) is what
+    makes NSGS stall.
+
+    Parameters
+    ----------
+    shape : (int, int, int)
+        Cubes along x, y, z.
+    side : float
+        Cube side, m.
+    mu : float
+        Friction coefficient of every contact.
+    rho : float
+        Cube density, kg/m^3.
+    h : float
+        Time step, s.
+    plate_mass : float
+        Plate mass, kg (its inertia that of a square plate of the pile's width).
+    plate_speed : float
+        Downward plate velocity before the step, m/s.
+    jitter : float
+        Standard deviation of the cube positions about the lattice, in sides (vertical: a fifth of it).
+    tilt : float
+        Standard deviation of the components added to each face normal (before normalising).
+    walls : bool
+        Side walls at the outer faces.
+    seed : int
+        Seed of every random choice.
+
+    Returns
+    -------
+    GlobalContactProblem
+    """
+    nx, ny, nz = (int(v) for v in shape)
+    if min(nx, ny, nz) < 1:
+        raise ValueError(f"shape must have three entries >= 1, got {shape!r}")
+    if not plate_mass > 0:
+        raise ValueError(f"plate_mass must be > 0, got {plate_mass!r}")
+    rng = np.random.default_rng(seed)
+    a = float(side)
+    cell = {}
+    x = []
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                cell[i, j, k] = len(x)
+                x.append(a * np.array([i + 0.5, j + 0.5, k + 0.5]) + jitter * a * rng.normal(size=3) * (1, 1, 0.2))
+    plate = len(x)
+    x.append(np.array([nx * a / 2, ny * a / 2, nz * a]))
+    x = np.array(x)
+    eye = np.eye(3)
+    bi, bj, points, normals = [], [], [], []
+
+    def face(lo, hi, centre, axis, sign):
+        """Four points on the face of normal sign e_axis (from body lo to body hi; -1: ground)."""
+        nrm = sign * eye[axis] + tilt * rng.normal(size=3)
+        nrm /= np.linalg.norm(nrm)
+        e1, e2 = eye[(axis + 1) % 3], eye[(axis + 2) % 3]
+        for s1 in (-1.0, 1.0):
+            for s2 in (-1.0, 1.0):
+                bi.append(lo)
+                bj.append(hi)
+                points.append(centre + 0.4 * a * (s1 * e1 + s2 * e2) * (1.0 + 0.1 * rng.normal()))
+                normals.append(nrm)
+
+    for (i, j, k), b in cell.items():
+        for axis, d in enumerate(eye.astype(int)):
+            nb = cell.get((i + d[0], j + d[1], k + d[2]))
+            if nb is not None:
+                face(b, nb, 0.5 * (x[b] + x[nb]), axis, 1.0)
+        if k == 0:
+            face(-1, b, x[b] - (0.0, 0.0, a / 2), 2, 1.0)
+        if k == nz - 1:
+            face(b, plate, x[b] + (0.0, 0.0, a / 2), 2, 1.0)
+        if walls:
+            for axis, at, n_ax in ((0, i, nx), (1, j, ny)):
+                if at == 0:
+                    face(-1, b, x[b] - 0.5 * a * eye[axis], axis, 1.0)
+                if at == n_ax - 1:
+                    face(-1, b, x[b] + 0.5 * a * eye[axis], axis, -1.0)
+    m = len(bi)
+    frames = contact_frame(np.array(normals))
+    rows, cols, vals = [], [], []
+    for c in range(m):
+        for body, sign in ((bj[c], 1.0), (bi[c], -1.0)):
+            if body < 0:
+                continue
+            G = np.hstack([np.eye(3), -_skew(points[c] - x[body])])  # v_point = G [v; w]
+            B = sign * frames[c] @ G
+            rr, cc = np.meshgrid(np.arange(6) + 6 * body, np.arange(3) + 3 * c, indexing="ij")
+            rows.append(rr.ravel()); cols.append(cc.ravel()); vals.append(B.T.ravel())
+    n_bodies = plate + 1
+    H = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(6 * n_bodies, 3 * m))
+    mass = rho * a ** 3
+    mdiag = np.tile(np.r_[np.full(3, mass), np.full(3, mass * a * a / 6)], n_bodies)
+    mdiag[6 * plate:6 * plate + 3] = plate_mass
+    mdiag[6 * plate + 3:6 * plate + 6] = plate_mass * (max(nx, ny) * a) ** 2 / 6
+    v_minus = rng.normal(scale=1e-3, size=6 * n_bodies)
+    v_minus[6 * plate:6 * plate + 6] = 0.0
+    v_minus[6 * plate + 2] = -plate_speed
+    g = np.zeros(6 * n_bodies)
+    g[2::6] = -9.81
+    f = mdiag * v_minus + h * mdiag * g
+    return GlobalContactProblem(sp.diags(mdiag).tocsr(), H, f, np.zeros(3 * m), np.full(m, float(mu)), None, info={
+        "title": f"lcpgrain pressed_cubes(shape={(nx, ny, nz)}, plate_mass={plate_mass:g}, seed={seed})",
+        "description": "cubes on a lattice in four-point face contact, pressed by a heavy plate, one Moreau-Jean step",
         "math_info": "M v = f + H r, u = H^T v + w"})
 
 

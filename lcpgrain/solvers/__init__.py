@@ -82,7 +82,8 @@ class SolveResult:
     history : list of (float, float)
         (seconds since start, error) at each full error check.
     method : str
-        The method that produced r (for "auto": the last one used).
+        The method called ("auto" for auto, whose ``info["final_method"]`` names the
+        method of the phase that produced r).
     info : dict
         Method-specific details (e.g. Clarabel's status per outer step).
     """
@@ -290,6 +291,9 @@ def solve(problem, method: str = "auto", tol: float = 1e-8, max_iter: int | None
         Target on the Siconos 4.4 error (see :mod:`lcpgrain.residual`).
     max_iter : int, optional
         Iteration cap (sweeps, Newton steps, outer steps); the method's default if None.
+        For "auto" a ``max_iter`` or a ``time_limit`` is a budget that it spends on
+        restarts until tol is met (:mod:`lcpgrain.solvers.auto`); ``max_iter`` then caps
+        the total of its phases' iterations.
     r0 : (3m,) array, optional
         Warm start (e.g. the previous step's reactions).
     time_limit : float, optional

@@ -20,6 +20,16 @@ on iteration counts, never on the clock. Measured on engine steps of bonded samp
 (benchmarks/bonded_solve.py): NSGS stalls near 1e-3 on 1k-10k contacts, Newton takes
 1-2 s (1k) to 90 s and more (10k); the condensation reaches 1e-6 in 0.1-0.2 s (1k).
 
+With a budget (``time_limit`` or ``max_iter`` given, and the problem not condensed),
+``auto`` does not stop when NSGS and one Newton run have failed: it keeps going, in
+rounds of restarts (the fallback from r = 0 again, longer; NSGS, PROX and Newton with
+another ``rho_scale`` from the best iterate so far; see :func:`_spend`), until the
+tolerance is met or the budget is spent, and returns the best iterate of all phases;
+``info["final_method"]`` names the method that produced it. ``max_iter`` is then the
+total of the phases' iterations (NSGS sweeps, Newton steps, PROX outer steps, each
+counting one), and ``fallback_check`` does not apply. Without a budget, NSGS and one
+fallback run as described here, and ``max_iter`` caps NSGS's sweeps only.
+
 Where the fallback starts (option ``fallback_start``): from r = 0 by default.
 Measured with the current Newton: from NSGS's stalled iterate it took 2.5-20x more
 steps than from r = 0 at tol 1e-8 (Capsules-i125: 32-200 steps against 10;
@@ -107,6 +117,14 @@ class Options:
         (``body_form`` of :class:`lcpgrain.solvers.nsgs.Options`), and the condensation
         gives its condensed problem one (``body_form`` of
         :class:`lcpgrain.solvers.condensed.Options`). False: W's explicit rows.
+    restart_steps : int
+        With a budget (``time_limit`` or ``max_iter``): the Newton steps (fallback
+        steps) of the first round of restarts, doubled every round (see the module
+        docstring). Unused without a budget.
+    restart_rho : float
+        With a budget: ``rho_scale`` of the Newton restarted from the best iterate
+        (:class:`lcpgrain.solvers.newton.Options`; the fallback from r = 0 keeps
+        Newton's own). Unused without a budget.
 
     Notes
     -----
@@ -153,6 +171,8 @@ class Options:
     anderson: int = 5
     anderson_every: int = 1
     body_form: bool = True
+    restart_steps: int = 1000
+    restart_rho: float = 10.0
 
 
 _DEFAULTS = Options()
@@ -166,13 +186,16 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     if opts.fallback_start not in ("zero", "r0", "nsgs"):
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option fallback_start must be 'zero', 'r0' or 'nsgs', got {opts.fallback_start!r}")
-    for name, low in (("fallback_iter", 1), ("fallback_check", 0)):
+    for name, low in (("fallback_iter", 1), ("fallback_check", 0), ("restart_steps", 1)):
         v = getattr(opts, name)
         if v is None and name == "fallback_iter":
             continue
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
             from lcpgrain.solvers import SolverOptionError
             raise SolverOptionError(f"option {name} must be an integer >= {low}, got {v!r}")
+    if not (np.isfinite(opts.restart_rho) and opts.restart_rho > 0):
+        from lcpgrain.solvers import SolverOptionError
+        raise SolverOptionError(f"option restart_rho must be a positive finite number, got {opts.restart_rho!r}")
     if opts.bonded not in ("size", "condensed", "nsgs"):
         from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option bonded must be 'size', 'condensed' or 'nsgs', got {opts.bonded!r}")
@@ -187,6 +210,7 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
                               coarse="auto", coarse_anderson=opts.anderson, body_form=opts.body_form,
                               **({} if opts.cache is None else {"cache": opts.cache}))
         res.info["phases"] = [("condensed", res.status, res.iterations, res.error)]
+        res.info["final_method"] = "condensed"
         res.method = "auto"
         return res
     t0 = time.perf_counter()
@@ -194,9 +218,13 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
                        time_limit=time_limit, history=history, stall_sweeps=opts.stall_sweeps,
                        predict_sweeps=opts.predict_sweeps, anderson=opts.anderson,
                        anderson_every=opts.anderson_every, body_form=opts.body_form)
+    if time_limit is not None or max_iter is not None:
+        return _spend(problem, first, tol=tol, max_iter=max_iter, time_limit=time_limit, history=history,
+                      opts=opts, r0=r0, t0=t0)
     if first.converged or first.status == "time_limit":
         first.method = "auto"
         first.info["phases"] = [("nsgs", first.status, first.iterations, first.error)]
+        first.info["final_method"] = "nsgs"
         return first
     from lcpgrain.solvers import _load, methods
     fallback = opts.fallback if opts.fallback in methods() else "prox"
@@ -214,4 +242,129 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
                   info={"phases": [("nsgs", first.status, first.iterations, first.error),
                                    (fallback, second.status, second.iterations, second.error)],
                         "fallback_start": opts.fallback_start,
-                        "nsgs": first.info, fallback: second.info}, u=best.u, errors=(best.error, best.error_q))
+                        "nsgs": first.info, fallback: second.info,
+                        "final_method": "nsgs" if best is first else fallback},
+                  u=best.u, errors=(best.error, best.error_q))
+
+
+#: PROX's outer steps in a restart from the best iterate (see :func:`_spend`).
+PROX_STEPS = 50
+
+
+def _spend(problem, first, *, tol, max_iter, time_limit, history, opts, r0, t0):
+    """``auto`` with a budget: phases until tol is met or the budget is spent.
+
+    The budget is ``time_limit`` (s, from ``t0``) and/or ``max_iter`` (the total of the
+    phases' iterations: NSGS sweeps, Newton steps, PROX outer steps). Each phase is
+    given what is left of both. After ``first`` (the NSGS phase) come rounds
+    k = 0, 1, ..., each of up to four phases, with the cap n_k = ``restart_steps`` 2^k:
+
+    1. the fallback method from ``fallback_start``, n_k steps (``fallback_iter``
+       steps if set), without the fallback check;
+    2. NSGS (the first phase's options, ``nsgs_sweeps``) from the best iterate so far;
+    3. PROX (``PROX_STEPS`` outer steps) from the best iterate;
+    4. Newton with ``rho_scale`` = ``restart_rho`` from the best iterate, n_k steps
+       (when the fallback is Newton).
+
+    Newton's path to a solution on jammed packings is long and not monotone, so it is
+    never cut into pieces: a later round runs it again, longer. A phase is skipped when
+    its last run had the same start and ended below its cap, or had the same start
+    and at least the same cap (the methods are deterministic: the same result); a
+    round where every phase is skipped ends the schedule, status "stalled". Every
+    choice depends on errors and iteration counts, and on the clock only through
+    ``time_limit``.
+
+    The result is the best iterate over all phases, by the error of r measured afresh
+    (:func:`lcpgrain.residual.fc3d_error` of W r + q). ``info["final_method"]`` is
+    the method of the phase that produced it, ``info["final_phase"]`` that phase's
+    index in ``info["phases"]`` ((method, status, iterations, error) per phase) and
+    in ``info["schedule"]`` (one dict per phase: method, start, options, cap, status,
+    iterations, error, wall_s, and the method's own info); ``info["nsgs"]`` is the
+    first phase's info, as without a budget.
+    """
+    from lcpgrain.residual import fc3d_error
+    from lcpgrain.solvers import _load, methods
+    from lcpgrain.solvers.nsgs import solve_nsgs
+
+    deadline = None if time_limit is None else t0 + time_limit
+    fallback = opts.fallback if opts.fallback in methods() else "prox"
+    nsgs_kw = {"stall_sweeps": opts.stall_sweeps, "predict_sweeps": opts.predict_sweeps, "anderson": opts.anderson,
+               "anderson_every": opts.anderson_every, "body_form": opts.body_form}
+    phases: list = []
+    schedule: list = []
+    hist: list = []
+    spent = 0
+    best = None     # [error, error_q, r, method, phase index]
+    stop = None
+
+    def record(name, start, kw, cap, res, started):
+        nonlocal spent, best
+        spent += res.iterations
+        err, err_q = fc3d_error(problem, res.r)
+        phases.append((name, res.status, res.iterations, float(err)))
+        schedule.append({"method": name, "start": start, "options": dict(kw), "cap": cap, "status": res.status,
+                         "iterations": res.iterations, "error": float(err), "wall_s": res.wall_s,
+                         "info": res.info})
+        if history:
+            hist.extend((t + started - t0, e) for t, e in res.history)
+        if np.isfinite(err) and (best is None or err < best[0]):
+            best = [float(err), float(err_q), res.r, name, len(phases) - 1]
+
+    def run(name, start, r_start, cap, kw):
+        """One phase within what is left of the budget; False: nothing left (not run)."""
+        nonlocal stop
+        started = time.perf_counter()
+        left = None
+        if deadline is not None:
+            left = deadline - started
+            if left <= 0.0:
+                stop = "time_limit"
+                return False
+        it = cap
+        if max_iter is not None:
+            if max_iter - spent < 1:
+                stop = "max_iter"
+                return False
+            it = min(it, max_iter - spent)
+        fn = solve_nsgs if name == "nsgs" else _load(name)
+        res = fn(problem, tol=tol, max_iter=it, r0=r_start, time_limit=left, history=history, **kw)
+        record(name, start, kw, cap, res, started)
+        return True
+
+    record("nsgs", "zero" if r0 is None else "r0", {}, None, first, t0)
+    fb_start = {"zero": None, "r0": r0, "nsgs": first.r}[opts.fallback_start]
+    last: dict = {}     # phase -> (start, cap, status) of its last run
+    k = 0
+    while stop is None and not (best is not None and best[0] <= tol):
+        n_k = opts.restart_steps * 2 ** min(k, 60)
+        rnd = [(fallback, opts.fallback_start, {}, n_k if opts.fallback_iter is None else opts.fallback_iter),
+               ("nsgs", "best", nsgs_kw, opts.nsgs_sweeps), ("prox", "best", {}, PROX_STEPS)]
+        if fallback == "newton":
+            rnd.append(("newton", "best", {"rho_scale": opts.restart_rho}, n_k))
+        ran = False
+        for j, (name, start, kw, cap) in enumerate(rnd):
+            if start == "best":
+                at, r_start = (None, None) if best is None else (best[4], best[2])
+            else:
+                at, r_start = start, fb_start
+            prev = last.get(j)
+            if prev is not None and prev[0] == at and (prev[2] != "max_iter" or prev[1] >= cap):
+                continue
+            if not run(name, start, r_start, cap, kw):
+                break
+            ran = True
+            last[j] = (at, cap, phases[-1][1])
+            if best is not None and best[0] <= tol:
+                break
+        if stop is None and not ran:
+            stop = "stalled"
+        k += 1
+    if best is None:    # no finite iterate in any phase
+        r, method, idx = first.r, "nsgs", 0
+    else:
+        r, method, idx = best[2], best[3], best[4]
+    status = "converged" if best is not None and best[0] <= tol else stop
+    return finish(problem, r, tol=tol, iterations=spent, status=status, t0=t0, history=hist, method="auto",
+                  info={"phases": phases, "schedule": schedule, "final_method": method, "final_phase": idx,
+                        "fallback_start": opts.fallback_start, "nsgs": first.info,
+                        "budget": {"time_limit": time_limit, "max_iter": max_iter}})
