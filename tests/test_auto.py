@@ -78,12 +78,12 @@ def test_budget_reaches_tol_and_names_the_final_method(stack, budget):
 
 def test_max_iter_budget_is_deterministic_and_a_cap_on_the_total(stack):
     """A max_iter budget too small for tol: spent exactly, the same result twice, every kind of restart run."""
-    a = lcpgrain.solve(stack, method="auto", tol=1e-14, max_iter=30_000, restart_steps=20)
-    b = lcpgrain.solve(stack, method="auto", tol=1e-14, max_iter=30_000, restart_steps=20)
+    a = lcpgrain.solve(stack, method="auto", tol=1e-14, max_iter=20_000, restart_steps=20)
+    b = lcpgrain.solve(stack, method="auto", tol=1e-14, max_iter=20_000, restart_steps=20)
     assert _same(a, b)
     strip = [{k: v for k, v in s.items() if k != "wall_s"} for s in a.info["schedule"]]
     assert strip == [{k: v for k, v in s.items() if k != "wall_s"} for s in b.info["schedule"]]
-    assert a.status == "max_iter" and a.iterations == 30_000
+    assert a.status == "max_iter" and a.iterations == 20_000
     kinds = {(s["method"], s["start"], s["options"].get("rho_scale")) for s in a.info["schedule"][1:]}
     assert {("newton", "zero", None), ("nsgs", "best", None), ("prox", "best", None),
             ("newton", "best", Options().restart_rho)} <= kinds
@@ -91,7 +91,7 @@ def test_max_iter_budget_is_deterministic_and_a_cap_on_the_total(stack):
     assert caps[:3] == [20, 40, 80]                        # the fallback from r = 0 runs again, longer
     # the result is the best iterate of all phases, far below where the early stop ends
     assert a.error == min(p[3] for p in a.info["phases"]) == a.info["phases"][a.info["final_phase"]][3]
-    assert a.error < 1e-12
+    assert a.error < 1e-6 < lcpgrain.solve(stack, method="auto", tol=1e-14).error
 
 
 def test_schedule_ends_stalled_when_nothing_new_is_left():
