@@ -336,7 +336,7 @@ def _spend(problem, first, *, tol, max_iter, time_limit, history, opts, r0, t0):
     last: dict = {}     # phase -> (start, cap, status) of its last run
     k = 0
     while stop is None and not (best is not None and best[0] <= tol):
-        n_k = opts.restart_steps * 2 ** min(k, 60)
+        n_k = opts.restart_steps << min(k, 60)    # restart_steps 2^k
         rnd = [(fallback, opts.fallback_start, {}, n_k if opts.fallback_iter is None else opts.fallback_iter),
                ("nsgs", "best", nsgs_kw, opts.nsgs_sweeps), ("prox", "best", {}, PROX_STEPS)]
         if fallback == "newton":
