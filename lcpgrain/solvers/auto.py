@@ -178,27 +178,44 @@ class Options:
 _DEFAULTS = Options()
 
 
-def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
-    """NSGS, then the fallback method (see the module docstring)."""
-    from lcpgrain.solvers.nsgs import solve_nsgs
+def _checked(opts: Options) -> Options:
+    """``opts`` after the checks of the values the dataclass cannot express; raises SolverOptionError."""
+    from lcpgrain.solvers import SolverOptionError
 
-    opts = make_options(Options, "auto", options) if options else _DEFAULTS
     if opts.fallback_start not in ("zero", "r0", "nsgs"):
-        from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option fallback_start must be 'zero', 'r0' or 'nsgs', got {opts.fallback_start!r}")
     for name, low in (("fallback_iter", 1), ("fallback_check", 0), ("restart_steps", 1)):
         v = getattr(opts, name)
         if v is None and name == "fallback_iter":
             continue
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-            from lcpgrain.solvers import SolverOptionError
             raise SolverOptionError(f"option {name} must be an integer >= {low}, got {v!r}")
     if not (np.isfinite(opts.restart_rho) and opts.restart_rho > 0):
-        from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option restart_rho must be a positive finite number, got {opts.restart_rho!r}")
     if opts.bonded not in ("size", "condensed", "nsgs"):
-        from lcpgrain.solvers import SolverOptionError
         raise SolverOptionError(f"option bonded must be 'size', 'condensed' or 'nsgs', got {opts.bonded!r}")
+    return opts
+
+
+def _nsgs_options(opts: Options) -> dict:
+    """The options of the first NSGS phase."""
+    return {"stall_sweeps": opts.stall_sweeps, "predict_sweeps": opts.predict_sweeps, "anderson": opts.anderson,
+            "anderson_every": opts.anderson_every, "body_form": opts.body_form}
+
+
+_checked(_DEFAULTS)
+_DEFAULT_NSGS = _nsgs_options(_DEFAULTS)
+
+
+def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
+    """NSGS, then the fallback method (see the module docstring)."""
+    from lcpgrain.solvers.nsgs import solve_nsgs
+
+    if options:
+        opts = _checked(make_options(Options, "auto", options))
+        nsgs_kw = _nsgs_options(opts)
+    else:
+        opts, nsgs_kw = _DEFAULTS, _DEFAULT_NSGS
     # "size" leaves elastic bonds (W + eps on the bond rows, marked by the engine) to NSGS:
     # the condensation eliminates fragments as rigid bodies
     condense = opts.bonded == "condensed" or (opts.bonded == "size" and problem.m >= opts.condense_above
@@ -215,9 +232,7 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
         return res
     t0 = time.perf_counter()
     first = solve_nsgs(problem, tol=tol, max_iter=min(opts.nsgs_sweeps, max_iter or opts.nsgs_sweeps), r0=r0,
-                       time_limit=time_limit, history=history, stall_sweeps=opts.stall_sweeps,
-                       predict_sweeps=opts.predict_sweeps, anderson=opts.anderson,
-                       anderson_every=opts.anderson_every, body_form=opts.body_form)
+                       time_limit=time_limit, history=history, **nsgs_kw)
     if time_limit is not None or max_iter is not None:
         return _spend(problem, first, tol=tol, max_iter=max_iter, time_limit=time_limit, history=history,
                       opts=opts, r0=r0, t0=t0)
