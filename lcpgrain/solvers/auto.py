@@ -205,12 +205,15 @@ def _nsgs_options(opts: Options) -> dict:
 
 _checked(_DEFAULTS)
 _DEFAULT_NSGS = _nsgs_options(_DEFAULTS)
+_NSGS: list = [None]   # lcpgrain.solvers.nsgs.solve_nsgs once imported
 
 
 def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, **options):
     """NSGS, then the fallback method (see the module docstring)."""
-    from lcpgrain.solvers.nsgs import solve_nsgs
-
+    solve_nsgs = _NSGS[0]
+    if solve_nsgs is None:   # imported on first use (the registry imports methods lazily)
+        from lcpgrain.solvers.nsgs import solve_nsgs
+        _NSGS[0] = solve_nsgs
     if options:
         opts = _checked(make_options(Options, "auto", options))
         nsgs_kw = _nsgs_options(opts)
