@@ -508,16 +508,9 @@ def lower_inverse(L):
 
 @njit
 def gram(L):
-    """L^T L for (n, k) L: (k, k), summed over the rows of L in order."""
-    n, k = L.shape
-    G = np.zeros((k, k))
-    for i in range(n):
-        row = L[i]
-        for a in range(k):
-            la = row[a]
-            Ga = G[a]
-            for b in range(k):
-                Ga[b] += la * row[b]
+    """L^T L for (n, k) L: (k, k), summed over the rows of L in order (:func:`gram_into`)."""
+    G = np.empty((L.shape[1], L.shape[1]))
+    gram_into(L, G)
     return G
 
 

@@ -49,6 +49,16 @@ class _Parser(argparse.ArgumentParser):
         self.exit(1, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def _checkpoint_file(prefix, tag: str, made: list):
+    """``PREFIX.TAG.h5`` (its folder created, the path appended to ``made``), or None without a prefix."""
+    if prefix is None:
+        return None
+    ck = Path(f"{prefix}.{tag}.h5")
+    ck.parent.mkdir(parents=True, exist_ok=True)
+    made.append(ck)
+    return ck
+
+
 def _check_out(path: str) -> None:
     """Refuse an output path that cannot be written, before any work is done."""
     out = Path(path)
@@ -289,11 +299,7 @@ def _crush_cmd(args) -> int:
     for k in range(args.grains):
         if stop_requested():
             break
-        ck = None
-        if prefix is not None:
-            ck = Path(f"{prefix}.grain_{args.seed + k}.h5")
-            ck.parent.mkdir(parents=True, exist_ok=True)
-            cks.append(ck)
+        ck = _checkpoint_file(prefix, f"grain_{args.seed + k}", cks)
         try:
             res = crush(seed=args.seed + k, progress=not args.json, frame_every=args.frame_every if args.vtk else 0,
                         grain=None if mesh_grains is None else mesh_grains[k], checkpoint=ck,
@@ -422,11 +428,7 @@ def _oedometer_cmd(args) -> int:
         for name, flag in forms.items():
             if stop_requested():
                 break
-            ck = None
-            if prefix is not None:
-                ck = Path(f"{prefix}.{name}.h5")
-                ck.parent.mkdir(parents=True, exist_ok=True)
-                cks.append(ck)
+            ck = _checkpoint_file(prefix, name, cks)
             results[name] = oedometer(smp, flag, progress=not args.json, checkpoint=ck, resume=args.resume,
                                       checkpoint_every=args.checkpoint_every, **kw)
     except OedometerError as exc:

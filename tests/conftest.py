@@ -1,4 +1,5 @@
 """Shared test configuration: a deterministic hypothesis profile, the FCLIB data folder."""
+import os
 from pathlib import Path
 
 import pytest
@@ -10,6 +11,15 @@ settings.load_profile("lcpgrain")
 
 #: the FCLIB replay corpus kept with the tests (Siconos' Apache-2.0 test problems, see its README)
 FCLIB_DIR = Path(__file__).resolve().parent / "data" / "fclib"
+
+
+def child_env() -> dict:
+    """The environment of a child process: this checkout first on its path, numba and OpenMP on one thread."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
+    env["NUMBA_NUM_THREADS"] = "1"
+    env["OMP_NUM_THREADS"] = "1"
+    return env
 
 
 def fclib_files():

@@ -25,20 +25,14 @@ from _fault_scene import STEPS, same_run, scene
 from lcpgrain.dynamics.checkpoint import CheckpointWriteError, read_checkpoint
 from lcpgrain.dynamics.simulation import Simulation
 
+from conftest import child_env
+
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = str(REPO / "tests" / "_fault_scene.py")
 
 
-def _env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    env["NUMBA_NUM_THREADS"] = "1"
-    env["OMP_NUM_THREADS"] = "1"
-    return env
-
-
 def _child(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, SCRIPT, *args], cwd=REPO, env=_env(), stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, SCRIPT, *args], cwd=REPO, env=child_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
 
@@ -318,7 +312,7 @@ def test_file_size_limit_real_write_failure(tmp_path):
     the interpreter here (segmentation fault) and left the temporary file behind.
     """
     ck = tmp_path / "c.h5"
-    res = subprocess.run([sys.executable, SCRIPT, "fsize", str(ck)], cwd=REPO, env=_env(), capture_output=True,
+    res = subprocess.run([sys.executable, SCRIPT, "fsize", str(ck)], cwd=REPO, env=child_env(), capture_output=True,
                          text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])

@@ -25,16 +25,10 @@ from lcpgrain.ensemble import read_results
 from lcpgrain.scenes.crushing import crush, load_results
 from lcpgrain.scenes.oedometer import RESULT_SCHEMA, load_sample, make_sample, oedometer
 
+from conftest import child_env
+
 REPO = Path(__file__).resolve().parents[1]
 SIGNALS = [signal.SIGTERM, signal.SIGINT]
-
-
-def _env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    env["NUMBA_NUM_THREADS"] = "1"
-    env["OMP_NUM_THREADS"] = "1"
-    return env
 
 
 def _default_sigint():
@@ -46,7 +40,7 @@ class Child:
     """``lcpgrain ARGS`` in a child process; stderr collected by a thread (progress bars have no newlines)."""
 
     def __init__(self, *args, cwd):
-        self.proc = subprocess.Popen([sys.executable, "-m", "lcpgrain.cli", *map(str, args)], cwd=cwd, env=_env(),
+        self.proc = subprocess.Popen([sys.executable, "-m", "lcpgrain.cli", *map(str, args)], cwd=cwd, env=child_env(),
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_default_sigint)
         self.err, self.out = bytearray(), bytearray()
         self._threads = [threading.Thread(target=self._drain, args=(f, buf), daemon=True)
@@ -99,7 +93,7 @@ def _checkpoint_step(path: Path) -> int:
 
 
 def _run(*args, cwd, timeout: float = 120.0):
-    res = subprocess.run([sys.executable, "-m", "lcpgrain.cli", *map(str, args)], cwd=cwd, env=_env(),
+    res = subprocess.run([sys.executable, "-m", "lcpgrain.cli", *map(str, args)], cwd=cwd, env=child_env(),
                          capture_output=True, text=True, timeout=timeout, preexec_fn=_default_sigint)
     return res.returncode, res.stdout, res.stderr
 
