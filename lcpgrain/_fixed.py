@@ -13,7 +13,7 @@ dimensions (3, 4, 6): the arrays may be large, the contracted axis is short.
 
 The C library's ``sin``, ``cos``, ``exp``, ``log``, ``pow`` and ``acos`` (which numpy and
 numba call) come in variants chosen for the CPU too (glibc has FMA builds of them), which
-differ in the last bit on about one argument in 1,500. :func:`sin`, :func:`cos`,
+differ in the last bit on some arguments (docs/determinism.md). :func:`sin`, :func:`cos`,
 :func:`log`, :func:`acos` and :func:`rodrigues_coefficients` are written here with
 IEEE additions, multiplications, divisions and square roots only (Cody-Waite argument
 reduction and Taylor series evaluated by Horner's rule), accurate to a few units in the
