@@ -2,7 +2,7 @@
 
     python benchmarks/dt_study.py [--grains 60] [--strain 0.03] [--dts 2e-4 5e-4 1e-3 2e-3]
                                   [--forms unbreakable breakable] [--tol 1e-4] [--box SIDE] [--sample FILE]
-                                  [--write-docs]
+                                  [--drives constant inertial] [--seeds 0 1 2] [--write-docs]
 
 The sample (made once, ``benchmarks/out/dt_study_sample_<N>.h5``, 0.2 s of settling, or
 ``--sample``) is compressed to ``--strain`` at the default drive (0.01 m/s) in each form: the
@@ -15,6 +15,14 @@ e-log sigma curve; sigma_v as the mean over the records within 10 % of that stra
 force being noisy), W_ext, dS and the faces broken at the end. The figure that matters is
 the wall time to the same strain at the same accuracy (the last column, against the
 reference's).
+
+``--drives constant inertial``: every implicit run once per drive (``drive="inertial"``: the
+inertial-number servo, faster once the sample carries load). ``--seeds``: one sample per seed
+(``benchmarks/out/dt_study_sample_<N>_box<L>_s<seed>.h5`` beyond seed 0), the table per seed,
+then a summary: for each setting and figure, the largest difference to the same seed's
+reference over the seeds, in units of the reference's seed-to-seed spread (the standard
+deviation over the seeds): a setting whose figures all stay within 1 moves no result beyond
+the spread.
 """
 from __future__ import annotations
 
@@ -30,15 +38,15 @@ sys.path.insert(0, str(HERE.parent))
 from lcpgrain.scenes import oedometer as oed  # noqa: E402
 
 
-def _sample(grains: int, box: float | None, path: Path | None):
+def _sample(grains: int, box: float | None, path: Path | None, seed: int = 0):
     if path is not None:
         return oed.load_sample(path)
     side = oed.default_box_side(grains) if box is None else box
-    path = HERE / "out" / f"dt_study_sample_{grains}_box{side:.4g}.h5"
+    path = HERE / "out" / (f"dt_study_sample_{grains}_box{side:.4g}" + (f"_s{seed}" if seed else "") + ".h5")
     if path.exists():
         return oed.load_sample(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    s = oed.make_sample(grains, seed=0, box=(side, side), settle_time=0.2)
+    s = oed.make_sample(grains, seed=seed, box=(side, side), settle_time=0.2)
     s.save(path)
     return oed.load_sample(path)
 
@@ -60,57 +68,116 @@ def _rel(x: float, ref: float) -> str:
     return f"{100 * (x - ref) / abs(ref):+6.1f}%"
 
 
+def _figures(c: dict, eps) -> dict:
+    """The compared figures of a run's curves at the strains ``eps``."""
+    out = {}
+    for x, at in zip(eps, ("1/3", "2/3", "0.95")):     # of the strain the reference reached
+        out[f"e@{at}"] = _at(c, "e", x)
+        out[f"sv@{at}"] = _at(c, "sigma_v", x)
+    out["W_ext"] = float(c["W_ext"][-1])
+    out["dS"] = float(c["dS"][-1])
+    out["faces"] = float(c["bonds_broken"][-1])
+    return out
+
+
+def _table(form: str, out: list, a, sample) -> dict:
+    """Print one seed's table; returns {setting: figures} with the reference's strains."""
+    ref = out[0][3]
+    rc = ref.curves
+    reached = float(min(a.strain, rc["strain"][-1]))     # a jammed rigid sample stops short of the drive
+    eps = [reached / 3, 2 * reached / 3, reached * 0.95]
+    print(f"\n{form}, sample e0 {sample.e0:.3f}: reference = explicit spring, constant drive, dt {a.dts[0]:g} s; "
+          f"plate strain reached {100 * reached:.3g} %")
+    head = (f"{'spring':9} {'drive':9} {'dt s':>7} {'steps':>6} {'wall s':>8} {'solve':>6} {'closure':>8} "
+            f"{'n.c.':>4} | "
+            + " ".join(f"{'e@' + format(100 * x, '.2g') + '%':>9} {'sv@' + format(100 * x, '.2g') + '%':>9}"
+                       for x in eps)
+            + f" | {'W_ext':>7} {'dS':>7} {'faces':>6} | {'time/ref':>8}")
+    print(head)
+    figs = {}
+    for spring, drive, dt, r in out:
+        c, sm = r.curves, r.summary
+        figs[(spring, drive, dt)] = {**_figures(c, eps), "wall": sm["wall_s"], "steps": sm["steps"],
+                                     "closure": sm["ledger_closure"]}
+        solve = sm["times"].get("solve", 0.0) / max(sm["wall_s"], 1e-300)
+        cells = []
+        for x in eps:
+            e, er = _at(c, "e", x), _at(rc, "e", x)
+            cells.append(f"{e - er:+9.1e}" if r is not ref else f"{e:9.4f}")
+            sv, svr = _at(c, "sigma_v", x), _at(rc, "sigma_v", x)
+            cells.append(_rel(sv, svr).rjust(9) if r is not ref else f"{sv / 1e3:7.1f}kPa")
+        W, Wr = c["W_ext"][-1], rc["W_ext"][-1]
+        dS, dSr = c["dS"][-1], rc["dS"][-1]
+        faces = int(c["bonds_broken"][-1])
+        wcell = _rel(W, Wr) if r is not ref else f"{W:7.3g}"
+        dcell = (_rel(dS, dSr) if dSr else f"{dS * 1e4:6.3g}") if r is not ref else f"{dS * 1e4:6.3g}"
+        print(f"{spring:9} {drive:9} {dt:7.0e} {sm['steps']:6d} {sm['wall_s']:8.1f} {100 * solve:5.0f}% "
+              f"{sm['ledger_closure']:8.1e} {sm['steps_not_converged']:4d} | " + " ".join(cells)
+              + f" | {wcell:>7} {dcell:>7} {faces:6d} | {sm['wall_s'] / ref.summary['wall_s']:8.2f}")
+    print("(e: the reference's value, then the difference; sigma_v (sv): kPa, then the relative difference; "
+          "W_ext J then relative; dS cm^2)")
+    return figs
+
+
+def _spread_summary(form: str, per_seed: list) -> None:
+    """Each setting's largest difference to its seed's reference, in units of the reference's spread."""
+    settings = list(per_seed[0])
+    ref = settings[0]
+    labels = [k for k in per_seed[0][ref] if k not in ("wall", "steps", "closure")]
+    vals = [np.array([f[ref][k] for f in per_seed]) for k in labels]
+    spread = np.array([np.std(v[np.isfinite(v)], ddof=1) if np.isfinite(v).sum() > 1 else np.nan for v in vals])
+    print(f"\n{form}, {len(per_seed)} seeds: largest |difference to the seed's reference| / the reference's "
+          f"seed-to-seed std (<= 1: within the spread); wall time and steps summed over the seeds")
+    print(f"{'setting':28} " + " ".join(f"{lab:>9}" for lab in labels) + f" | {'worst':>6} {'steps':>7} "
+          f"{'wall s':>8} {'time/ref':>8}")
+    ref_wall = sum(f[ref]["wall"] for f in per_seed)
+    print(f"{'reference (its std)':28} " + " ".join(f"{x:9.3g}" for x in spread) + f" | {'':6} "
+          f"{sum(f[ref]['steps'] for f in per_seed):7d} {ref_wall:8.1f} {1.0:8.2f}")
+    for st in settings[1:]:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            diffs = np.array([[abs(f[st][k] - f[ref][k]) for f in per_seed] for k in labels])
+            d = np.array([np.nanmax(x) if np.isfinite(x).any() else np.nan for x in diffs])
+            u = np.where(spread > 0, d / spread, np.where(d == 0, 0.0, np.inf))
+            u[~np.isfinite(spread) | ~np.isfinite(d)] = np.nan
+        wall = sum(f[st]["wall"] for f in per_seed)
+        print(f"{st[0] + ' ' + st[1] + ' ' + format(st[2], 'g'):28} " + " ".join(f"{x:9.2f}" for x in u)
+              + f" | {np.nanmax(u) if np.isfinite(u).any() else np.nan:6.2f} {sum(f[st]['steps'] for f in per_seed):7d} {wall:8.1f} "
+              f"{wall / ref_wall:8.2f}")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--grains", type=int, default=60)
     p.add_argument("--strain", type=float, default=0.03)
     p.add_argument("--dts", type=float, nargs="+", default=[2e-4, 5e-4, 1e-3, 2e-3])
     p.add_argument("--forms", nargs="+", choices=("unbreakable", "breakable"), default=["unbreakable", "breakable"])
+    p.add_argument("--drives", nargs="+", choices=("constant", "inertial"), default=["constant"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--tol", type=float, default=1e-4)
     p.add_argument("--box", type=float, default=None, help="box side, m (default 0.30 (N / 850)^(1/3))")
     p.add_argument("--sample", type=Path, default=None)
     a = p.parse_args(argv)
-    sample = _sample(a.grains, a.box, a.sample)
-    print(f"sample: {sample.n_grains} grains, box {sample.box[0] * 100:.3g} cm, H0 {sample.height * 100:.3g} cm, "
-          f"e0 {sample.e0:.3f}; to {a.strain * 100:g} % strain at 0.01 m/s, tol {a.tol:g}")
+    if a.sample is not None and len(a.seeds) > 1:
+        p.error("--sample is one sample: give one --seeds")
+    samples = {seed: _sample(a.grains, a.box, a.sample, seed) for seed in a.seeds}
+    for seed, sample in samples.items():
+        print(f"sample (seed {seed}): {sample.n_grains} grains, box {sample.box[0] * 100:.3g} cm, H0 "
+              f"{sample.height * 100:.3g} cm, e0 {sample.e0:.3f}")
+    print(f"to {a.strain * 100:g} % strain at 0.01 m/s (the servo's least speed), tol {a.tol:g}")
     for form in a.forms:
-        runs = [("explicit", a.dts[0])] + [("implicit", dt) for dt in a.dts]
-        out = []
-        for spring, dt in runs:
-            r = oed.oedometer(sample, form == "breakable", strain=a.strain, dt=dt, tol=a.tol, plate_spring=spring,
-                              record_every=max(1, int(round(2e-3 / dt))))
-            out.append((spring, dt, r))
-            print(f"  [{form}] {spring} dt {dt:g}: {r.summary['steps']} steps, {r.summary['wall_s']:.1f} s",
-                  file=sys.stderr, flush=True)
-        ref = out[0][2]
-        rc = ref.curves
-        reached = float(min(a.strain, rc["strain"][-1]))     # a jammed rigid sample stops short of the drive
-        eps = [reached / 3, 2 * reached / 3, reached * 0.95]
-        print(f"\n{form}: reference = explicit spring, dt {a.dts[0]:g} s; plate strain reached {100 * reached:.3g} %")
-        head = (f"{'spring':9} {'dt s':>7} {'steps':>6} {'wall s':>8} {'solve':>6} {'closure':>8} {'n.c.':>4} | "
-                + " ".join(f"{'e@' + format(100 * x, '.2g') + '%':>9} {'sv@' + format(100 * x, '.2g') + '%':>9}"
-                           for x in eps)
-                + f" | {'W_ext':>7} {'dS':>7} {'faces':>6} | {'time/ref':>8}")
-        print(head)
-        for spring, dt, r in out:
-            c, sm = r.curves, r.summary
-            solve = sm["times"].get("solve", 0.0) / max(sm["wall_s"], 1e-300)
-            cells = []
-            for x in eps:
-                e, er = _at(c, "e", x), _at(rc, "e", x)
-                cells.append(f"{e - er:+9.1e}" if r is not ref else f"{e:9.4f}")
-                sv, svr = _at(c, "sigma_v", x), _at(rc, "sigma_v", x)
-                cells.append(_rel(sv, svr).rjust(9) if r is not ref else f"{sv / 1e3:7.1f}kPa")
-            W, Wr = c["W_ext"][-1], rc["W_ext"][-1]
-            dS, dSr = c["dS"][-1], rc["dS"][-1]
-            faces = int(c["bonds_broken"][-1])
-            wcell = _rel(W, Wr) if r is not ref else f"{W:7.3g}"
-            dcell = (_rel(dS, dSr) if dSr else f"{dS * 1e4:6.3g}") if r is not ref else f"{dS * 1e4:6.3g}"
-            print(f"{spring:9} {dt:7.0e} {sm['steps']:6d} {sm['wall_s']:8.1f} {100 * solve:5.0f}% "
-                  f"{sm['ledger_closure']:8.1e} {sm['steps_not_converged']:4d} | " + " ".join(cells)
-                  + f" | {wcell:>7} {dcell:>7} {faces:6d} | {sm['wall_s'] / ref.summary['wall_s']:8.2f}")
-        print("(e: the reference's value, then the difference; sigma_v (sv): kPa, then the relative difference; "
-              "W_ext J then relative; dS cm^2)")
+        runs = [("explicit", "constant", a.dts[0])] + [("implicit", d, dt) for dt in a.dts for d in a.drives]
+        per_seed = []
+        for seed, sample in samples.items():
+            out = []
+            for spring, drive, dt in runs:
+                r = oed.oedometer(sample, form == "breakable", strain=a.strain, dt=dt, tol=a.tol,
+                                  plate_spring=spring, drive=drive, record_every=max(1, int(round(2e-3 / dt))))
+                out.append((spring, drive, dt, r))
+                print(f"  [{form} seed {seed}] {spring} {drive} dt {dt:g}: {r.summary['steps']} steps, "
+                      f"{r.summary['wall_s']:.1f} s", file=sys.stderr, flush=True)
+            per_seed.append(_table(form + (f" seed {seed}" if len(samples) > 1 else ""), out, a, sample))
+        if len(per_seed) > 1:
+            _spread_summary(form, per_seed)
     return 0
 
 

@@ -45,7 +45,12 @@ the benchmark's own. ``--from-checkpoint FILE``: time the steps that follow a ch
 ``lcpgrain oedometer --checkpoint`` run on that sample with ``--tol`` (the checkpoint of
 the breakable form is ``<name>.breakable.h5``; give one ``--forms``): the run's own loaded
 state, bonds broken as they are, with no warm-up. The model is rebuilt here with the
-run's defaults; a checkpoint of another drive, tol or method is refused (CheckpointMismatch).
+run's defaults and ``--dt``, ``--plate-spring``; a checkpoint of another dt, spring, tol or
+method is refused (CheckpointMismatch). The projection then starts from the run's own
+figures: its steps and loading wall time so far (the checkpoint's), and the rest of the
+travel to 20 % at the checkpoint's drive speed (an ``--drive inertial`` run's servo speed
+there; the servo only speeds up as the stress grows, so that is an upper bound on the
+steps) at the time per step measured here.
 """
 from __future__ import annotations
 
@@ -69,7 +74,7 @@ def _model(smp, flags, a):
     """oedometer()'s loading model with its defaults, at the run's drive, dt, tol and method: (model, plate index)."""
     model, _, kp = oed.loading_model(smp, flags, velocity=a.velocity, dt=a.dt, tol=a.tol, solver=a.method,
                                      C_n=1e6, mu=0.4, mu_wall=0.0, stress=None, machine_stiffness=1e7,
-                                     plate_mass=1.0)
+                                     plate_mass=1.0, plate_spring=a.plate_spring)
     return model, kp
 
 
@@ -116,6 +121,7 @@ def main(argv=None) -> int:
     p.add_argument("--tol", type=float, default=1e-4)
     p.add_argument("--dt", type=float, default=2e-4)
     p.add_argument("--velocity", type=float, default=0.01)
+    p.add_argument("--plate-spring", choices=("explicit", "implicit"), default="explicit")
     p.add_argument("--method", default="auto")
     p.add_argument("--forms", nargs="+", default=["unbreakable", "breakable"])
     p.add_argument("--cache", choices=("on", "off", "both"), default="on",
@@ -180,7 +186,11 @@ def main(argv=None) -> int:
         if a.from_checkpoint is not None:
             sim = Simulation.resume(a.from_checkpoint, model, condensation_cache=use_cache, solver_options=sopts)
             strain = (smp.height - float(sim.state.wall_point[kp, 2])) / smp.height
-            print(f"{form}: from {a.from_checkpoint.name}, step {sim.state.step}, strain {strain:.4f}")
+            v_d = float(sim.state.drive(model.walls)[kp, 0])
+            done_s = float(sim.checkpoint_extra.get("wall_loading_s", float("nan")))
+            steps_left = int(np.ceil(max(0.0, 0.2 - strain) * smp.height / (v_d * a.dt)))
+            print(f"{form}: from {a.from_checkpoint.name}, step {sim.state.step}, strain {strain:.4f}, "
+                  f"drive {v_d:.4g} m/s, loading so far {done_s:.0f} s; {steps_left} steps to 20 % at that speed")
             sim.times.update(dict.fromkeys(sim.times, 0.0))
         else:
             sim = Simulation(model, keep_history=False, condensation_cache=use_cache, solver_options=sopts)
@@ -206,6 +216,11 @@ def main(argv=None) -> int:
         print(f"{label:12s} {model.n:7d} {int(np.median(contacts)):9d} {int(np.median(its)) if its else 0:6d} "
               f"{max(errs) if errs else 0:8.1e} {T['detect']:7.1f}ms {T['assemble']:7.1f}ms {T['solve']:7.1f}ms "
               f"{T['update']:7.1f}ms {T['ledger']:7.1f}ms {per * 1e3:7.1f}ms {per * steps_full / 3600:9.1f}h")
+        if a.from_checkpoint is not None:
+            total = done_s + per * max(0, steps_left - a.steps) + wall
+            print(f"  projected full run from the checkpoint: {sim.state.step - a.steps} + {steps_left} steps, "
+                  f"{done_s:.0f} s so far + {per * steps_left:.0f} s left = {total:.0f} s ({total / 3600:.2f} h) "
+                  f"of loading")
         timed = [i["times"] for i in infos if "times" in i]
         if timed:
             st = {k: sum(t.get(k, 0.0) for t in timed) / a.steps * 1e3

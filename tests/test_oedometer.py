@@ -9,7 +9,7 @@ from lcpgrain.cli import main
 from lcpgrain.scenes.oedometer import OedometerError, gamma, load_sample, make_sample, oedometer
 
 CONTRACT = {"n_grains", "n_bodies", "e0", "e_final", "sigma_v_max", "W_ext", "E_rupt_ledger", "dS", "bonds_broken",
-            "inertial_number_max", "ledger_closure", "steps", "wall_s"}
+            "inertial_number_max", "ledger_closure", "steps", "wall_s", "dt", "drive", "wall_loading_s", "stop"}
 
 
 @pytest.fixture(scope="module")
@@ -307,3 +307,75 @@ def test_implicit_machine_spring_allows_a_step_beyond_the_explicit_limit(sample)
     # the plate follows the drive in both: the same travel at the end to a few percent of it
     assert c["travel"][-1] == pytest.approx(cr["travel"][-1], rel=0.05)
     assert r.summary["ledger_closure"] < 1e-5
+
+
+def test_stress_stop_ends_the_run_where_sigma_v_reaches_it(sample, tmp_path):
+    s, _ = sample
+    free = oedometer(s, False, strain=0.2, max_steps=400, record_every=10, max_stress=None)
+    sig = free.curves["sigma_v"]
+    assert sig.max() > 2e4 and free.summary["stop"] == "steps"
+    ck = tmp_path / "ck.h5"
+    r = oedometer(s, False, strain=0.2, max_steps=400, record_every=10, max_stress=2e4, checkpoint=ck)
+    c = r.curves
+    assert r.summary["stop"] == "stress" and not r.summary["reached_strain"]
+    assert c["sigma_v"][-1] >= 2e4 and np.all(c["sigma_v"][:-1] < 2e4)
+    # the same run up to there: the step where the free run first reached the stress
+    n = r.summary["steps"]
+    assert n < 400 and free.curves["t"][np.argmax(sig >= 2e4)] >= c["t"][-1]
+    np.testing.assert_array_equal(c["sigma_v"][:-1], sig[:len(c["sigma_v"]) - 1])
+    again = oedometer(s, False, strain=0.2, max_steps=400, record_every=10, max_stress=2e4, checkpoint=ck,
+                      resume=True)
+    assert again.summary["steps"] == n and again.summary["stop"] == "stress"
+    with pytest.raises(OedometerError, match="max_stress"):
+        oedometer(s, False, max_stress=-1.0, max_steps=2)
+
+
+def test_inertial_drive_speeds_up_once_loaded_and_leaves_the_loose_phase_alone(sample):
+    s, _ = sample
+    kw = dict(strain=0.2, dt=1e-3, plate_spring="implicit", max_steps=150, record_every=5)
+    const = oedometer(s, False, **kw)
+    servo = oedometer(s, False, drive="inertial", **kw)
+    c, k = servo.curves, const.curves
+    assert servo.summary["drive"] == "inertial" and const.summary["drive"] == "constant"
+    np.testing.assert_array_equal(k["drive_velocity"], 0.01)
+    fast = np.flatnonzero(c["drive_velocity"] > 0.01)
+    assert fast.size and fast[0] > 0
+    i = fast[0]
+    # before the servo acts the two runs are the same bits; it acts only where the sample carries load
+    for key in ("travel", "sigma_v", "W_ext"):
+        np.testing.assert_array_equal(c[key][:i], k[key][:i], err_msg=key)
+    assert c["sigma_v"][i - 1] > 1e3
+    # where it acts the drive is faster and the stress higher at the same time (a stiffer response sooner)
+    assert c["drive_velocity"][-1] > 1.5 * 0.01 and c["sigma_v"][-1] > 1.2 * k["sigma_v"][-1]
+    # the speed rises by at most e per servo time (0.02 s): 5 records of 5 ms
+    assert np.all(c["drive_velocity"][1:] <= c["drive_velocity"][:-1] * np.exp(5e-3 / 0.02) * (1 + 1e-12))
+    with pytest.raises(OedometerError, match="drive must be"):
+        oedometer(s, False, drive="fast", max_steps=2)
+    with pytest.raises(OedometerError, match="max_velocity"):
+        oedometer(s, False, drive="inertial", max_velocity=1e-3, max_steps=2)
+
+
+def test_inertial_drive_resumes_bit_identically(sample, tmp_path):
+    s, _ = sample
+    kw = dict(strain=0.2, dt=1e-3, plate_spring="implicit", record_every=5, drive="inertial")
+    full = oedometer(s, False, max_steps=120, **kw)
+    assert full.curves["drive_velocity"][-1] > 0.01            # the servo acts before the checkpoint
+    ck = tmp_path / "ck.h5"
+    oedometer(s, False, max_steps=100, checkpoint=ck, **kw)
+    rest = oedometer(s, False, max_steps=120, checkpoint=ck, resume=True, **kw)
+    for key in full.curves:
+        np.testing.assert_array_equal(rest.curves[key], full.curves[key], err_msg=key)
+    with pytest.raises(OedometerError, match="written by a run with drive inertial.*resumed with constant"):
+        oedometer(s, False, max_steps=120, checkpoint=ck, resume=True, **{**kw, "drive": "constant"})
+
+
+def test_cli_drive_and_stop_options(sample, tmp_path, capsys):
+    _, path = sample
+    base = ["oedometer", "--grains", "40", "--sample", str(path), "--unbreakable", "--json"]
+    assert main(base + ["--strain", "0.2", "--max-stress", "2e4", "--dt", "1e-3", "--plate-spring", "implicit",
+                        "--drive", "inertial"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert row["stop"] == "stress" and row["drive"] == "inertial" and row["dt"] == 1e-3
+    assert 0 < row["wall_loading_s"] <= row["wall_s"]
+    assert main(base + ["--max-stress", "-1"]) == 1
+    assert "--max-stress" in capsys.readouterr().err

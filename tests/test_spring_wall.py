@@ -49,15 +49,16 @@ def test_undamped_spring_is_refused():
 
 # --------------------------------------------------------------------------- the implicit spring
 
-def _plate_model(spring, dt, k=1e6, m=0.1, zeta=0.5, vd=-0.01, theta=0.5, cube_side=None, gravity=(0.0, 0.0, 0.0)):
-    """A force-driven plate on a spring whose far end moves at ``vd`` (m/s, along z); a far tetrahedron, or
-    a cube of side ``cube_side`` on a fixed floor under the plate."""
+def _plate_model(spring, dt, k=1e6, m=0.1, zeta=0.5, vd=-0.01, theta=0.5, cube_side=None, gravity=(0.0, 0.0, 0.0),
+                 far=-1.0):
+    """A force-driven plate on a spring whose far end moves at ``vd`` (m/s, along z); a tetrahedron ``far``
+    m away along z, or a cube of side ``cube_side`` on a fixed floor under the plate."""
     from lcpgrain.dynamics.model import initial_state
     from lcpgrain.scenes.examples import cube
 
     c = 2 * zeta * np.sqrt(k * m)
     if cube_side is None:
-        poly = ConvexPolyhedron.tetrahedron(np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]]) - 1.0)
+        poly = ConvexPolyhedron.tetrahedron(np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]]) + far)
         walls = [Wall((0, 0, 0.0), (0, 0, 1), mode="force", mass=m, stiffness=k, damping=c, velocity=(0, 0, vd),
                       spring=spring, name="plate")]
     else:
@@ -103,6 +104,48 @@ def test_implicit_spring_follows_the_theta_rule_beyond_the_explicit_limit(theta,
     assert drift <= 1e-12 * scale                  # the ledger books the force the plate felt
     # the plate follows the far end (no growth): bounded lag, and at theta = 1/2 undamped a steady oscillation
     assert np.abs(got[:, 0] - vd * h * np.arange(1, 61)).max() < 10 * abs(vd) * np.sqrt(m / k) + 1e-12
+
+
+def _theta_rule_driven(speeds, h, k, m, c, theta):
+    """As :func:`_theta_rule`, the far end at ``speeds[i]`` over step i (its position continuous)."""
+    mh = m + theta * h * c + theta * theta * h * h * k
+    s, V, X, out = 0.0, 0.0, 0.0, []
+    for vd in speeds:
+        Sk = k * (X - s) + c * (vd - V)
+        Vp = (m * V + h * ((1 - theta) * Sk + theta * (k * (X + h * vd - s - h * (1 - theta) * V) + c * vd))) / mh
+        s, V, X = s + h * ((1 - theta) * V + theta * Vp), Vp, X + h * vd
+        out.append((s, V))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("spring, factor", [("explicit", 0.5), ("implicit", 3.0)])
+def test_a_new_drive_speed_moves_the_far_end_on_from_where_it_is(spring, factor):
+    """Simulation.set_drive_speed mid-run: the plate follows the theta rule with a continuous far end."""
+    from lcpgrain.dynamics.simulation import Simulation, SimulationError
+
+    k, m, zeta = 1e6, 0.1, 1.0
+    h = factor * np.sqrt(m / k)
+    model, s0 = _plate_model(spring, h, k=k, m=m, zeta=zeta, vd=-0.01, far=1.0)   # the body 1 m above the plate
+    sim = Simulation(model, s0, keep_history=False)
+    speeds = [-0.01] * 20 + [-0.04] * 20 + [0.02] * 20   # along the plate's normal (+z)
+    got = []
+    for i, v in enumerate(speeds):
+        if i in (20, 40):
+            sim.set_drive_speed(0, v)
+        sim.step()
+        got.append((sim.state.wall_point[0][2], sim.state.wall_velocity[0][2]))
+    c = 2 * zeta * np.sqrt(k * m)
+    if spring == "implicit":
+        np.testing.assert_allclose(np.array(got), _theta_rule_driven(speeds, h, k, m, c, 0.5), rtol=1e-9, atol=1e-15)
+    # a jump of the far end would show as a spring force of k x jump: the lag stays that of a steady drive
+    lag = np.array(got)[:, 0] - np.cumsum(np.array(speeds) * h)
+    assert np.abs(lag).max() < 10 * 0.04 * np.sqrt(m / k)
+    assert sim.state.wall_drive[0, 0] == 0.02
+    assert abs(sim.ledger.total.E_drift) <= 1e-10 * (abs(sim.ledger.total.W_ext) + abs(sim.ledger.total.dK))
+    with pytest.raises(SimulationError, match="not a force-driven wall"):
+        sim.set_drive_speed(1, 0.0)
+    with pytest.raises(ModelError, match="wall_drive.*finite"):
+        sim.set_drive_speed(0, float("nan"))
 
 
 def test_implicit_and_explicit_springs_agree_as_the_step_shrinks():

@@ -53,6 +53,18 @@ def _oed_kwargs(args) -> dict:
           "mu_wall": args.mu_wall, "record_every": args.record_every}
     if args.plate_spring != "explicit":
         kw["plate_spring"] = args.plate_spring
+    if args.drive != "constant":
+        kw["drive"] = args.drive
+    for name in ("inertial_number", "max_velocity"):
+        v = getattr(args, name)
+        if v is not None:
+            if not (np.isfinite(v) and v > 0):
+                raise CliError(f"--{name.replace('_', '-')} must be > 0, got {v!r}")
+            kw[name] = v
+    if args.max_stress is not None:
+        if not (np.isfinite(args.max_stress) and args.max_stress >= 0):
+            raise CliError(f"--max-stress must be >= 0 (0: no stress stop), got {args.max_stress!r}")
+        kw["max_stress"] = args.max_stress if args.max_stress > 0 else None
     if np.isfinite(args.bond_modulus):
         kw["bond_modulus"] = args.bond_modulus
     return kw
@@ -142,7 +154,8 @@ def _oedometer_cmd(args) -> int:
                   f"sigma_v max {sc['sigma_v_max'] / 1e3:.3g} kPa, W_ext {sc['W_ext']:.4g} J, E_rupt "
                   f"{sc['E_rupt_ledger']:.3g} J, dS {sc['dS'] * 1e4:.3g} cm^2, I max {sc['inertial_number_max']} "
                   f"(I > 1e-3 up to sigma_v {sc['quasi_static_above']:.3g} Pa), "
-                  f"{sc['steps']} steps, {sc['wall_s']:.1f} s")
+                  f"{sc['steps']} steps of {sc['dt']:g} s, {sc['wall_s']:.1f} s ({sc['wall_loading_s']:.1f} s loading), "
+                  f"stopped by {sc['stop']}")
         if out is not None:
             print(f"results: {out}; figures {out.with_suffix('')}_*.png")
     if gam is not None and len(results) == 2:
@@ -159,7 +172,7 @@ def _oedometer_cmd(args) -> int:
                   f"E_surf {'-' if fs is None else f'{fs[0]:.4g}'}, E_redist {'-' if fr is None else f'{fr[0]:.4g}'}")
     if interrupted:
         return 130
-    return 0 if all(r.summary["reached_strain"] for r in results.values()) else 2
+    return 0 if all(r.summary["stop"] in ("strain", "stress") for r in results.values()) else 2
 
 
 def _gamma_cmd(args) -> int:
@@ -215,6 +228,15 @@ def add_oedometer_parsers(sub) -> None:
         o.add_argument("--plate-spring", choices=("explicit", "implicit"), default="explicit",
                        help="the machine spring in the step: explicit (default; dt < sqrt(m/k)) or implicit "
                             "(in the plate's iteration mass: any dt)")
+        o.add_argument("--drive", choices=("constant", "inertial"), default="constant",
+                       help="the plate's drive: constant speed (default) or the inertial-number servo (faster once "
+                            "the sample carries load, I held at --inertial-number)")
+        o.add_argument("--inertial-number", type=float, default=None,
+                       help="the servo's bound on I (default 1e-3, quasi-static)")
+        o.add_argument("--max-velocity", type=float, default=None,
+                       help="the servo's largest drive speed, m/s (default 100 x --velocity)")
+        o.add_argument("--max-stress", type=float, default=None,
+                       help="stress stop: the run ends when sigma_v reaches it, Pa (default 1e7; 0: none)")
         o.add_argument("--tol", type=float, default=1e-6, help="solver tolerance (default 1e-6, from "
                                                                "verification/results_vs_cost.py)")
         o.add_argument("--method", default="auto", help="solver (default auto)")

@@ -233,6 +233,8 @@ def _encode_dataclass(plan: dict, path: str, obj) -> None:
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
         where = f"{path}/{f.name}"
+        if v is None and f.metadata.get("checkpoint") == "optional":
+            continue   # a field added later, at None: read back as its default
         if v is None:
             nones.append(f.name)
         elif isinstance(v, np.ndarray):
@@ -479,6 +481,8 @@ def _decode_dataclass(plan: dict, path: str, src: str):
                 if not isinstance(v, np.ndarray):
                     raise _err(src, where, "is a scalar dataset, expected an array")
                 kw[f.name] = np.array(v)  # writable copy
+        elif f.metadata.get("checkpoint") == "optional":
+            kw[f.name] = f.default
         else:
             raise _err(src, where, f"is missing ({cls.__name__} field '{f.name}')")
     try:

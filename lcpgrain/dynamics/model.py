@@ -8,6 +8,7 @@ reactions for the warm start). Units SI: m, kg, s, N.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -50,7 +51,8 @@ class Wall:
         A "force" wall with stiffness k > 0 is driven through a spring (a testing
         machine's compliance): its force is force + k (V_d t - s) + damping (V_d - V),
         with s its displacement along the normal, V its speed and V_d = velocity . normal
-        the speed of the spring's far end.
+        the speed of the spring's far end (V_d t becomes V_d t + X_0 once the state's
+        :attr:`State.wall_drive` is set).
     damping : float, N s/m
         Dashpot in parallel with that spring.
     spring : {"explicit", "implicit"}
@@ -223,15 +225,19 @@ class Model:
         so that with the iteration mass of :meth:`iteration_masses` the step's force on it
         is (1 - theta) F(t) + theta F(t + h), F at the wall's end-of-step position and speed."""
         out = np.zeros(len(self.force_walls))
+        drive = state.wall_drive
         for j, k in enumerate(self.force_walls):
             w = self.walls[k]
             nrm = np.asarray(w.normal)
             F = w.force
             if w.stiffness > 0 or w.damping > 0:
-                vd = float(_fixed.dot(w.velocity, nrm))
+                if drive is None:
+                    vd, x0 = float(_fixed.dot(w.velocity, nrm)), 0.0
+                else:
+                    vd, x0 = float(drive[k, 0]), float(drive[k, 1])
                 s = float(_fixed.dot(state.wall_point[k] - np.asarray(w.point), nrm))
                 V = float(_fixed.dot(state.wall_velocity[k], nrm))
-                F += w.stiffness * (vd * state.t - s) + w.damping * (vd - V)
+                F += w.stiffness * (vd * state.t + x0 - s) + w.damping * (vd - V)
                 if w.spring == "implicit" and w.stiffness > 0:
                     F += self.theta * self.dt * w.stiffness * (vd - V)
             out[j] = F
@@ -407,6 +413,11 @@ class State:
         Reactions of those contacts.
     bond_state : object or None
         Bond status (which contact points are still bonded), see dynamics.bonds.
+    wall_drive : (k, 2) or None
+        The far end of each wall's spring (a "force" wall with stiffness or damping):
+        its speed V_d along the normal (m/s) and an offset X_0 (m), its displacement
+        being V_d t + X_0. None (default): every wall's own ``velocity . normal`` and 0;
+        :meth:`set_drive_speed` changes a speed from the current time on.
     """
 
     t: float
@@ -420,12 +431,37 @@ class State:
     keys: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     r_prev: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     bond_state: object | None = None
+    # at None left out of checkpoints, and None when a checkpoint has none (written before it existed)
+    wall_drive: np.ndarray | None = field(default=None, metadata={"checkpoint": "optional"})
 
     def copy(self) -> "State":
         """A deep copy (arrays copied)."""
         return State(self.t, self.step, self.x.copy(), self.R.copy(), self.v.copy(), self.w.copy(),
                      self.wall_point.copy(), self.wall_velocity.copy(), self.keys.copy(), self.r_prev.copy(),
-                     None if self.bond_state is None else self.bond_state.copy())
+                     None if self.bond_state is None else self.bond_state.copy(),
+                     None if self.wall_drive is None else self.wall_drive.copy())
+
+    def drive(self, walls) -> np.ndarray:
+        """(k, 2) the far ends' speeds (m/s) and offsets (m) of ``walls`` (:attr:`wall_drive`)."""
+        if self.wall_drive is not None:
+            return self.wall_drive
+        return np.array([[float(_fixed.dot(w.velocity, np.asarray(w.normal))), 0.0] for w in walls],
+                        dtype=float).reshape(-1, 2)
+
+    def set_drive_speed(self, walls, k: int, speed: float) -> None:
+        """Drive the far end of wall ``k``'s spring at ``speed`` (m/s along its normal) from time t on.
+
+        The offset changes by (V_old - V_new) t, so the far end does not jump.
+        """
+        if not (isinstance(speed, (int, float, np.floating)) and math.isfinite(speed)):
+            raise _state_error("wall_drive", f"speed must be a finite number of m/s, got {speed!r}")
+        d = self.drive(walls).copy()
+        old = float(d[k, 0])
+        if float(speed) == old:
+            return
+        d[k, 1] = d[k, 1] + (old - float(speed)) * self.t
+        d[k, 0] = float(speed)
+        self.wall_drive = d
 
 
 def _state_error(name: str, what: str) -> ModelError:
@@ -442,8 +478,6 @@ def validate_state(model: Model, state: State) -> None:
     ModelError
         Naming the state field at fault (the exception's ``field`` attribute too).
     """
-    import math
-
     if not isinstance(state, State):
         raise ModelError(f"state must be a State, got {type(state).__name__}")
     n, k = model.n, len(model.walls)
@@ -496,6 +530,11 @@ def validate_state(model: Model, state: State) -> None:
         if sc is not None and (not isinstance(sc, np.ndarray) or sc.shape != (nbp,) or not np.all(sc >= 1.0)):
             got = f"{sc.dtype} {sc.shape}" if isinstance(sc, np.ndarray) else type(sc).__name__
             raise _state_error("bond_state/scale", f"must be None or a ({nbp},) float array >= 1, got {got}")
+    wd = state.wall_drive
+    if wd is not None and not (isinstance(wd, np.ndarray) and wd.shape == (k, 2) and wd.dtype == np.float64
+                               and np.all(np.isfinite(wd))):
+        got = f"{wd.dtype} {wd.shape}" if isinstance(wd, np.ndarray) else type(wd).__name__
+        raise _state_error("wall_drive", f"must be None or a finite ({k}, 2) float64 array, got {got}")
 
 
 def initial_state(model: Model, v=None, w=None) -> State:

@@ -201,6 +201,24 @@ class Simulation:
             raise FloatingPointError(f"non-finite positions or velocities at step {new.step} (t = {new.t:.6g} s)")
         return rep
 
+    def set_drive_speed(self, wall: int, speed: float) -> None:
+        """Drive the far end of wall ``wall``'s spring at ``speed`` (m/s along its normal) from now on.
+
+        For a servo (the oedometer's inertial-number drive); the far end's position is
+        continuous and is kept in the state (:attr:`~lcpgrain.dynamics.model.State.wall_drive`),
+        so checkpoints carry it.
+
+        Raises
+        ------
+        SimulationError
+            ``wall`` is not a force-driven wall with a spring or dashpot.
+        """
+        walls = self.model.walls
+        if not (isinstance(wall, (int, np.integer)) and 0 <= wall < len(walls) and walls[wall].mode == "force"
+                and (walls[wall].stiffness > 0 or walls[wall].damping > 0)):
+            raise SimulationError(f"wall {wall!r} is not a force-driven wall with a spring or dashpot")
+        self.state.set_drive_speed(walls, int(wall), speed)
+
     def run(self, n_steps: int, callback=None, progress: bool = False, desc: str = "steps", *,
             checkpoint=None, checkpoint_every: int | None = None, checkpoint_extra=None,
             handle_signals: bool | None = None) -> "Simulation":

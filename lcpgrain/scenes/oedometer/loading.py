@@ -15,7 +15,7 @@ from lcpgrain.io.atomic import atomic_hdf5
 from lcpgrain.scenes.build import grain_model
 from lcpgrain.scenes.oedometer.sample import OedometerError, OedometerSample, box_walls
 
-__all__ = ["RESULT_SCHEMA", "I_QUASI_STATIC", "OedometerResult", "loading_model", "oedometer", "save_result"]
+__all__ = ["RESULT_SCHEMA", "I_QUASI_STATIC", "MAX_STRESS", "SERVO_TIME", "OedometerResult", "loading_model", "oedometer", "save_result"]
 
 RESULT_SCHEMA = "lcpgrain.oedometer/1"
 
@@ -62,6 +62,12 @@ def _imax(c) -> float:
 
 #: the inertial number below which a test is quasi-static (GDR MiDi 2004)
 I_QUASI_STATIC = 1e-3
+
+#: s, the time constant of the inertial-number servo (stress average, largest speed rise)
+SERVO_TIME = 0.02
+
+#: Pa, the default stress stop: above the stresses the study's curves reach
+MAX_STRESS = 1e7
 
 
 def _quasi_static_above(c) -> float:
@@ -121,7 +127,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
               plate_mass: float = 1.0, record_every: int = 10, max_steps: int | None = None,
               progress: bool = False, checkpoint=None, checkpoint_every: int = 1000,
               resume: bool = False, bond_modulus: float | None = None, hold=None,
-              hold_factor: float = HOLD_FACTOR, plate_spring: str = "explicit") -> OedometerResult:
+              hold_factor: float = HOLD_FACTOR, plate_spring: str = "explicit", drive: str = "constant",
+              inertial_number: float = I_QUASI_STATIC, max_velocity: float | None = None,
+              servo_time: float = SERVO_TIME, max_stress: float | None = MAX_STRESS) -> OedometerResult:
     """Compress the sample to ``strain`` (:mod:`lcpgrain.scenes.oedometer`: the loading and its records).
 
     Parameters
@@ -130,10 +138,11 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     breakable : bool or (n,) bool
         Per grain: tetrahedra and bonds (True) or one rigid body (False).
     strain : float
-        Final vertical strain (plate travel / initial height).
+        Final vertical strain (plate travel / initial height): the strain stop.
     velocity : float, m/s
         Drive speed (strain control), default 0.01 m/s: quasi-static once the packing
-        jams (result scalar ``quasi_static_above``; docs/tuning.md, "Scenes").
+        jams (result scalar ``quasi_static_above``; docs/tuning.md, "Scenes"); the
+        least speed of the ``"inertial"`` drive.
     dt : float, s
     tol : float
         Solver tolerance (Siconos error), default 1e-6; 1e-4 for full-size samples
@@ -169,6 +178,21 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         The machine spring in the step (:class:`lcpgrain.dynamics.model.Wall`'s ``spring``):
         "explicit" (default) needs dt < sqrt(plate_mass / machine_stiffness); "implicit"
         puts it in the plate's iteration mass, with no limit on dt.
+    drive : {"constant", "inertial"}
+        The spring's far end at ``velocity`` throughout (default), or at the speed that
+        holds the inertial number I = (V / z) d sqrt(rho / sigma_v) at ``inertial_number``
+        (a servo on sigma_v averaged over ``servo_time``; the speed between ``velocity``
+        and ``max_velocity``, rising at most by a factor 1 + dt / ``servo_time`` a step,
+        about e per ``servo_time``): faster once the sample carries load (GDR MiDi 2004 for I).
+    inertial_number : float
+        The servo's bound on I, default :data:`I_QUASI_STATIC`.
+    max_velocity : float, m/s, optional
+        The servo's largest speed, default 100 ``velocity``.
+    servo_time : float, s
+        Default :data:`SERVO_TIME`.
+    max_stress : float, Pa, optional
+        The stress stop: the run ends when sigma_v reaches it (default :data:`MAX_STRESS`;
+        None: no stress stop). The result's ``summary["stop"]`` names the stop that ended it.
     """
     if not (0 < strain < 1):
         raise OedometerError(f"strain must be in (0, 1), got {strain!r}")
@@ -178,6 +202,18 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             raise OedometerError(f"{name} must be finite and > 0, got {v!r}")
     if plate_spring not in ("explicit", "implicit"):
         raise OedometerError(f"plate_spring must be 'explicit' or 'implicit', got {plate_spring!r}")
+    if drive not in ("constant", "inertial"):
+        raise OedometerError(f"drive must be 'constant' or 'inertial', got {drive!r}")
+    v_cap = 100.0 * velocity if max_velocity is None else max_velocity
+    for name, v in (("inertial_number", inertial_number), ("servo_time", servo_time), ("max_velocity", v_cap)):
+        if not (np.isfinite(v) and v > 0):
+            raise OedometerError(f"{name} must be finite and > 0, got {v!r}")
+    if v_cap < velocity:
+        raise OedometerError(f"max_velocity ({v_cap!r} m/s) must be >= velocity ({velocity!r} m/s)")
+    if max_stress is not None and not (np.isfinite(max_stress) and max_stress > 0):
+        raise OedometerError(f"max_stress must be finite and > 0 or None, got {max_stress!r}")
+    if drive == "inertial" and stress is not None:
+        raise OedometerError("drive='inertial' needs the strain control (leave out stress)")
     lim = spring_step_limit(machine_stiffness, plate_mass, 2.0 * np.sqrt(machine_stiffness * plate_mass))
     if stress is None and plate_spring == "explicit" and dt >= lim:
         raise OedometerError(f"dt = {dt} s is too large for the machine spring (critically damped, explicit): "
@@ -194,17 +230,28 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
                                     plate_mass=plate_mass, bond_modulus=bond_modulus, hold=hold,
                                     hold_factor=hold_factor, plate_spring=plate_spring)
     keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "E_bond", "dK", "dS",
-            "bonds_broken", "inertial_number", "contacts")
+            "bonds_broken", "inertial_number", "contacts", "drive_velocity")
     rec = {k: [] for k in keys}
-    acc = {"W": 0.0, "s_prev": 0.0}
+    acc = {"W": 0.0, "s_prev": 0.0, "sig_avg": 0.0, "stress_stop": False, "t_load": 0.0, "t_run": 0.0}
+    spec0 = f"constant, stop at {MAX_STRESS!r} Pa"        # the checkpoints that do not say
+    spec = (f"inertial (I {inertial_number!r}, servo {servo_time!r} s, {velocity!r}..{v_cap!r} m/s)"
+            if drive == "inertial" else "constant") + f", stop at {max_stress!r} Pa"
     if resume and checkpoint is not None:
         sim = Simulation.resume(checkpoint, model, missing_ok=True, keep_history=False)
         ex = sim.checkpoint_extra or {}
         for k in keys:
             if f"curve_{k}" in ex:
                 rec[k] = list(np.asarray(ex[f"curve_{k}"], dtype=float))
+        if len(rec["drive_velocity"]) < len(rec["t"]):   # a checkpoint without the drive's record
+            rec["drive_velocity"] = [float("nan")] * len(rec["t"])
         acc["W"] = float(ex.get("W_plate", 0.0))
         acc["s_prev"] = float(ex.get("s_prev", 0.0))
+        acc["sig_avg"] = float(ex.get("sigma_avg", 0.0))
+        acc["stress_stop"] = bool(ex.get("stress_stop", False))
+        acc["t_load"] = float(ex.get("wall_loading_s", 0.0))
+        if str(ex.get("drive_spec", spec0)) != spec:
+            raise OedometerError(f"{checkpoint}: written by a run with drive {ex.get('drive_spec', spec0)}, "
+                                 f"resumed with {spec}")
     else:
         sim = Simulation(model, keep_history=False)
     B = model.bonds
@@ -216,6 +263,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         n_max = min(n_max, int(max_steps))
     frag_before = _fragment_sizes(model, B, None if B is None else B.initial_state(), info)
 
+    grow = 1.0 + dt / servo_time         # the speed's largest rise per step, about e per servo_time
+    avg = 1.0 / grow                     # the stress average's memory per step (no libm: same bits anywhere)
+
     def cb(s, rep):
         F = float(rep.wall_impulse[kp, 2] / dt)  # grains push the plate up (+z)
         z = float(s.state.wall_point[kp, 2])
@@ -223,6 +273,13 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         acc["W"] += F * (travel - acc["s_prev"])
         acc["s_prev"] = travel
         done = travel >= target
+        if max_stress is not None and F / A >= max_stress and not done:
+            acc["stress_stop"] = done = True
+        if drive == "inertial":
+            acc["sig_avg"] = avg * acc["sig_avg"] + (1.0 - avg) * max(F / A, 0.0)
+            v_now = float(s.state.drive(model.walls)[kp, 0])     # along the plate's normal (down)
+            v_want = inertial_number * z * np.sqrt(acc["sig_avg"] / rho) / d_mean
+            s.set_drive_speed(kp, float(np.clip(v_want, velocity, min(v_cap, v_now * grow))))
         if s.state.step % record_every == 0 or done or s.state.step >= n_max:
             led = s.ledger.total
             sig = F / A
@@ -243,21 +300,30 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             rec["bonds_broken"].append(int(B.broken_faces(s.state.bond_state).sum()) if B is not None else 0)
             rec["inertial_number"].append(I)
             rec["contacts"].append(rep.n_active)
+            rec["drive_velocity"].append(float(s.state.drive(model.walls)[kp, 0]))
         return done
 
     def extra(s):
         out = {f"curve_{k}": np.asarray(v, dtype=float) for k, v in rec.items()}
         out["W_plate"] = acc["W"]
         out["s_prev"] = acc["s_prev"]
+        if drive == "inertial":
+            out["sigma_avg"] = acc["sig_avg"]
+        if acc["stress_stop"]:
+            out["stress_stop"] = 1
+        out["drive_spec"] = spec
+        out["wall_loading_s"] = acc["t_load"] + time.perf_counter() - acc["t_run"]
         return out
 
     # a checkpoint at the target strain (a finished run) resumes to the same result: no step more
-    at_target = sim.state.step > 0 and acc["s_prev"] >= target
+    at_target = sim.state.step > 0 and (acc["s_prev"] >= target or acc["stress_stop"])
     n_left = 0 if at_target else max(0, n_max - sim.state.step)
     ck = {} if checkpoint is None else {"checkpoint": checkpoint, "checkpoint_every": checkpoint_every,
                                         "checkpoint_extra": extra}
+    acc["t_run"] = time.perf_counter()
     sim.run(n_left, callback=cb, progress=progress, desc=f"oedometer {'breakable' if flags.any() else 'rigid'}",
             **ck)
+    t_load = acc["t_load"] + time.perf_counter() - acc["t_run"]
     led = sim.ledger.total
     curves = {k: np.asarray(v, dtype=float) for k, v in rec.items()}
     I = curves["inertial_number"]
@@ -270,7 +336,10 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
                "bond_points_broken": 0 if B is None else int((~sim.state.bond_state.intact).sum()),
                "hold_scale_max": (1.0 if B is None or sim.state.bond_state.scale is None
                                   else float(sim.state.bond_state.scale.max())),
-               "reached_strain": bool(len(curves["strain"]) and curves["strain"][-1] >= strain * (1 - 1e-9))}
+               "reached_strain": bool(len(curves["strain"]) and curves["strain"][-1] >= strain * (1 - 1e-9)),
+               "dt": dt, "drive": drive, "wall_loading_s": t_load}
+    summary["stop"] = ("interrupted" if sim.interrupted else "strain" if summary["reached_strain"]
+                       else "stress" if acc["stress_stop"] else "steps")
     frag_after = _fragment_sizes(model, B, None if B is None else sim.state.bond_state, info)
     return OedometerResult(sample.n_grains, model.n, int(flags.sum()), sample.e0, curves, summary, frag_before,
                            frag_after)
