@@ -16,7 +16,7 @@ force being noisy), W_ext, dS and the faces broken at the end. The figure that m
 the wall time to the same strain at the same accuracy (the last column, against the
 reference's).
 
-``--drives constant inertial``: every implicit run once per drive (``drive="inertial"``: the
+``--reference-dt``: the reference's dt when it is not among ``--dts``. ``--drives constant inertial``: every implicit run once per drive (``drive="inertial"``: the
 inertial-number servo, faster once the sample carries load). ``--seeds``: one sample per seed
 (``benchmarks/out/dt_study_sample_<N>_box<L>_s<seed>.h5`` beyond seed 0), the table per seed,
 then a summary: for each setting and figure, the largest difference to the same seed's
@@ -86,7 +86,7 @@ def _table(form: str, out: list, a, sample) -> dict:
     rc = ref.curves
     reached = float(min(a.strain, rc["strain"][-1]))     # a jammed rigid sample stops short of the drive
     eps = [reached / 3, 2 * reached / 3, reached * 0.95]
-    print(f"\n{form}, sample e0 {sample.e0:.3f}: reference = explicit spring, constant drive, dt {a.dts[0]:g} s; "
+    print(f"\n{form}, sample e0 {sample.e0:.3f}: reference = explicit spring, constant drive, dt {out[0][2]:g} s; "
           f"plate strain reached {100 * reached:.3g} %")
     head = (f"{'spring':9} {'drive':9} {'dt s':>7} {'steps':>6} {'wall s':>8} {'solve':>6} {'closure':>8} "
             f"{'n.c.':>4} | "
@@ -150,6 +150,8 @@ def main(argv=None) -> int:
     p.add_argument("--grains", type=int, default=60)
     p.add_argument("--strain", type=float, default=0.03)
     p.add_argument("--dts", type=float, nargs="+", default=[2e-4, 5e-4, 1e-3, 2e-3])
+    p.add_argument("--reference-dt", type=float, default=None,
+                   help="the reference's dt (explicit spring, constant drive), default the first of --dts")
     p.add_argument("--forms", nargs="+", choices=("unbreakable", "breakable"), default=["unbreakable", "breakable"])
     p.add_argument("--drives", nargs="+", choices=("constant", "inertial"), default=["constant"])
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
@@ -165,7 +167,8 @@ def main(argv=None) -> int:
               f"{sample.height * 100:.3g} cm, e0 {sample.e0:.3f}")
     print(f"to {a.strain * 100:g} % strain at 0.01 m/s (the servo's least speed), tol {a.tol:g}")
     for form in a.forms:
-        runs = [("explicit", "constant", a.dts[0])] + [("implicit", d, dt) for dt in a.dts for d in a.drives]
+        ref_dt = a.dts[0] if a.reference_dt is None else a.reference_dt
+        runs = [("explicit", "constant", ref_dt)] + [("implicit", d, dt) for dt in a.dts for d in a.drives]
         per_seed = []
         for seed, sample in samples.items():
             out = []
@@ -184,4 +187,8 @@ def main(argv=None) -> int:
 if __name__ == "__main__":
     import _docs
 
-    sys.exit(_docs.run(main, page="docs/studies/oedometer.md"))
+    # one seed: section dt_study; several: dt_study_seeds (both kept)
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--seeds", type=int, nargs="+", default=[0])
+    several = len(pre.parse_known_args()[0].seeds) > 1
+    sys.exit(_docs.run(main, page="docs/studies/oedometer.md", name="dt_study_seeds" if several else None))

@@ -24,7 +24,7 @@ fix) and the cache's hits (same frames), rotated (reused after fitting the
 tangent-frame rotations) and misses (factorised). ``--cache-rtol``: the cache's
 reuse tolerance (:class:`lcpgrain.solvers.condensed.CondensationCache`, default
 its own, 1e-13, which reproduces the run without the cache; a negative value
-stands for None, min(1e-8, 1e-4 tol)).
+stands for None, min(1e-8, 1e-4 tol); "auto" and "refine" as the cache's own values).
 
 ``--loaded SIGMA`` (Pa): time the steps of the loaded packing instead: each run first
 steps, untimed, until the plate's stress sigma_v reaches SIGMA (at most ``--max-warmup``
@@ -68,6 +68,16 @@ sys.path.insert(0, str(HERE.parent))
 from lcpgrain.dynamics.simulation import Simulation  # noqa: E402
 from lcpgrain.cli.sweep import parse_set  # noqa: E402
 from lcpgrain.scenes import oedometer as oed  # noqa: E402
+
+
+def _cache_rtol(text: str):
+    """--cache-rtol: 'auto', 'refine' or a float."""
+    if text in ("auto", "refine"):
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a float, 'auto' or 'refine', got {text!r}") from None
 
 
 def _model(smp, flags, a):
@@ -126,7 +136,9 @@ def main(argv=None) -> int:
     p.add_argument("--forms", nargs="+", default=["unbreakable", "breakable"])
     p.add_argument("--cache", choices=("on", "off", "both"), default="on",
                    help="the condensation cache between steps (both: a run without, then one with)")
-    p.add_argument("--cache-rtol", type=float, default=None, help="the cache's reuse tolerance (default: its own)")
+    p.add_argument("--cache-rtol", type=_cache_rtol, nargs="+", default=[None],
+                   help="the cache's reuse tolerance: a float (negative: None), auto or refine (default: its own); "
+                        "several: one run each, from the same state, in this order")
     p.add_argument("--loaded", type=float, default=None, help="warm up (untimed) until sigma_v >= this, Pa")
     p.add_argument("--max-warmup", type=int, default=5000, help="most untimed warm-up steps of --loaded")
     p.add_argument("--solver-options", nargs="*", default=[], metavar="KEY=VALUE",
@@ -141,8 +153,8 @@ def main(argv=None) -> int:
     if a.from_checkpoint is not None:
         if a.preload is not None or a.loaded is not None:
             p.error("--from-checkpoint starts from the run's own state: no --preload or --loaded")
-        if len(a.forms) != 1 or a.cache == "both":
-            p.error("--from-checkpoint times one run: give one --forms and --cache on or off")
+        if len(a.forms) != 1:
+            p.error("--from-checkpoint holds one form: give one --forms")
         if not a.from_checkpoint.is_file():
             p.error(f"--from-checkpoint: no file {a.from_checkpoint}")
     sopts = parse_set(a.solver_options, "--solver-options")
@@ -178,8 +190,10 @@ def main(argv=None) -> int:
     print(f"a full run to 20 % strain: {steps_full} steps at v = {a.velocity} m/s, dt = {a.dt} s\n")
     print(f"{'form':12s} {'bodies':>7s} {'contacts':>9s} {'iters':>6s} {'err max':>8s} {'detect':>8s} {'assemble':>8s} "
           f"{'solve':>8s} {'update':>8s} {'ledger':>8s} {'total':>8s} {'projected':>10s}")
-    runs = [(form, c) for form in a.forms for c in ({"on": [True], "off": [False], "both": [False, True]}[a.cache])]
-    for form, use_cache in runs:
+    runs = [(form, False, None) for form in a.forms if a.cache in ("off", "both")]
+    runs += [(form, True, rt) for form in a.forms for rt in a.cache_rtol if a.cache in ("on", "both")]
+    runs.sort(key=lambda r: a.forms.index(r[0]))
+    for form, use_cache, rt in runs:
         flags = form == "breakable"
         # oedometer()'s loading model and defaults, driven step by step here to time each stage
         model, kp = _model(smp, flags, a)
@@ -194,8 +208,8 @@ def main(argv=None) -> int:
             sim.times.update(dict.fromkeys(sim.times, 0.0))
         else:
             sim = Simulation(model, keep_history=False, condensation_cache=use_cache, solver_options=sopts)
-        if use_cache and a.cache_rtol is not None:
-            sim.solver_cache = condensed_mod.CondensationCache(rtol=None if a.cache_rtol < 0 else a.cache_rtol)
+        if use_cache and rt is not None:
+            sim.solver_cache = condensed_mod.CondensationCache(rtol=None if isinstance(rt, float) and rt < 0 else rt)
         if a.loaded is not None:
             k, sig, strain, wall = _load_to(sim, kp, smp, a.loaded, a.max_warmup, f"{form} warm-up", 50)
             print(f"{form}: {k} warm-up steps in {wall:.0f} s to sigma_v = {sig:.3g} Pa (strain {strain:.4f})")
@@ -213,6 +227,8 @@ def main(argv=None) -> int:
         T = {k: v / a.steps * 1e3 for k, v in sim.times.items()}
         per = wall / a.steps
         label = form + ("+cache" if use_cache else "") if a.cache == "both" else form
+        if use_cache and rt is not None:
+            label = f"{label}@{rt}"
         print(f"{label:12s} {model.n:7d} {int(np.median(contacts)):9d} {int(np.median(its)) if its else 0:6d} "
               f"{max(errs) if errs else 0:8.1e} {T['detect']:7.1f}ms {T['assemble']:7.1f}ms {T['solve']:7.1f}ms "
               f"{T['update']:7.1f}ms {T['ledger']:7.1f}ms {per * 1e3:7.1f}ms {per * steps_full / 3600:9.1f}h")

@@ -239,5 +239,76 @@ def test_auto_reuse_tolerance_is_loose_only_where_S_comes_from_the_clusters(colu
     bare = ContactProblem(column.W, column.q, column.mu, column.cohesion, ids=column.ids)
     res = lcpgrain.solve(bare, method="condensed", tol=TOL, **PLAIN, cache=cache)
     assert not res.info["body_form"] and cache._rtol == 1e-13
-    with pytest.raises(SolverOptionError, match="'auto', None or a float"):
+    with pytest.raises(SolverOptionError, match="'auto', 'refine', None or a float"):
+        CondensationCache(rtol="loose")
+
+
+def _fragment_system(column, seed=0):
+    """(F, WFF, WFE, E, qF, rE) of the column's first fragment, with q_F in the range of W_FF."""
+    from lcpgrain.solvers.condensed._fragments import dofs, gather
+    p = column
+    F = fragments(p)[0]
+    oi, ox, od, db = p.split_blocks[:4]
+    mark = np.full(p.m, -1, dtype=np.int64)
+    WFF, WFE, E = gather(oi, ox, od, db, F, mark, np.full(p.m, -1, dtype=np.int64))
+    rng = np.random.default_rng(seed)
+    rE = rng.normal(size=WFE.shape[1])
+    return F, WFF, WFE, E, p.q[dofs(F)], rE
+
+
+def test_refined_solves_with_another_factor_are_those_of_a_fresh_one(column):
+    from lcpgrain.solvers.condensed._factor import Factor, Fragment
+    F, W0, WFE0, E, _, rE = _fragment_system(column)
+    n = W0.shape[0]
+    rng = np.random.default_rng(1)
+    # the fragment's contacts slightly moved, H_F -> H_F T^T: W_FF and W_FE change together
+    # (a congruence of relative size 1e-8: W_FF's range turns), as from one step to the next
+    T = np.eye(n) + 1e-8 * rng.normal(size=(n, n)) / np.sqrt(n)
+    W1 = T @ W0 @ T.T
+    W1 = 0.5 * (W1 + W1.T)
+    WFE = T @ WFE0
+    qF = -WFE @ rE - W1 @ rng.normal(size=n)          # u_F = 0 has a solution
+    old, fresh = Factor(W0, 1e-10), Factor(W1, 1e-10)
+    own = Fragment(F, fresh, WFE, E, qF)               # C and g formed, the fragment's own factor
+    stale = Fragment(F, old, WFE, E, qF)
+    refined = Fragment(F, old, WFE, E, qF, direct=True, WFF=W1)
+    assert refined.C is None and refined.steps > 0 and Fragment(F, fresh, WFE, E, qF, direct=True).steps == 0
+
+    def u(r):
+        return np.abs(W1 @ r + WFE @ rE + qF).max()
+    r_own, r_stale, r_ref = own.recover(rE), stale.recover(rE), refined.recover(rE)
+    scale = np.abs(W1).max() * np.abs(r_own).max()
+    assert u(r_own) <= 1e-13 * scale
+    assert u(r_stale) > 1e-10 * scale                  # the stale factor leaves F moving
+    assert u(r_ref) <= 1e-13 * scale                   # refined: rigid as with its own factor
+    # the reactions: the fresh minimum-norm ones but for a null-space part of the order of the turn (1e-8)
+    d_ref = np.abs(r_ref - r_own).max() / np.abs(r_own).max()
+    d_stale = np.abs(r_stale - r_own).max() / np.abs(r_own).max()
+    assert d_ref <= 1e-6 and d_ref < d_stale
+    # E's part of the condensed free velocity does not see the null space: that of the own factor
+    cq = own.coupled_q()
+    assert np.abs(refined.coupled_q() - cq).max() <= 1e-12 * np.abs(cq).max()
+    assert np.abs(stale.coupled_q() - cq).max() > 1e-10 * np.abs(cq).max()
+    assert refined.range_defect <= 1e-13 * np.abs(qF).max()
+
+
+def test_refine_mode_reuses_within_its_tolerance_and_keeps_the_step_of_a_fresh_factor():
+    # engine steps of the column (S from the rigid clusters): with rtol="refine" the factors
+    # are reused and the steps are those without the cache to far below the tolerance
+    model = _column_model()
+    state = initial_state(model)
+    cache = CondensationCache(rtol="refine")
+    reused = 0
+    for k in range(4):
+        new_c, rc = step(model, state, solver_cache=cache, solver_options=PLAIN)
+        new_u, ru = step(model, state, solver_options=PLAIN)
+        assert cache.refining and cache._rtol == 1e-7
+        assert rc.solver["status"] == ru.solver["status"] == "converged"
+        assert np.abs(rc.r - ru.r).max() <= 1e-6 * np.abs(ru.r).max()
+        assert np.abs(new_c.v - new_u.v).max() <= 1e-9 * np.abs(new_u.v).max()
+        if k:
+            reused += cache.last["hits"] + cache.last["rotated"]
+        state = new_c
+    assert reused == 9                                 # every grain's factor after the first step
+    with pytest.raises(SolverOptionError, match="'auto', 'refine', None or a float"):
         CondensationCache(rtol="loose")

@@ -379,3 +379,18 @@ def test_cli_drive_and_stop_options(sample, tmp_path, capsys):
     assert 0 < row["wall_loading_s"] <= row["wall_s"]
     assert main(base + ["--max-stress", "-1"]) == 1
     assert "--max-stress" in capsys.readouterr().err
+
+
+def test_factor_reuse_refine_reuses_the_factors_and_follows_the_exact_run(sample):
+    s, _ = sample
+    kw = dict(strain=0.2, max_steps=30, record_every=5, tol=1e-4)
+    exact = oedometer(s, True, **kw)
+    refine = oedometer(s, True, factor_reuse="refine", **kw)
+    fe, fr = exact.summary["factorisations"], refine.summary["factorisations"]
+    assert refine.summary["factor_reuse"] == "refine" and fe["solves"] == fr["solves"] > 20
+    assert fr["misses"] < 0.5 * fe["misses"]          # the moving grains keep their factors
+    ce, cr = exact.curves, refine.curves
+    for key in ("travel", "e", "W_ext"):
+        np.testing.assert_allclose(cr[key], ce[key], rtol=1e-6, atol=1e-12, err_msg=key)
+    with pytest.raises(OedometerError, match="factor_reuse"):
+        oedometer(s, True, factor_reuse="loose", max_steps=2)

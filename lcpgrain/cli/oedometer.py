@@ -55,6 +55,8 @@ def _oed_kwargs(args) -> dict:
         kw["plate_spring"] = args.plate_spring
     if args.drive != "constant":
         kw["drive"] = args.drive
+    if args.factor_reuse != "exact":
+        kw["factor_reuse"] = args.factor_reuse
     for name in ("inertial_number", "max_velocity"):
         v = getattr(args, name)
         if v is not None:
@@ -237,6 +239,10 @@ def add_oedometer_parsers(sub) -> None:
                        help="the servo's largest drive speed, m/s (default 100 x --velocity)")
         o.add_argument("--max-stress", type=float, default=None,
                        help="stress stop: the run ends when sigma_v reaches it, Pa (default 1e7; 0: none)")
+        o.add_argument("--factor-reuse", choices=("exact", "refine"), default="exact",
+                       help="breakable grains: reuse a grain's factorisation while its W_FF is unchanged to 1e-13 "
+                            "(default), or within 1e-7 with every solve refined against the true W_FF (fewer "
+                            "factorisations, the same condensed problem)")
         o.add_argument("--tol", type=float, default=1e-6, help="solver tolerance (default 1e-6, from "
                                                                "verification/results_vs_cost.py)")
         o.add_argument("--method", default="auto", help="solver (default auto)")

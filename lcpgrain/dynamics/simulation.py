@@ -108,11 +108,12 @@ class Simulation:
     check_overlap : float or None
         Refuse an initial state whose bodies overlap (or lie behind a wall) by more
         than this fraction of their radius (:func:`check_overlaps`); None: no check.
-    condensation_cache : bool
+    condensation_cache : bool or CondensationCache
         Keep a :class:`lcpgrain.solvers.condensed.CondensationCache` (attribute
         ``solver_cache``) from step to step for the rigid-fragment condensation of
         bonded steps (solvers "auto" and "condensed"): a fragment's factorisation is
-        reused while its W_FF does not change. False: every step factorises afresh.
+        reused while its W_FF does not change. False: every step factorises afresh; a
+        CondensationCache: that one (e.g. ``CondensationCache(rtol="refine")``).
         Not saved in checkpoints (a resumed run refactorises on its first step).
     solver_options : dict, optional
         Options of the model's solver method, passed to every step's solve (for
@@ -160,16 +161,19 @@ class Simulation:
         self.stop_reason: str | None = None
         self.checkpoint_extra: dict = {}
         self._fingerprint = None
-        if not isinstance(condensation_cache, bool):
-            raise SimulationError(f"condensation_cache must be a bool, got {condensation_cache!r}")
+        from lcpgrain.solvers.condensed import CondensationCache
+
+        if not isinstance(condensation_cache, (bool, CondensationCache)):
+            raise SimulationError(f"condensation_cache must be a bool or a CondensationCache, got "
+                                  f"{condensation_cache!r}")
         if solver_options is not None and not (isinstance(solver_options, dict)
                                                and all(isinstance(k, str) for k in solver_options)):
             raise SimulationError(f"solver_options must be a dict of option names, got {solver_options!r}")
         self.solver_options = dict(solver_options or {})
         self.solver_cache = None
-        if condensation_cache:
-            from lcpgrain.solvers.condensed import CondensationCache
-
+        if isinstance(condensation_cache, CondensationCache):
+            self.solver_cache = condensation_cache
+        elif condensation_cache:
             self.solver_cache = CondensationCache()
         if self.dump_dir is not None:
             self.dump_dir.mkdir(parents=True, exist_ok=True)

@@ -14,6 +14,7 @@ from lcpgrain.dynamics.simulation import Simulation
 from lcpgrain.io.atomic import atomic_hdf5
 from lcpgrain.scenes.build import grain_model
 from lcpgrain.scenes.oedometer.sample import OedometerError, OedometerSample, box_walls
+from lcpgrain.solvers.condensed import CondensationCache
 
 __all__ = ["RESULT_SCHEMA", "I_QUASI_STATIC", "MAX_STRESS", "SERVO_TIME", "OedometerResult", "loading_model", "oedometer", "save_result"]
 
@@ -129,7 +130,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
               resume: bool = False, bond_modulus: float | None = None, hold=None,
               hold_factor: float = HOLD_FACTOR, plate_spring: str = "explicit", drive: str = "constant",
               inertial_number: float = I_QUASI_STATIC, max_velocity: float | None = None,
-              servo_time: float = SERVO_TIME, max_stress: float | None = MAX_STRESS) -> OedometerResult:
+              servo_time: float = SERVO_TIME, max_stress: float | None = MAX_STRESS,
+              factor_reuse: str = "exact") -> OedometerResult:
     """Compress the sample to ``strain`` (:mod:`lcpgrain.scenes.oedometer`: the loading and its records).
 
     Parameters
@@ -193,6 +195,12 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     max_stress : float, Pa, optional
         The stress stop: the run ends when sigma_v reaches it (default :data:`MAX_STRESS`;
         None: no stress stop). The result's ``summary["stop"]`` names the stop that ended it.
+    factor_reuse : {"exact", "refine"}
+        How the breakable form's condensation reuses a fragment's factorisation from one
+        step to the next (:class:`lcpgrain.solvers.condensed.CondensationCache`): while its
+        W_FF is unchanged to 1e-13 (default), or while it is within 1e-7 with every solve
+        refined against the true W_FF (``rtol="refine"``: the same condensed problem,
+        fragments rigid to rounding; fewer factorisations).
     """
     if not (0 < strain < 1):
         raise OedometerError(f"strain must be in (0, 1), got {strain!r}")
@@ -210,6 +218,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             raise OedometerError(f"{name} must be finite and > 0, got {v!r}")
     if v_cap < velocity:
         raise OedometerError(f"max_velocity ({v_cap!r} m/s) must be >= velocity ({velocity!r} m/s)")
+    if factor_reuse not in ("exact", "refine"):
+        raise OedometerError(f"factor_reuse must be 'exact' or 'refine', got {factor_reuse!r}")
     if max_stress is not None and not (np.isfinite(max_stress) and max_stress > 0):
         raise OedometerError(f"max_stress must be finite and > 0 or None, got {max_stress!r}")
     if drive == "inertial" and stress is not None:
@@ -236,8 +246,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     spec0 = f"constant, stop at {MAX_STRESS!r} Pa"        # the checkpoints that do not say
     spec = (f"inertial (I {inertial_number!r}, servo {servo_time!r} s, {velocity!r}..{v_cap!r} m/s)"
             if drive == "inertial" else "constant") + f", stop at {max_stress!r} Pa"
+    cache = CondensationCache(rtol="refine") if factor_reuse == "refine" else True
     if resume and checkpoint is not None:
-        sim = Simulation.resume(checkpoint, model, missing_ok=True, keep_history=False)
+        sim = Simulation.resume(checkpoint, model, missing_ok=True, keep_history=False, condensation_cache=cache)
         ex = sim.checkpoint_extra or {}
         for k in keys:
             if f"curve_{k}" in ex:
@@ -253,7 +264,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             raise OedometerError(f"{checkpoint}: written by a run with drive {ex.get('drive_spec', spec0)}, "
                                  f"resumed with {spec}")
     else:
-        sim = Simulation(model, keep_history=False)
+        sim = Simulation(model, keep_history=False, condensation_cache=cache)
     B = model.bonds
     d_mean = float(np.mean(sample.d))
     rho = float(np.mean([g.hull.density for g in sample.grains]))
@@ -337,7 +348,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
                "hold_scale_max": (1.0 if B is None or sim.state.bond_state.scale is None
                                   else float(sim.state.bond_state.scale.max())),
                "reached_strain": bool(len(curves["strain"]) and curves["strain"][-1] >= strain * (1 - 1e-9)),
-               "dt": dt, "drive": drive, "wall_loading_s": t_load}
+               "dt": dt, "drive": drive, "factor_reuse": factor_reuse, "wall_loading_s": t_load,
+               "factorisations": {} if sim.solver_cache is None else dict(sim.solver_cache.stats)}
     summary["stop"] = ("interrupted" if sim.interrupted else "strain" if summary["reached_strain"]
                        else "stress" if acc["stress_stop"] else "steps")
     frag_after = _fragment_sizes(model, B, None if B is None else sim.state.bond_state, info)

@@ -9,7 +9,10 @@ from lcpgrain._numba import njit
 from lcpgrain.solvers import SolverOptionError
 from lcpgrain.solvers.condensed._factor import Factor
 
-__all__ = ['CondensationCache']
+__all__ = ['CondensationCache', 'REFINE_REUSE']
+
+#: the reuse tolerance of ``rtol="refine"``: each refinement step then gains about 1e-4 or more
+REFINE_REUSE = 1e-7
 
 
 @njit
@@ -104,13 +107,18 @@ class CondensationCache:
 
     Parameters
     ----------
-    rtol : float, None or "auto"
+    rtol : float, None, "auto" or "refine"
         Reuse tolerance, relative to the largest entry of W_FF, a float in [0, 1e-6).
         Default 1e-13 (a few times the step-to-step round-off of W_FF: a reused factor
         is one that would be computed again). None: min(1e-8, 1e-4 tol) for a solve to
         ``tol``. "auto": None's value when the condensed problem is assembled from the
         rigid clusters (option ``body_form``: S does not depend on the factors), else
-        1e-13. Why and what each costs: docs/tuning.md ("Condensation of rigid bonds").
+        1e-13. "refine": when the condensed problem comes from the rigid clusters, reuse
+        while W_FF is within :data:`REFINE_REUSE` and refine each recovery against the true
+        W_FF (:meth:`Fragment.recover`): the bond reactions those of a fresh factor to the
+        change of W_FF's range (about that tolerance), F rigid to rounding, the condensed
+        problem untouched; else 1e-13. Why and what each costs: docs/tuning.md
+        ("Condensation of rigid bonds").
 
     Attributes
     ----------
@@ -124,11 +132,12 @@ class CondensationCache:
     """
 
     def __init__(self, rtol: float | str | None = 1e-13):
-        if not (rtol is None or rtol == "auto" or (isinstance(rtol, float) and 0.0 <= rtol < 1e-6)):
-            raise SolverOptionError(f"CondensationCache rtol must be 'auto', None or a float in [0, 1e-6), "
+        if not (rtol is None or rtol in ("auto", "refine") or (isinstance(rtol, float) and 0.0 <= rtol < 1e-6)):
+            raise SolverOptionError(f"CondensationCache rtol must be 'auto', 'refine', None or a float in [0, 1e-6), "
                                     f"got {rtol!r}")
         self.rtol = rtol
         self._rtol = 0.0
+        self.refining = False
         self._entries: dict = {}
         self._rank_tol = None
         self.stats = {"solves": 0, "fragments": 0, "hits": 0, "rotated": 0, "misses": 0, "changed": 0}
@@ -146,8 +155,11 @@ class CondensationCache:
             self._entries.clear()
             self._rank_tol = rank_tol
         rtol = self.rtol
+        self.refining = rtol == "refine" and clusters
         if rtol == "auto":
             rtol = None if clusters else 1e-13
+        elif rtol == "refine":
+            rtol = REFINE_REUSE if clusters else 1e-13
         self._rtol = min(1e-8, 1e-4 * float(tol)) if rtol is None else rtol
         self.stats["solves"] += 1
         return {}

@@ -6,7 +6,6 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from lcpgrain import _fixed
-from lcpgrain._fixed import tmatvec_nb
 from lcpgrain._numba import njit
 from lcpgrain.problem import BodyForm, ContactProblem
 from lcpgrain.solvers.condensed._coarse import outside
@@ -218,7 +217,7 @@ def coarse_from_clusters(problem: ContactProblem, frs: list, condensed: np.ndarr
     qc = problem.q[dofs(E)].copy()
     for fr, on in zip(frs, condensed):
         if on and fr.E.size:
-            qc[dofs(posE[fr.E])] -= tmatvec_nb(fr.C, fr.g)
+            qc[dofs(posE[fr.E])] -= fr.coupled_q()
     bf = cl.slots(E)
     mu = problem.mu[E]
     c = problem.c[E]

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from lcpgrain._fixed import lower_inverse, lower_matmul, matvec_nb, pivoted_cholesky, gram, spd_inverse
+from lcpgrain._fixed import lower_inverse, lower_matmul, matvec_nb, pivoted_cholesky, gram, spd_inverse, tmatvec_nb
 from lcpgrain._numba import njit
 from lcpgrain.solvers.condensed._fragments import dofs
 
@@ -87,30 +87,118 @@ class Fragment:
     ``cs`` (f, 2) or None: cos and sin of the rotation of each contact's tangent frame
     from the frames ``factor`` was computed in to the problem's (see
     :class:`CondensationCache`); None: the same frames.
+
+    ``direct`` (the condensed problem assembled from the rigid clusters, which needs
+    only C^T g of the fragment): C is not formed; C^T g = W_EF W_FF^+ q_F and the
+    recovery are solves with W_FF, ``WFF`` the fragment's own W_FF. With a factor of
+    another W_FF (a cache's reuse) each solve is refined against ``WFF``: x <- x -
+    P (W_FF x - b), P the factor's minimum-norm inverse (at most :data:`REFINE_STEPS`
+    steps, until the correction is below :data:`REFINE_RTOL` of x). W_EF W_FF^+ q_F is
+    then that of a fresh factor to rounding (W_EF vanishes on the null space of W_FF),
+    F rigid to rounding, and the recovered r_F differs from the fresh minimum-norm one
+    only by a null-space part of the order of the change of W_FF.
     """
 
-    __slots__ = ("F", "dofs", "E", "dofs_E", "C", "g", "factor", "cs", "rank", "range_defect")
+    __slots__ = ("F", "dofs", "E", "dofs_E", "C", "g", "factor", "cs", "rank", "range_defect", "direct", "WFF",
+                 "WFE", "qF", "Ctg", "steps")
 
-    def __init__(self, F, factor, WFE, E, qF, cs=None):
+    def __init__(self, F, factor, WFE, E, qF, cs=None, direct=False, WFF=None):
         self.F = F
         self.dofs = dofs(F)
         self.E = E
         self.dofs_E = dofs(E)
         self.factor = factor
         self.cs = cs
-        # C, g (in the factor's frames), and the part of q_F outside range(W_FF): what
-        # is left of u_F after the recovery
-        self.C, self.g, self.range_defect = _couple(factor.Li, factor.pk, factor.dinv, factor.d, factor.Lf, WFE, qF,
-                                                    _NO_ROTATION if cs is None else cs, cs is not None)
         self.rank = factor.rank
+        self.direct = bool(direct)
+        if not self.direct:
+            # C, g (in the factor's frames), and the part of q_F outside range(W_FF): what
+            # is left of u_F after the recovery
+            self.C, self.g, self.range_defect = _couple(factor.Li, factor.pk, factor.dinv, factor.d, factor.Lf, WFE,
+                                                        qF, _NO_ROTATION if cs is None else cs, cs is not None)
+            self.WFF = self.WFE = self.qF = self.Ctg = None
+            self.steps = 0
+            return
+        self.C = self.g = None
+        self.WFF = factor.W if WFF is None else WFF
+        self.WFE = WFE
+        self.qF = np.ascontiguousarray(qF, dtype=np.float64)
+        self.steps = 0 if self.WFF is factor.W else REFINE_STEPS
+        z, self.range_defect = self._solve(self.qF)
+        self.Ctg = tmatvec_nb(WFE, z)
+
+    def _solve(self, b):
+        """(x, |W_FF x - b|): x = W_FF^+ b (refined with a reused factor)."""
+        fa = self.factor
+        cs = _NO_ROTATION if self.cs is None else self.cs
+        return _solve_refined(self.WFF, b, fa.Lf, fa.Gi, fa.Li, fa.pk, fa.dinv, cs, self.cs is not None, self.steps,
+                              REFINE_RTOL)
+
+    def coupled_q(self) -> np.ndarray:
+        """C^T g = W_EF W_FF^+ q_F (E's part of the condensed free velocity: q_c = q_E - C^T g)."""
+        return self.Ctg if self.direct else tmatvec_nb(self.C, self.g)
 
     def recover(self, rE: np.ndarray) -> np.ndarray:
-        """r_F = -D^-1 L_f G^-1 (g + C r_E): the minimum-norm reactions that keep F rigid."""
+        """r_F = -D^-1 L_f G^-1 (g + C r_E) = -W_FF^+ (q_F + W_FE r_E): the minimum-norm reactions that keep F rigid."""
+        rE = np.ascontiguousarray(rE, dtype=np.float64)
+        if self.direct:
+            return -self._solve(self.qF + matvec_nb(self.WFE, rE))[0]
         fa = self.factor
-        r = -(fa.dinv * _recover(fa.Lf, fa.Gi, self.g, self.C, np.ascontiguousarray(rE, dtype=np.float64)))
+        r = -(fa.dinv * _recover(fa.Lf, fa.Gi, self.g, self.C, rE))
         if self.cs is not None:          # back into the problem's frames
             r = _rotate_rows(r.reshape(-1, 1), self.cs, -1.0).reshape(-1)
         return r
+
+
+#: most refinement steps of a solve with a reused factor (each about 1/30 of a factorisation)
+REFINE_STEPS = 4
+#: a refinement stops when its correction is below this fraction of the solution (rounding, for 3f ~ 160)
+REFINE_RTOL = 1e-14
+
+
+@njit
+def _apply_pinv(v, Lf, Gi, Li, pk, dinv, cs, rotate):
+    """P v = D^-1 L_f G^-1 L11^-1 (D^-1 v)[pk] (the factor's minimum-norm inverse), v and P v in the problem's frames."""
+    n = v.shape[0]
+    k = pk.shape[0]
+    if rotate:                            # into the factor's frames
+        v = _rotate_rows(v.reshape(-1, 1), cs, 1.0).reshape(-1)
+    yk = np.empty(k)
+    for t in range(k):
+        yk[t] = dinv[pk[t]] * v[pk[t]]
+    x = matvec_nb(Lf, matvec_nb(Gi, matvec_nb(Li, yk)))
+    for i in range(n):
+        x[i] *= dinv[i]
+    if rotate:
+        x = _rotate_rows(x.reshape(-1, 1), cs, -1.0).reshape(-1)
+    return x
+
+
+@njit
+def _solve_refined(W, b, Lf, Gi, Li, pk, dinv, cs, rotate, steps, rtol):
+    """(x, |W x - b|): x = P b, then x <- x - P (W x - b) at most ``steps`` times, until the
+    correction is below rtol |x| (the residual is the one before the last correction)."""
+    x = _apply_pinv(b, Lf, Gi, Li, pk, dinv, cs, rotate)
+    n = x.shape[0]
+    res = 0.0
+    for it in range(steps + 1):
+        rho = matvec_nb(W, x)
+        res = 0.0
+        for i in range(n):
+            rho[i] -= b[i]
+            res += rho[i] * rho[i]
+        if it == steps:
+            break
+        dx = _apply_pinv(rho, Lf, Gi, Li, pk, dinv, cs, rotate)
+        xx = 0.0
+        dd = 0.0
+        for i in range(n):
+            x[i] -= dx[i]
+            xx += x[i] * x[i]
+            dd += dx[i] * dx[i]
+        if dd <= rtol * rtol * xx:
+            break
+    return x, math.sqrt(res)
 
 
 @njit

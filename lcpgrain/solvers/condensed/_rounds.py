@@ -139,7 +139,8 @@ def condense(problem: ContactProblem, groups, rank_tol: float = RANK_TOL,
                 fa, cs = Factor(WFF, rank_tol), None
             else:
                 fa, cs = cache._factor(key, WFF, rank_tol, used, counts)
-            frs.append(Fragment(F, fa, WFE, E, problem.q[dofs(F)], cs))
+            direct = cache is not None and cache.refining       # S from the clusters: C is not needed
+            frs.append(Fragment(F, fa, WFE, E, problem.q[dofs(F)], cs, direct=direct, WFF=WFF))
         except Singular:
             frs.append(None)
             condensed[i] = False
