@@ -8,14 +8,15 @@ The sample (made once, ``benchmarks/out/dt_study_sample_<N>.h5``, 0.2 s of settl
 ``--sample``) is compressed to ``--strain`` at the default drive (0.01 m/s) in each form: the
 reference with the explicit machine spring at the first dt, then the implicit spring
 (``plate_spring="implicit"``) at every dt, the first included (the spring's treatment alone).
-Per run: steps, wall time and its solve share, the ledger closure, steps not converged, and
-against the reference at 1/3, 2/3 and 0.95 of the strain the reference's plate reached (a
-jammed rigid sample stops short of the drive's ``--strain``): e and sigma_v (the
-e-log sigma curve; sigma_v as the mean over the records within 10 % of that strain, the plate
-force being noisy), W_ext, dS and the faces broken at the end. The figure that matters is
+Per run: steps, wall time and its solve share, the ledger closure, steps not converged, the
+strain reached, and against the reference: the e-log sigma curve as e at sigma_v = 10 kPa,
+100 kPa and 1 MPa (at a jam the strain stands still while the stress climbs, so sigma_v at a
+strain is ill-posed there), and W_ext, dS and the faces broken at 2/3 of the strain the
+reference's plate reached (a jammed rigid sample stops short of the drive's ``--strain``). The figure that matters is
 the wall time to the same strain at the same accuracy (the last column, against the
 reference's).
 
+``--reuse exact refine``: every implicit run of the breakable form once per ``factor_reuse``.
 ``--reference-dt``: the reference's dt when it is not among ``--dts``. ``--drives constant inertial``: every implicit run once per drive (``drive="inertial"``: the
 inertial-number servo, faster once the sample carries load). ``--seeds``: one sample per seed
 (``benchmarks/out/dt_study_sample_<N>_box<L>_s<seed>.h5`` beyond seed 0), the table per seed,
@@ -51,71 +52,73 @@ def _sample(grains: int, box: float | None, path: Path | None, seed: int = 0):
     return oed.load_sample(path)
 
 
-def _at(c: dict, key: str, eps: float) -> float:
-    """The mean of curve ``key`` over the records whose strain is within 10 % of ``eps`` (at least two
-    records' strain spacing either side): the plate force is noisy."""
-    s = c["strain"]
-    spacing = float(np.median(np.abs(np.diff(s)))) if s.size > 1 else 0.0
-    sel = np.abs(s - eps) <= max(0.1 * eps, 2.0 * spacing)
-    if not sel.any():
-        return float("nan")
-    return float(np.mean(c[key][sel]))
-
-
 def _rel(x: float, ref: float) -> str:
     if not (np.isfinite(x) and np.isfinite(ref)) or ref == 0:
         return "   n/a"
     return f"{100 * (x - ref) / abs(ref):+6.1f}%"
 
 
-def _figures(c: dict, eps) -> dict:
-    """The compared figures of a run's curves at the strains ``eps``."""
-    out = {}
-    for x, at in zip(eps, ("1/3", "2/3", "0.95")):     # of the strain the reference reached
-        out[f"e@{at}"] = _at(c, "e", x)
-        out[f"sv@{at}"] = _at(c, "sigma_v", x)
-    out["W_ext"] = float(c["W_ext"][-1])
-    out["dS"] = float(c["dS"][-1])
-    out["faces"] = float(c["bonds_broken"][-1])
+#: the e-log sigma curve is read as e at these plate stresses (Pa): at a jam the strain stands still while
+#: the stress climbs, so sigma_v at a given strain is ill-posed there and e at a given stress is not
+STRESSES = (1e4, 1e5, 1e6)
+
+
+def _e_at_stress(c: dict, sigma: float) -> float:
+    """e at the first record whose sigma_v, averaged over 5 records (the plate force is noisy), reaches ``sigma``."""
+    sv = np.asarray(c["sigma_v"], dtype=float)
+    if sv.size == 0:
+        return float("nan")
+    avg = np.convolve(sv, np.ones(5) / 5, mode="same")
+    hit = np.flatnonzero(avg >= sigma)
+    return float(c["e"][hit[0]]) if hit.size else float("nan")
+
+
+def _at_strain(c: dict, key: str, eps: float) -> float:
+    """Curve ``key`` at the first record whose strain reaches ``eps`` (nan if none does)."""
+    hit = np.flatnonzero(np.asarray(c["strain"]) >= eps)
+    return float(c[key][hit[0]]) if hit.size else float("nan")
+
+
+def _figures(c: dict, eps: float) -> dict:
+    """The compared figures of a run: e at :data:`STRESSES`, and W_ext, dS, faces at strain ``eps``."""
+    out = {f"e@{sig / 1e3:g}kPa": _e_at_stress(c, sig) for sig in STRESSES}
+    out["W_ext"] = _at_strain(c, "W_ext", eps)
+    out["dS"] = _at_strain(c, "dS", eps)
+    out["faces"] = _at_strain(c, "bonds_broken", eps)
     return out
 
 
 def _table(form: str, out: list, a, sample) -> dict:
-    """Print one seed's table; returns {setting: figures} with the reference's strains."""
+    """Print one seed's table; returns {setting: figures}."""
     ref = out[0][3]
-    rc = ref.curves
-    reached = float(min(a.strain, rc["strain"][-1]))     # a jammed rigid sample stops short of the drive
-    eps = [reached / 3, 2 * reached / 3, reached * 0.95]
+    reached = float(min(a.strain, ref.curves["strain"][-1]))     # a jammed rigid sample stops short of the drive
+    eps = 2 * reached / 3
     print(f"\n{form}, sample e0 {sample.e0:.3f}: reference = explicit spring, constant drive, dt {out[0][2]:g} s; "
-          f"plate strain reached {100 * reached:.3g} %")
-    head = (f"{'spring':9} {'drive':9} {'dt s':>7} {'steps':>6} {'wall s':>8} {'solve':>6} {'closure':>8} "
-            f"{'n.c.':>4} | "
-            + " ".join(f"{'e@' + format(100 * x, '.2g') + '%':>9} {'sv@' + format(100 * x, '.2g') + '%':>9}"
-                       for x in eps)
-            + f" | {'W_ext':>7} {'dS':>7} {'faces':>6} | {'time/ref':>8}")
-    print(head)
+          f"plate strain reached {100 * reached:.3g} %; W_ext, dS and faces at {100 * eps:.3g} %")
     figs = {}
     for spring, drive, dt, r in out:
-        c, sm = r.curves, r.summary
-        figs[(spring, drive, dt)] = {**_figures(c, eps), "wall": sm["wall_s"], "steps": sm["steps"],
-                                     "closure": sm["ledger_closure"]}
+        figs[(spring, drive, dt)] = {**_figures(r.curves, eps), "wall": r.summary["wall_s"],
+                                     "steps": r.summary["steps"], "closure": r.summary["ledger_closure"]}
+    names = [k for k in figs[(out[0][0], out[0][1], out[0][2])] if k not in ("wall", "steps", "closure")]
+    print(f"{'spring':9} {'drive':15} {'dt s':>7} {'steps':>6} {'wall s':>8} {'solve':>6} {'closure':>8} {'n.c.':>4} "
+          f"{'strain':>7} | " + " ".join(f"{n:>10}" for n in names) + f" | {'time/ref':>8}")
+    f0 = figs[(out[0][0], out[0][1], out[0][2])]
+    for spring, drive, dt, r in out:
+        sm, f = r.summary, figs[(spring, drive, dt)]
         solve = sm["times"].get("solve", 0.0) / max(sm["wall_s"], 1e-300)
         cells = []
-        for x in eps:
-            e, er = _at(c, "e", x), _at(rc, "e", x)
-            cells.append(f"{e - er:+9.1e}" if r is not ref else f"{e:9.4f}")
-            sv, svr = _at(c, "sigma_v", x), _at(rc, "sigma_v", x)
-            cells.append(_rel(sv, svr).rjust(9) if r is not ref else f"{sv / 1e3:7.1f}kPa")
-        W, Wr = c["W_ext"][-1], rc["W_ext"][-1]
-        dS, dSr = c["dS"][-1], rc["dS"][-1]
-        faces = int(c["bonds_broken"][-1])
-        wcell = _rel(W, Wr) if r is not ref else f"{W:7.3g}"
-        dcell = (_rel(dS, dSr) if dSr else f"{dS * 1e4:6.3g}") if r is not ref else f"{dS * 1e4:6.3g}"
-        print(f"{spring:9} {drive:9} {dt:7.0e} {sm['steps']:6d} {sm['wall_s']:8.1f} {100 * solve:5.0f}% "
-              f"{sm['ledger_closure']:8.1e} {sm['steps_not_converged']:4d} | " + " ".join(cells)
-              + f" | {wcell:>7} {dcell:>7} {faces:6d} | {sm['wall_s'] / ref.summary['wall_s']:8.2f}")
-    print("(e: the reference's value, then the difference; sigma_v (sv): kPa, then the relative difference; "
-          "W_ext J then relative; dS cm^2)")
+        for n in names:
+            if r is ref:
+                cells.append(f"{f[n]:10.4g}")
+            elif n.startswith("e@"):
+                cells.append(f"{f[n] - f0[n]:+10.1e}")
+            else:
+                cells.append(_rel(f[n], f0[n]).rjust(10) if f0[n] else f"{f[n]:10.4g}")
+        print(f"{spring:9} {drive:15} {dt:7.0e} {sm['steps']:6d} {sm['wall_s']:8.1f} {100 * solve:5.0f}% "
+              f"{sm['ledger_closure']:8.1e} {sm['steps_not_converged']:4d} {100 * r.curves['strain'][-1]:6.3g}% | "
+              + " ".join(cells) + f" | {sm['wall_s'] / ref.summary['wall_s']:8.2f}")
+    print("(e at a plate stress: the reference's value, then the difference; W_ext (J), dS (m^2) and faces: the "
+          "reference's, then the relative difference, or the value where the reference's is 0)")
     return figs
 
 
@@ -155,6 +158,8 @@ def main(argv=None) -> int:
     p.add_argument("--forms", nargs="+", choices=("unbreakable", "breakable"), default=["unbreakable", "breakable"])
     p.add_argument("--drives", nargs="+", choices=("constant", "inertial"), default=["constant"])
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--reuse", nargs="+", choices=("exact", "refine"), default=["exact"],
+                   help="the implicit runs' factor_reuse (breakable form); the reference's is exact")
     p.add_argument("--tol", type=float, default=1e-4)
     p.add_argument("--box", type=float, default=None, help="box side, m (default 0.30 (N / 850)^(1/3))")
     p.add_argument("--sample", type=Path, default=None)
@@ -168,15 +173,18 @@ def main(argv=None) -> int:
     print(f"to {a.strain * 100:g} % strain at 0.01 m/s (the servo's least speed), tol {a.tol:g}")
     for form in a.forms:
         ref_dt = a.dts[0] if a.reference_dt is None else a.reference_dt
-        runs = [("explicit", "constant", ref_dt)] + [("implicit", d, dt) for dt in a.dts for d in a.drives]
+        reuse = a.reuse if form == "breakable" else ["exact"]
+        runs = [("explicit", "constant", ref_dt, "exact")] + [("implicit", d, dt, u) for dt in a.dts for d in a.drives
+                                                              for u in reuse]
         per_seed = []
         for seed, sample in samples.items():
             out = []
-            for spring, drive, dt in runs:
+            for spring, drive, dt, u in runs:
                 r = oed.oedometer(sample, form == "breakable", strain=a.strain, dt=dt, tol=a.tol,
-                                  plate_spring=spring, drive=drive, record_every=max(1, int(round(2e-3 / dt))))
-                out.append((spring, drive, dt, r))
-                print(f"  [{form} seed {seed}] {spring} {drive} dt {dt:g}: {r.summary['steps']} steps, "
+                                  plate_spring=spring, drive=drive, factor_reuse=u,
+                                  record_every=max(1, int(round(2e-3 / dt))))
+                out.append((spring, drive + ("+refine" if u == "refine" else ""), dt, r))
+                print(f"  [{form} seed {seed}] {spring} {drive} {u} dt {dt:g}: {r.summary['steps']} steps, "
                       f"{r.summary['wall_s']:.1f} s", file=sys.stderr, flush=True)
             per_seed.append(_table(form + (f" seed {seed}" if len(samples) > 1 else ""), out, a, sample))
         if len(per_seed) > 1:
