@@ -394,3 +394,15 @@ def test_factor_reuse_refine_reuses_the_factors_and_follows_the_exact_run(sample
         np.testing.assert_allclose(cr[key], ce[key], rtol=1e-6, atol=1e-12, err_msg=key)
     with pytest.raises(OedometerError, match="factor_reuse"):
         oedometer(s, True, factor_reuse="loose", max_steps=2)
+
+
+def test_step_time_limit_ends_slow_solves_and_counts_them(sample):
+    s, _ = sample
+    free = oedometer(s, False, strain=0.2, max_steps=200, record_every=20)
+    assert free.summary["steps_time_limited"] == 0
+    # a budget below one solve's cost: the loaded steps end at their best iterate, counted
+    r = oedometer(s, False, strain=0.2, max_steps=200, record_every=20, step_time_limit=1e-5)
+    n = r.summary["steps_time_limited"]
+    assert 0 < n <= r.summary["steps_not_converged"] <= r.summary["solver_calls"]
+    with pytest.raises(OedometerError, match="step_time_limit"):
+        oedometer(s, False, step_time_limit=0.0, max_steps=2)

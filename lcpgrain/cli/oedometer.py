@@ -57,6 +57,10 @@ def _oed_kwargs(args) -> dict:
         kw["drive"] = args.drive
     if args.factor_reuse != "exact":
         kw["factor_reuse"] = args.factor_reuse
+    if args.step_time_limit is not None:
+        if not (np.isfinite(args.step_time_limit) and args.step_time_limit > 0):
+            raise CliError(f"--step-time-limit must be > 0, got {args.step_time_limit!r}")
+        kw["step_time_limit"] = args.step_time_limit
     for name in ("inertial_number", "max_velocity"):
         v = getattr(args, name)
         if v is not None:
@@ -243,6 +247,9 @@ def add_oedometer_parsers(sub) -> None:
                        help="breakable grains: reuse a grain's factorisation while its W_FF is unchanged to 1e-13 "
                             "(default), or within 1e-7 with every solve refined against the true W_FF (fewer "
                             "factorisations, the same condensed problem)")
+        o.add_argument("--step-time-limit", type=float, default=None,
+                       help="wall-time budget of each step's solve, s (default none): a step that spends it ends "
+                            "not converged (counted); the run is then not reproducible from that step on")
         o.add_argument("--tol", type=float, default=1e-6, help="solver tolerance (default 1e-6, from "
                                                                "verification/results_vs_cost.py)")
         o.add_argument("--method", default="auto", help="solver (default auto)")

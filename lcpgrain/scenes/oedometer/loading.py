@@ -131,7 +131,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
               hold_factor: float = HOLD_FACTOR, plate_spring: str = "explicit", drive: str = "constant",
               inertial_number: float = I_QUASI_STATIC, max_velocity: float | None = None,
               servo_time: float = SERVO_TIME, max_stress: float | None = MAX_STRESS,
-              factor_reuse: str = "exact") -> OedometerResult:
+              factor_reuse: str = "exact", step_time_limit: float | None = None) -> OedometerResult:
     """Compress the sample to ``strain`` (:mod:`lcpgrain.scenes.oedometer`: the loading and its records).
 
     Parameters
@@ -201,6 +201,12 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         W_FF is unchanged to 1e-13 (default), or while it is within 1e-7 with every solve
         refined against the true W_FF (``rtol="refine"``: the same condensed problem,
         fragments rigid to rounding; fewer factorisations).
+    step_time_limit : float, s, optional
+        Wall-time budget of each step's solve (:func:`lcpgrain.solve`'s ``time_limit``):
+        a step that spends it ends not converged at its best iterate (counted in
+        ``summary["steps_time_limited"]``). None (default): no limit. Where a step hits
+        it the run depends on the machine's speed and load (not reproducible from there
+        on); without it a jammed step can take hours.
     """
     if not (0 < strain < 1):
         raise OedometerError(f"strain must be in (0, 1), got {strain!r}")
@@ -218,6 +224,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             raise OedometerError(f"{name} must be finite and > 0, got {v!r}")
     if v_cap < velocity:
         raise OedometerError(f"max_velocity ({v_cap!r} m/s) must be >= velocity ({velocity!r} m/s)")
+    if step_time_limit is not None and not (np.isfinite(step_time_limit) and step_time_limit > 0):
+        raise OedometerError(f"step_time_limit must be finite and > 0 or None, got {step_time_limit!r}")
     if factor_reuse not in ("exact", "refine"):
         raise OedometerError(f"factor_reuse must be 'exact' or 'refine', got {factor_reuse!r}")
     if max_stress is not None and not (np.isfinite(max_stress) and max_stress > 0):
@@ -242,13 +250,16 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "E_bond", "dK", "dS",
             "bonds_broken", "inertial_number", "contacts", "drive_velocity")
     rec = {k: [] for k in keys}
-    acc = {"W": 0.0, "s_prev": 0.0, "sig_avg": 0.0, "stress_stop": False, "t_load": 0.0, "t_run": 0.0}
+    acc = {"W": 0.0, "s_prev": 0.0, "sig_avg": 0.0, "stress_stop": False, "t_load": 0.0, "t_run": 0.0,
+           "limited": 0}
     spec0 = f"constant, stop at {MAX_STRESS!r} Pa"        # the checkpoints that do not say
     spec = (f"inertial (I {inertial_number!r}, servo {servo_time!r} s, {velocity!r}..{v_cap!r} m/s)"
             if drive == "inertial" else "constant") + f", stop at {max_stress!r} Pa"
     cache = CondensationCache(rtol="refine") if factor_reuse == "refine" else True
+    sopts = None if step_time_limit is None else {"time_limit": float(step_time_limit)}
     if resume and checkpoint is not None:
-        sim = Simulation.resume(checkpoint, model, missing_ok=True, keep_history=False, condensation_cache=cache)
+        sim = Simulation.resume(checkpoint, model, missing_ok=True, keep_history=False, condensation_cache=cache,
+                                solver_options=sopts)
         ex = sim.checkpoint_extra or {}
         for k in keys:
             if f"curve_{k}" in ex:
@@ -260,11 +271,12 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         acc["sig_avg"] = float(ex.get("sigma_avg", 0.0))
         acc["stress_stop"] = bool(ex.get("stress_stop", False))
         acc["t_load"] = float(ex.get("wall_loading_s", 0.0))
+        acc["limited"] = int(ex.get("steps_time_limited", 0))
         if str(ex.get("drive_spec", spec0)) != spec:
             raise OedometerError(f"{checkpoint}: written by a run with drive {ex.get('drive_spec', spec0)}, "
                                  f"resumed with {spec}")
     else:
-        sim = Simulation(model, keep_history=False, condensation_cache=cache)
+        sim = Simulation(model, keep_history=False, condensation_cache=cache, solver_options=sopts)
     B = model.bonds
     d_mean = float(np.mean(sample.d))
     rho = float(np.mean([g.hull.density for g in sample.grains]))
@@ -278,6 +290,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     avg = 1.0 / grow                     # the stress average's memory per step (no libm: same bits anywhere)
 
     def cb(s, rep):
+        if rep.solver is not None and rep.solver["status"] == "time_limit":
+            acc["limited"] += 1
         F = float(rep.wall_impulse[kp, 2] / dt)  # grains push the plate up (+z)
         z = float(s.state.wall_point[kp, 2])
         travel = H0 - z
@@ -323,6 +337,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         if acc["stress_stop"]:
             out["stress_stop"] = 1
         out["drive_spec"] = spec
+        out["steps_time_limited"] = acc["limited"]
         out["wall_loading_s"] = acc["t_load"] + time.perf_counter() - acc["t_run"]
         return out
 
@@ -349,7 +364,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
                                   else float(sim.state.bond_state.scale.max())),
                "reached_strain": bool(len(curves["strain"]) and curves["strain"][-1] >= strain * (1 - 1e-9)),
                "dt": dt, "drive": drive, "factor_reuse": factor_reuse, "wall_loading_s": t_load,
-               "factorisations": {} if sim.solver_cache is None else dict(sim.solver_cache.stats)}
+               "factorisations": {} if sim.solver_cache is None else dict(sim.solver_cache.stats),
+               "steps_time_limited": acc["limited"]}
     summary["stop"] = ("interrupted" if sim.interrupted else "strain" if summary["reached_strain"]
                        else "stress" if acc["stress_stop"] else "steps")
     frag_after = _fragment_sizes(model, B, None if B is None else sim.state.bond_state, info)
