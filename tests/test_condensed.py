@@ -226,3 +226,27 @@ def test_auto_bonded_option_is_checked():
     p = ContactProblem(sp.eye(3), np.array([-1.0, 0.0, 0.0]), [0.3], [0.1])
     with pytest.raises(SolverOptionError, match="bonded"):
         lcpgrain.solve(p, method="auto", bonded="newton")
+
+
+def test_large_condensed_problems_get_the_coarse_nsgs_alone():
+    # coarse_fallback_below: from that size the coarse auto's fallback (and its budget's rounds
+    # of Newton restarts, 10-25 s a direction on the 850-grain oedometer) is left out
+    import lcpgrain
+    from lcpgrain.solvers import SolverOptionError
+    from _column_scene import column_model
+    from lcpgrain.dynamics.model import initial_state
+    from lcpgrain.dynamics.step import step
+
+    model = column_model("condensed", 1e-8)
+    state = initial_state(model)
+    for _ in range(2):
+        state, rep = step(model, state, keep_problem=True)
+    p = rep.problem
+    small = lcpgrain.solve(p, method="condensed", tol=1e-8, coarse_fallback_below=1)
+    full = lcpgrain.solve(p, method="condensed", tol=1e-8, coarse_fallback_below=None)
+    assert {rd["coarse_method"] for rd in small.info["rounds"]} == {"nsgs"}
+    assert {rd["coarse_method"] for rd in full.info["rounds"]} == {"auto"}
+    assert small.status == full.status == "converged"
+    assert np.abs(small.u - full.u).max() <= 1e-6 * np.abs(full.u).max()
+    with pytest.raises(SolverOptionError, match="coarse_fallback_below"):
+        lcpgrain.solve(p, method="condensed", tol=1e-8, coarse_fallback_below=0)

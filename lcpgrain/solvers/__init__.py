@@ -185,7 +185,7 @@ _KINDS: dict = {}
 def _kinds(cls) -> tuple:
     """(name, kind, nullable) per field of the options dataclass ``cls``: the kind ("bool",
     "int", "float", "str", or another type name, unchecked) from the default, or from the
-    annotation when the default is None."""
+    annotation when the default is None; nullable when the annotation allows None."""
     out = _KINDS.get(cls)
     if out is None:
         rows = []
@@ -198,7 +198,7 @@ def _kinds(cls) -> tuple:
                 rows.append((f.name, next((k for k in ("bool", "int", "float", "str") if k in ann.split("|")[0]),
                                           None), "None" in ann))
             else:
-                rows.append((f.name, type(default).__name__, False))
+                rows.append((f.name, type(default).__name__, "None" in [a.strip() for a in str(f.type).split("|")]))
         out = _KINDS[cls] = tuple(rows)
     return out
 

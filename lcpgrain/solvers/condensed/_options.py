@@ -65,6 +65,12 @@ class Options:
         ``fallback_check`` of the coarse ``auto``: its Newton is stopped after this many
         steps unless below NSGS's error by then. None (default): 5 on a condensed
         problem of 2,000 contacts or more, 50 below.
+    coarse_fallback_below : int or None
+        With ``coarse`` "auto": its fallback (Newton, and within a budget its rounds of
+        restarts) only on condensed problems of fewer contacts; a larger one gets the
+        NSGS phase alone (Anderson ``coarse_anderson``, window ``coarse_stall``), the
+        rounds of the condensation doing the rest. None: always the whole ``auto``.
+        Default :data:`BIG_COARSE` (why: docs/tuning.md, "Condensation of rigid bonds").
     cache : CondensationCache or None
         Fragment factorisations kept between calls (``info["cache"]`` counts this
         call's hits); None (default): every fragment is factorised.
@@ -89,6 +95,7 @@ class Options:
     coarse_anderson: int = 5
     coarse_stall: int = 5000
     coarse_fallback_check: int | None = None
+    coarse_fallback_below: int | None = BIG_COARSE
     cache: "CondensationCache | None" = None
     body_form: bool = True
 
@@ -106,6 +113,10 @@ class Options:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise SolverOptionError(f"condensed option '{name}' must be an integer >= 0, got {v!r}")
+        v = self.coarse_fallback_below
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
+            raise SolverOptionError(f"condensed option 'coarse_fallback_below' must be None or an integer >= 1, "
+                                    f"got {v!r}")
         v = self.coarse_fallback_check
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
             raise SolverOptionError(f"condensed option 'coarse_fallback_check' must be None or an integer >= 1, "

@@ -264,14 +264,20 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
                 check = opt.coarse_fallback_check
                 kw = {**coarse_kw, "fallback_check": int(check if check is not None else
                                                          (5 if solved.m >= BIG_COARSE else 50))}
-            cres = coarse_fn(solved, tol=min(float(tol_c), 1.0), max_iter=int(min(opt.coarse_iter, budget - used)),
-                             r0=r[dE] if merge is None else merge.gather(r[dE]), time_limit=left(), history=False,
-                             **kw)
+            fn = coarse_fn
+            if opt.coarse == "auto" and opt.coarse_fallback_below is not None and \
+                    solved.m >= opt.coarse_fallback_below:   # auto's NSGS phase alone
+                from lcpgrain.solvers.nsgs import solve_nsgs
+
+                fn, kw = solve_nsgs, {"stall_sweeps": opt.coarse_stall, "predict_sweeps": 0,
+                                      "anderson": int(opt.coarse_anderson)}
+            cres = fn(solved, tol=min(float(tol_c), 1.0), max_iter=int(min(opt.coarse_iter, budget - used)),
+                      r0=r[dE] if merge is None else merge.gather(r[dE]), time_limit=left(), history=False, **kw)
             r[dE] = cres.r if merge is None else merge.scatter(cres.r)
             used += cres.iterations
-            c_status, c_iter, c_err = cres.status, cres.iterations, cres.error
+            c_status, c_iter, c_err, c_method = cres.status, cres.iterations, cres.error, cres.method
         else:
-            c_status, c_iter, c_err = "converged", 0, 0.0
+            c_status, c_iter, c_err, c_method = "converged", 0, 0.0, None
         times["coarse"] += time.perf_counter() - tc
         tc = time.perf_counter()
         for fr, on in zip(frs, condensed):
@@ -320,7 +326,8 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
             best = (err, err_q, r.copy(), u.copy())
         rounds_info.append({"coarse_contacts": int(E.size),
                             "merged_contacts": int(E.size if merge is None else merge.count.size), "coarse_tol": float(tol_c), "coarse_status": c_status,
-                            "coarse_iterations": int(c_iter), "coarse_error": float(c_err), "fixed": fixed,
+                            "coarse_iterations": int(c_iter), "coarse_error": float(c_err), "coarse_method": c_method,
+                            "fixed": fixed,
                             "released": released, "error": float(err)})
         if err <= tol:
             status = "converged"
