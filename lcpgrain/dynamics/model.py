@@ -109,6 +109,11 @@ class Wall:
         object.__setattr__(self, "normal", tuple((n / nn).tolist()))
         object.__setattr__(self, "velocity", tuple(v.tolist()))
 
+    @property
+    def spring_driven(self) -> bool:
+        """A "force" wall driven through its spring or dashpot (stiffness or damping > 0)."""
+        return self.mode == "force" and (self.stiffness > 0 or self.damping > 0)
+
 
 @dataclass(frozen=True, eq=False)
 class Model:
@@ -225,16 +230,13 @@ class Model:
         so that with the iteration mass of :meth:`iteration_masses` the step's force on it
         is (1 - theta) F(t) + theta F(t + h), F at the wall's end-of-step position and speed."""
         out = np.zeros(len(self.force_walls))
-        drive = state.wall_drive
+        drive = state.drive(self.walls)
         for j, k in enumerate(self.force_walls):
             w = self.walls[k]
             nrm = np.asarray(w.normal)
             F = w.force
-            if w.stiffness > 0 or w.damping > 0:
-                if drive is None:
-                    vd, x0 = float(_fixed.dot(w.velocity, nrm)), 0.0
-                else:
-                    vd, x0 = float(drive[k, 0]), float(drive[k, 1])
+            if w.spring_driven:
+                vd, x0 = float(drive[k, 0]), float(drive[k, 1])
                 s = float(_fixed.dot(state.wall_point[k] - np.asarray(w.point), nrm))
                 V = float(_fixed.dot(state.wall_velocity[k], nrm))
                 F += w.stiffness * (vd * state.t + x0 - s) + w.damping * (vd - V)
@@ -296,7 +298,7 @@ def make_model_from(model: Model) -> Model:
         if model.bonds.n_bodies != n:
             raise ModelError(f"bonds were built for {model.bonds.n_bodies} bodies, the model has {n}")
     for k, w in enumerate(model.walls):
-        if w.mode == "force" and (w.stiffness > 0 or w.damping > 0) and w.spring == "explicit":
+        if w.spring_driven and w.spring == "explicit":
             lim = spring_step_limit(w.stiffness, w.mass, w.damping)
             if model.dt >= lim:
                 raise ModelError(f"wall {k} ({w.name or 'unnamed'}): dt = {model.dt!r} s is too large for its spring "
@@ -558,7 +560,7 @@ def initial_state(model: Model, v=None, w=None) -> State:
     wp = np.array([wl.point for wl in model.walls], dtype=float).reshape(-1, 3)
     wv = np.array([wl.velocity if wl.mode == "velocity" else
                    (_fixed.dot(wl.velocity, wl.normal) * np.asarray(wl.normal)
-                    if (wl.mode == "force" and wl.stiffness == 0 and wl.damping == 0) else (0.0, 0.0, 0.0))
+                    if (wl.mode == "force" and not wl.spring_driven) else (0.0, 0.0, 0.0))
                    for wl in model.walls], dtype=float).reshape(-1, 3)
     bond_state = None if model.bonds is None else model.bonds.initial_state()
     return State(0.0, 0, model.shapes.centroid.copy(), model.shapes.rotation.copy(), v, w, wp, wv,

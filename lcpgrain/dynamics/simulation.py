@@ -218,8 +218,7 @@ class Simulation:
             ``wall`` is not a force-driven wall with a spring or dashpot.
         """
         walls = self.model.walls
-        if not (isinstance(wall, (int, np.integer)) and 0 <= wall < len(walls) and walls[wall].mode == "force"
-                and (walls[wall].stiffness > 0 or walls[wall].damping > 0)):
+        if not (isinstance(wall, (int, np.integer)) and 0 <= wall < len(walls) and walls[wall].spring_driven):
             raise SimulationError(f"wall {wall!r} is not a force-driven wall with a spring or dashpot")
         self.state.set_drive_speed(walls, int(wall), speed)
 

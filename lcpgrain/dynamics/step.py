@@ -231,7 +231,7 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
     asm_all = assemble(model, state, contacts, None, Minv, gyro=model.gyroscopic)
     fw = model.force_walls
     implicit = None
-    if fw and any(model.walls[k].stiffness > 0 or model.walls[k].damping > 0 for k in fw):
+    if any(model.walls[k].spring_driven for k in fw):
         # spring-driven walls: their force depends on the state (explicit, or the theta rule
         # with the spring in the iteration mass: Wall.spring)
         dofs = 6 * n + np.arange(len(fw))
