@@ -197,8 +197,11 @@ def main(argv=None) -> int:
         flags = form == "breakable"
         # oedometer()'s loading model and defaults, driven step by step here to time each stage
         model, kp = _model(smp, flags, a)
+        cache = use_cache
+        if use_cache and rt is not None:
+            cache = condensed_mod.CondensationCache(rtol=None if isinstance(rt, float) and rt < 0 else rt)
         if a.from_checkpoint is not None:
-            sim = Simulation.resume(a.from_checkpoint, model, condensation_cache=use_cache, solver_options=sopts)
+            sim = Simulation.resume(a.from_checkpoint, model, condensation_cache=cache, solver_options=sopts)
             strain = (smp.height - float(sim.state.wall_point[kp, 2])) / smp.height
             v_d = float(sim.state.drive(model.walls)[kp, 0])
             done_s = float(sim.checkpoint_extra.get("wall_loading_s", float("nan")))
@@ -207,9 +210,7 @@ def main(argv=None) -> int:
                   f"drive {v_d:.4g} m/s, loading so far {done_s:.0f} s; {steps_left} steps to 20 % at that speed")
             sim.times.update(dict.fromkeys(sim.times, 0.0))
         else:
-            sim = Simulation(model, keep_history=False, condensation_cache=use_cache, solver_options=sopts)
-        if use_cache and rt is not None:
-            sim.solver_cache = condensed_mod.CondensationCache(rtol=None if isinstance(rt, float) and rt < 0 else rt)
+            sim = Simulation(model, keep_history=False, condensation_cache=cache, solver_options=sopts)
         if a.loaded is not None:
             k, sig, strain, wall = _load_to(sim, kp, smp, a.loaded, a.max_warmup, f"{form} warm-up", 50)
             print(f"{form}: {k} warm-up steps in {wall:.0f} s to sigma_v = {sig:.3g} Pa (strain {strain:.4f})")
@@ -233,7 +234,7 @@ def main(argv=None) -> int:
               f"{max(errs) if errs else 0:8.1e} {T['detect']:7.1f}ms {T['assemble']:7.1f}ms {T['solve']:7.1f}ms "
               f"{T['update']:7.1f}ms {T['ledger']:7.1f}ms {per * 1e3:7.1f}ms {per * steps_full / 3600:9.1f}h")
         if a.from_checkpoint is not None:
-            total = done_s + per * max(0, steps_left - a.steps) + wall
+            total = done_s + per * steps_left
             print(f"  projected full run from the checkpoint: {sim.state.step - a.steps} + {steps_left} steps, "
                   f"{done_s:.0f} s so far + {per * steps_left:.0f} s left = {total:.0f} s ({total / 3600:.2f} h) "
                   f"of loading")

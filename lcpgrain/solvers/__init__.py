@@ -193,12 +193,13 @@ def _kinds(cls) -> tuple:
             default = f.default
             if default is dataclasses.MISSING and f.default_factory is not dataclasses.MISSING:
                 default = f.default_factory()
+            ann = str(f.type)
+            nullable = "None" in [a.strip() for a in ann.split("|")]
             if default is None or default is dataclasses.MISSING:
-                ann = str(f.type)
                 rows.append((f.name, next((k for k in ("bool", "int", "float", "str") if k in ann.split("|")[0]),
-                                          None), "None" in ann))
+                                          None), nullable))
             else:
-                rows.append((f.name, type(default).__name__, "None" in [a.strip() for a in str(f.type).split("|")]))
+                rows.append((f.name, type(default).__name__, nullable))
         out = _KINDS[cls] = tuple(rows)
     return out
 

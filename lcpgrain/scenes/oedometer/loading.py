@@ -286,6 +286,10 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         n_max = min(n_max, int(max_steps))
     frag_before = _fragment_sizes(model, B, None if B is None else B.initial_state(), info)
 
+    def loading_s() -> float:
+        """The loading's wall time so far (s): the resumed run's, plus this call's."""
+        return acc["t_load"] + time.perf_counter() - acc["t_run"]
+
     grow = 1.0 + dt / servo_time         # the speed's largest rise per step, about e per servo_time
     avg = 1.0 / grow                     # the stress average's memory per step (no libm: same bits anywhere)
 
@@ -338,7 +342,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             out["stress_stop"] = 1
         out["drive_spec"] = spec
         out["steps_time_limited"] = acc["limited"]
-        out["wall_loading_s"] = acc["t_load"] + time.perf_counter() - acc["t_run"]
+        out["wall_loading_s"] = loading_s()
         return out
 
     # a checkpoint at the target strain (a finished run) resumes to the same result: no step more
@@ -349,7 +353,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     acc["t_run"] = time.perf_counter()
     sim.run(n_left, callback=cb, progress=progress, desc=f"oedometer {'breakable' if flags.any() else 'rigid'}",
             **ck)
-    t_load = acc["t_load"] + time.perf_counter() - acc["t_run"]
+    t_load = loading_s()
     led = sim.ledger.total
     curves = {k: np.asarray(v, dtype=float) for k, v in rec.items()}
     I = curves["inertial_number"]

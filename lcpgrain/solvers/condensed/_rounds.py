@@ -152,6 +152,7 @@ def condense(problem: ContactProblem, groups, rank_tol: float = RANK_TOL,
 def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | None, r0: np.ndarray | None,
                      time_limit: float | None, history: bool, opt: Options):
     from lcpgrain.solvers import _load
+    from lcpgrain.solvers.nsgs import solve_nsgs
 
     t0 = time.perf_counter()
     m = problem.m
@@ -259,18 +260,14 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
             tol_c = 0.7 * tol * _norms(problem, r, u) / max(_norms(solved, rE, uE), 1e-300) if E.size else tol
         tc = time.perf_counter()
         if E.size:
-            kw = coarse_kw
-            if opt.coarse == "auto":
+            fn, kw = coarse_fn, coarse_kw
+            if opt.coarse == "auto" and opt.coarse_fallback_below is not None and \
+                    solved.m >= opt.coarse_fallback_below:   # auto's NSGS phase alone
+                fn, kw = solve_nsgs, {k: coarse_kw[k] for k in ("stall_sweeps", "predict_sweeps", "anderson")}
+            elif opt.coarse == "auto":
                 check = opt.coarse_fallback_check
                 kw = {**coarse_kw, "fallback_check": int(check if check is not None else
                                                          (5 if solved.m >= BIG_COARSE else 50))}
-            fn = coarse_fn
-            if opt.coarse == "auto" and opt.coarse_fallback_below is not None and \
-                    solved.m >= opt.coarse_fallback_below:   # auto's NSGS phase alone
-                from lcpgrain.solvers.nsgs import solve_nsgs
-
-                fn, kw = solve_nsgs, {"stall_sweeps": opt.coarse_stall, "predict_sweeps": 0,
-                                      "anderson": int(opt.coarse_anderson)}
             cres = fn(solved, tol=min(float(tol_c), 1.0), max_iter=int(min(opt.coarse_iter, budget - used)),
                       r0=r[dE] if merge is None else merge.gather(r[dE]), time_limit=left(), history=False, **kw)
             r[dE] = cres.r if merge is None else merge.scatter(cres.r)
@@ -344,8 +341,6 @@ def _solve_condensed(problem: ContactProblem, *, tol: float, max_iter: int | Non
     err, err_q, r, u = best
     polish = 0
     if err > tol and opt.polish_sweeps > 0 and (time_limit is None or time.perf_counter() - t0 < time_limit):
-        from lcpgrain.solvers.nsgs import solve_nsgs
-
         pres = solve_nsgs(problem, tol=tol, max_iter=opt.polish_sweeps, r0=r, time_limit=left(), history=False)
         polish = pres.iterations
         if pres.error < err:
