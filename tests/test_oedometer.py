@@ -361,7 +361,7 @@ def test_inertial_drive_resumes_bit_identically(sample, tmp_path):
     full = oedometer(s, False, max_steps=120, **kw)
     assert full.curves["drive_velocity"][-1] > 0.01            # the servo acts before the checkpoint
     ck = tmp_path / "ck.h5"
-    oedometer(s, False, max_steps=100, checkpoint=ck, **kw)
+    oedometer(s, False, max_steps=100, checkpoint=ck, resume=True, **kw)     # a fresh start with resume
     rest = oedometer(s, False, max_steps=120, checkpoint=ck, resume=True, **kw)
     for key in full.curves:
         np.testing.assert_array_equal(rest.curves[key], full.curves[key], err_msg=key)

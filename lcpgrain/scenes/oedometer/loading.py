@@ -272,7 +272,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         acc["stress_stop"] = bool(ex.get("stress_stop", False))
         acc["t_load"] = float(ex.get("wall_loading_s", 0.0))
         acc["limited"] = int(ex.get("steps_time_limited", 0))
-        if str(ex.get("drive_spec", spec0)) != spec:
+        if ex and str(ex.get("drive_spec", spec0)) != spec:     # ex is empty on a fresh start
             raise OedometerError(f"{checkpoint}: written by a run with drive {ex.get('drive_spec', spec0)}, "
                                  f"resumed with {spec}")
     else:
