@@ -118,6 +118,16 @@ def test_time_limit_is_honoured_across_phases(stack):
     assert res.error == min(p[3] for p in res.info["phases"]) < early.error
 
 
+def test_a_cap_is_not_a_budget(stack):
+    """spend_budget=False: a time_limit the solve does not reach changes nothing (no restarts)."""
+    plain = lcpgrain.solve(stack, method="auto", tol=TOL)
+    capped = lcpgrain.solve(stack, method="auto", tol=TOL, time_limit=60.0, spend_budget=False)
+    assert _same(capped, plain) and not capped.converged
+    assert capped.wall_s < 30.0                 # the budgeted solve converges only by spending it
+    spent = lcpgrain.solve(stack, method="auto", tol=TOL, time_limit=60.0)
+    assert spent.converged and spent.info["phases"][1][2] > Options().fallback_check   # Newton past its check
+
+
 def test_restart_options_are_checked(stack):
     for bad, match in (({"restart_steps": 0}, "restart_steps"), ({"restart_rho": -1.0}, "restart_rho"),
                        ({"restart_rho": float("inf")}, "restart_rho")):

@@ -248,7 +248,7 @@ def add_oedometer_parsers(sub) -> None:
                             "(default), or within 1e-7 with every solve refined against the true W_FF (fewer "
                             "factorisations, the same condensed problem)")
         o.add_argument("--step-time-limit", type=float, default=None,
-                       help="wall-time budget of each step's solve, s (default none): a step that spends it ends "
+                       help="wall-time cap of each step's solve, s (default none): a step that reaches it ends "
                             "not converged (counted); the run is then not reproducible from that step on")
         o.add_argument("--tol", type=float, default=1e-6, help="solver tolerance (default 1e-6, from "
                                                                "verification/results_vs_cost.py)")

@@ -15,14 +15,16 @@ sticking bonds of every intact fragment are eliminated exactly, the problem of t
 rigid fragments is solved by this same strategy, and the bond reactions are recovered.
 The choice depends only on the problem (its size and cohesion), never on the clock.
 
-With a budget (``time_limit`` or ``max_iter`` given, and the problem not condensed),
-``auto`` does not stop when NSGS and one fallback run have failed: it keeps going, in
+With a budget (``time_limit`` or ``max_iter`` given, ``spend_budget`` on, and the problem
+not condensed), ``auto`` does not stop when NSGS and one fallback run have failed: it keeps going, in
 rounds of restarts (:func:`_spend`), until the tolerance is met or the budget is spent,
 and returns the best iterate of all phases; ``info["final_method"]`` names the method
 that produced it. ``max_iter`` is then the total of the phases' iterations (NSGS sweeps,
 Newton steps, PROX outer steps, each counting one), and ``fallback_check`` does not
 apply. Without a budget, NSGS and one fallback run, and ``max_iter`` caps NSGS's sweeps
-only.
+only; ``spend_budget=False`` keeps that path when ``time_limit`` or ``max_iter`` is given
+(then only a cap: an engine's per-step safeguard that must not cost its whole time on
+steps no restart improves).
 
 The measurements behind the defaults (window, Anderson memory, fallback start and
 check, condensation threshold) are in docs/tuning.md, "auto".
@@ -89,6 +91,9 @@ class Options:
     restart_rho : float
         With a budget: ``rho_scale`` of the Newton restarted from the best iterate
         (:class:`lcpgrain.solvers.newton.Options`; default 10). Unused without a budget.
+    spend_budget : bool
+        True (default): a ``time_limit`` or ``max_iter`` is a budget spent on restarts
+        (:func:`_spend`); False: only a cap on NSGS and the one fallback.
     """
 
     nsgs_sweeps: int = 20000
@@ -106,6 +111,7 @@ class Options:
     body_form: bool = True
     restart_steps: int = 1000
     restart_rho: float = 10.0
+    spend_budget: bool = True
 
     def __post_init__(self):
         check_option_types(self, "auto")
@@ -198,7 +204,7 @@ def solve_auto(problem, *, tol, max_iter, r0, time_limit, history, options=None,
     t0 = time.perf_counter()
     first = solve_nsgs(problem, tol=tol, max_iter=min(opts.nsgs_sweeps, max_iter or opts.nsgs_sweeps), r0=r0,
                        time_limit=time_limit, history=history, **nsgs_kw)
-    if time_limit is not None or max_iter is not None:
+    if opts.spend_budget and (time_limit is not None or max_iter is not None):
         return _spend(problem, first, tol=tol, max_iter=max_iter, time_limit=time_limit, history=history,
                       opts=opts, r0=r0, t0=t0)
     if first.converged or first.status == "time_limit":

@@ -202,9 +202,10 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         refined against the true W_FF (``rtol="refine"``: the same condensed problem,
         fragments rigid to rounding; fewer factorisations).
     step_time_limit : float, s, optional
-        Wall-time budget of each step's solve (:func:`lcpgrain.solve`'s ``time_limit``):
-        a step that spends it ends not converged at its best iterate (counted in
-        ``summary["steps_time_limited"]``). None (default): no limit. Where a step hits
+        Wall-time cap of each step's solve (:func:`lcpgrain.solve`'s ``time_limit``;
+        with ``solver="auto"`` a cap only, ``spend_budget=False``: NSGS and one fallback
+        within it, no restarts): a step that reaches it ends not converged at its best
+        iterate (counted in ``summary["steps_time_limited"]``). None (default): no limit. Where a step hits
         it the run depends on the machine's speed and load (not reproducible from there
         on); without it a jammed step can take hours.
     """
@@ -257,6 +258,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             if drive == "inertial" else "constant") + f", stop at {max_stress!r} Pa"
     cache = CondensationCache(rtol="refine") if factor_reuse == "refine" else True
     sopts = None if step_time_limit is None else {"time_limit": float(step_time_limit)}
+    if sopts is not None and solver == "auto":
+        sopts["spend_budget"] = False     # a cap, not a budget for restarts
     if resume and checkpoint is not None:
         sim = Simulation.resume(checkpoint, model, missing_ok=True, keep_history=False, condensation_cache=cache,
                                 solver_options=sopts)
