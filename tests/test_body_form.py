@@ -5,6 +5,7 @@ import pytest
 from lcpgrain.dynamics.model import initial_state
 from lcpgrain.dynamics.step import step
 from lcpgrain.problem import BodyForm, ContactProblem, ProblemError
+from lcpgrain.residual import fc3d_error
 from lcpgrain.solvers import SolverOptionError
 from lcpgrain.solvers.condensed import fragments, solve_condensed
 from lcpgrain.solvers.condensed._clusters import coarse_from_clusters as _coarse_from_clusters
@@ -122,6 +123,46 @@ def test_the_condensed_problem_on_the_clusters_is_S(column):
     assert np.array_equal(mS.group, mC.group) and np.array_equal(mS.count, mC.count)
     assert _rel(Cm.W, mS.problem.W) <= 1e-10 and _rel(Cm.body_form.delassus(), mS.problem.W) <= 1e-10
     assert _rel(Cm.q, mS.problem.q) <= 1e-12
+
+
+def test_the_global_form_of_the_factors_gives_back_W_and_q(column):
+    """H^T M^-1 H from the node masses equals W: the engine's problem (bodies and the force-driven
+    plate's one dof) and the condensed problem on the clusters."""
+    frs, condensed, _, cl = _condensed_both_ways(column)
+    _, C, _, _ = _coarse_from_clusters(column, frs, condensed, cl)
+    for p in (column, C):
+        g = p.body_form.to_global(p)
+        assert g.local_form() is p                          # W is not formed again
+        assert g.M.shape == (6 * p.body_form.minv.shape[0],) * 2
+        assert _rel(g.to_local().W, p.W) <= 1e-12
+        assert _rel(g.to_local().q, p.q) <= 1e-15
+    assert C.body_form.minv.shape[0] == 4                    # 3 clusters and the plate
+    with pytest.raises(ProblemError, match="without node masses"):
+        BodyForm(C.body_form.node, C.body_form.G, C.body_form.X).to_global(C)
+    bad = C.body_form.minv.copy()
+    bad[0, 3, 3] = -1.0
+    with pytest.raises(ProblemError, match="node 0's inverse mass block is not positive definite"):
+        BodyForm(C.body_form.node, C.body_form.G, C.body_form.X, minv=bad).to_global(C)
+    with pytest.raises(ProblemError, match="minv must be"):
+        BodyForm(C.body_form.node, C.body_form.G, C.body_form.X, minv=bad[:2])
+
+
+def test_clarabel_solves_a_local_problem_in_its_global_form(column):
+    import lcpgrain
+
+    # the global SOCP stalls at 2e-7 on this bonded step, its floor at tol 1e-7's inner tolerances
+    # (1e-13; docs/tuning.md, "Clarabel"); the local one converges
+    glob = lcpgrain.solve(column, method="clarabel", tol=1e-7, form="global")
+    loc = lcpgrain.solve(column, method="clarabel", tol=1e-7, form="local")
+    assert glob.info["form"] == "global" and loc.info["form"] == "local"
+    assert glob.error <= 1e-6 and loc.converged
+    assert fc3d_error(column, glob.r)[0] == pytest.approx(glob.error, rel=1e-8)   # on the local problem itself
+    # the same solve as on the global problem built by hand
+    by_hand = lcpgrain.solve(column.body_form.to_global(column), method="clarabel", tol=1e-7, form="global")
+    assert np.array_equal(by_hand.r, glob.r)
+    bare = ContactProblem(column.W, column.q, column.mu, column.cohesion)
+    with pytest.raises(SolverOptionError, match="form='global' needs"):
+        lcpgrain.solve(bare, method="clarabel", tol=1e-7, form="global")
 
 
 def test_a_contact_inside_a_cluster_is_internal(column):

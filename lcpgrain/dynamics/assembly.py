@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -346,6 +347,16 @@ class _ModelData:
     wall_normal_tuple: tuple
     key: tuple
 
+    @cached_property
+    def node_minv(self) -> np.ndarray:
+        """(n + force walls, 6, 6) each node's inverse mass (the body form's ``minv``): a body's
+        diag(1/m I_3, I^-1), a force-driven wall's 1/m in its one dof."""
+        out = np.zeros((self.n + self.fw_inv_mass.size, 6, 6))
+        out[np.arange(self.n), np.arange(3)[:, None], np.arange(3)[:, None]] = self.inv_mass[None, :]
+        out[:self.n, 3:, 3:] = self.inv_inertia
+        out[self.n:, 0, 0] = self.fw_inv_mass
+        return out
+
 
 _MODEL_DATA: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 _MODES = {"fixed": _K.WALL_FIXED, "velocity": _K.WALL_VELOCITY, "force": _K.WALL_FORCE}
@@ -435,7 +446,8 @@ class _ContactBlocks:
         _K._relative_velocity(self.node, self.G, self.n, v_free, w, q)
         X = _K._minv_jt(self.node, self.G, self.n, d.inv_mass, d.inv_inertia, d.fw_inv_mass)
         rigid = None if self.placement is None else (*self.placement, d.mass, d.inertia)
-        return BodyForm(self.node, self.G, X, rigid=rigid).to_problem(q, mu, cohesion, ids, info=dict(_INFO))
+        return BodyForm(self.node, self.G, X, rigid=rigid, minv=d.node_minv).to_problem(q, mu, cohesion, ids,
+                                                                                       info=dict(_INFO))
 
 
 def _f64(a) -> np.ndarray:

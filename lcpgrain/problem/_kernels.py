@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
+from lcpgrain._fixed import spd_inverse
 from lcpgrain._numba import njit
 
 #: W's block count from which :func:`_delassus_fill_parallel` is used (below it, starting the
@@ -332,3 +333,44 @@ def _delassus_fill_parallel(node, G, X, n, indptr, indices, off_indptr, off_indi
     for a in prange(m):
         off_indptr[a + 1] = indptr[a + 1] - (a + 1)
         _delassus_row(a, node, G, X, n, indptr, indices, off_indices, off_data, dblocks, w_indptr, w_indices, w_data)
+
+
+@njit
+def _node_masses(minv, out):
+    """out[k] = the inverse of minv[k] (6, 6) on its used dofs, 1 on the others (a dof is unused
+    when its row and column of minv are zero, as a one-dof wall's five padding dofs).
+
+    Returns the first node whose used block is not positive definite, or -1.
+    """
+    n = minv.shape[0]
+    for k in range(n):
+        use = np.zeros(6, dtype=np.bool_)
+        nu = 0
+        for i in range(6):
+            for j in range(6):
+                if minv[k, i, j] != 0.0:
+                    use[i] = True
+            if use[i]:
+                nu += 1
+        idx = np.empty(nu, dtype=np.int64)
+        c = 0
+        for i in range(6):
+            if use[i]:
+                idx[c] = i
+                c += 1
+        B = np.empty((nu, nu))
+        for a in range(nu):
+            for b in range(nu):
+                B[a, b] = minv[k, idx[a], idx[b]]
+        Bi, ok = spd_inverse(B)
+        if not ok:
+            return k
+        for i in range(6):
+            for j in range(6):
+                out[k, i, j] = 0.0
+            if not use[i]:
+                out[k, i, i] = 1.0
+        for a in range(nu):
+            for b in range(nu):
+                out[k, idx[a], idx[b]] = Bi[a, b]
+    return -1

@@ -23,7 +23,8 @@ class Options:
     form : str
         "auto" (global for a GlobalContactProblem whose condensed W would be much
         denser than M and H, see ``global_ratio``), "local" or "global" (a global
-        form needs a GlobalContactProblem).
+        form needs a GlobalContactProblem, or a local problem whose body form has its
+        node masses: :meth:`lcpgrain.problem.BodyForm.to_global`).
     global_ratio : float
         "auto" picks the global form when nnz(W) > global_ratio * (nnz(M) + nnz(H)).
     tol_gap_abs, tol_gap_rel, tol_feas : float or None
@@ -160,6 +161,12 @@ def nnz_condensed(problem: GlobalContactProblem) -> int:
     return int((G.T @ G).nnz)
 
 
+def _has_masses(problem) -> bool:
+    """A local problem that carries W's factors with the nodes' masses (:meth:`BodyForm.to_global`)."""
+    bf = getattr(problem, "body_form", None)
+    return bf is not None and bf.minv is not None
+
+
 def choose_form(problem, form: str = "auto", global_ratio: float = 2.0) -> tuple[str, str]:
     """Local or global SOCP for ``problem``, and why.
 
@@ -175,8 +182,9 @@ def choose_form(problem, form: str = "auto", global_ratio: float = 2.0) -> tuple
     -------
     (form, reason) : (str, str)
     """
-    if form == "global" and not isinstance(problem, GlobalContactProblem):
-        raise SolverOptionError("form='global' needs a GlobalContactProblem (M, H, f, w)")
+    if form == "global" and not isinstance(problem, GlobalContactProblem) and not _has_masses(problem):
+        raise SolverOptionError("form='global' needs a GlobalContactProblem (M, H, f, w) or a local problem whose "
+                                "body form has its node masses")
     if form != "auto":
         return form, "requested"
     if not isinstance(problem, GlobalContactProblem):
