@@ -2,7 +2,8 @@
 
     python benchmarks/dt_study.py [--grains 60] [--strain 0.03] [--dts 2e-4 5e-4 1e-3 2e-3]
                                   [--forms unbreakable breakable] [--tol 1e-4] [--box SIDE] [--sample FILE]
-                                  [--drives constant inertial] [--seeds 0 1 2] [--write-docs]
+                                  [--drives constant inertial] [--seeds 0 1 2] [--tols 1e-4 1e-3]
+                                  [--write-docs]
 
 The sample (made once, ``benchmarks/out/dt_study_sample_<N>.h5``, 0.2 s of settling, or
 ``--sample``) is compressed to ``--strain`` at the default drive (0.01 m/s) in each form: the
@@ -17,6 +18,8 @@ the wall time to the same strain at the same accuracy (the last column, against 
 reference's).
 
 ``--reuse exact refine``: every implicit run of the breakable form once per ``factor_reuse``.
+``--tols``: every implicit run once per solver tolerance (the reference's is ``--tol``); the
+section written is then ``tol_study`` (``tol_study_seeds`` with several seeds).
 ``--reference-dt``: the reference's dt when it is not among ``--dts``. ``--drives constant inertial``: every implicit run once per drive (``drive="inertial"``: the
 inertial-number servo, faster once the sample carries load). ``--seeds``: one sample per seed
 (``benchmarks/out/dt_study_sample_<N>_box<L>_s<seed>.h5`` beyond seed 0), the table per seed,
@@ -161,6 +164,8 @@ def main(argv=None) -> int:
     p.add_argument("--reuse", nargs="+", choices=("exact", "refine"), default=["exact"],
                    help="the implicit runs' factor_reuse (breakable form); the reference's is exact")
     p.add_argument("--tol", type=float, default=1e-4)
+    p.add_argument("--tols", type=float, nargs="+", default=None,
+                   help="the implicit runs' solver tolerances (default: --tol)")
     p.add_argument("--box", type=float, default=None, help="box side, m (default 0.30 (N / 850)^(1/3))")
     p.add_argument("--sample", type=Path, default=None)
     a = p.parse_args(argv)
@@ -174,17 +179,19 @@ def main(argv=None) -> int:
     for form in a.forms:
         ref_dt = a.dts[0] if a.reference_dt is None else a.reference_dt
         reuse = a.reuse if form == "breakable" else ["exact"]
-        runs = [("explicit", "constant", ref_dt, "exact")] + [("implicit", d, dt, u) for dt in a.dts for d in a.drives
-                                                              for u in reuse]
+        tols = a.tols or [a.tol]
+        runs = [("explicit", "constant", ref_dt, "exact", a.tol)] + [("implicit", d, dt, u, t) for dt in a.dts
+                                                                     for d in a.drives for u in reuse for t in tols]
         per_seed = []
         for seed, sample in samples.items():
             out = []
-            for spring, drive, dt, u in runs:
-                r = oed.oedometer(sample, form == "breakable", strain=a.strain, dt=dt, tol=a.tol,
+            for spring, drive, dt, u, t in runs:
+                r = oed.oedometer(sample, form == "breakable", strain=a.strain, dt=dt, tol=t,
                                   plate_spring=spring, drive=drive, factor_reuse=u,
                                   record_every=max(1, int(round(2e-3 / dt))))
-                out.append((spring, drive + ("+refine" if u == "refine" else ""), dt, r))
-                print(f"  [{form} seed {seed}] {spring} {drive} {u} dt {dt:g}: {r.summary['steps']} steps, "
+                label = drive + ("+refine" if u == "refine" else "") + (f" tol {t:g}" if a.tols else "")
+                out.append((spring, label, dt, r))
+                print(f"  [{form} seed {seed}] {spring} {drive} {u} dt {dt:g} tol {t:g}: {r.summary['steps']} steps, "
                       f"{r.summary['wall_s']:.1f} s", file=sys.stderr, flush=True)
             per_seed.append(_table(form + (f" seed {seed}" if len(samples) > 1 else ""), out, a, sample))
         if len(per_seed) > 1:
@@ -198,5 +205,9 @@ if __name__ == "__main__":
     # one seed: section dt_study; several: dt_study_seeds (both kept)
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--seeds", type=int, nargs="+", default=[0])
-    several = len(pre.parse_known_args()[0].seeds) > 1
-    sys.exit(_docs.run(main, page="docs/studies/oedometer.md", name="dt_study_seeds" if several else None))
+    pre.add_argument("--tols", type=float, nargs="+", default=None)
+    known = pre.parse_known_args()[0]
+    stem = "tol_study" if known.tols else "dt_study"
+    several = len(known.seeds) > 1
+    sys.exit(_docs.run(main, page="docs/studies/oedometer.md",
+                       name=stem + "_seeds" if several else (None if stem == "dt_study" else stem)))
