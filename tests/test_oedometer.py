@@ -381,6 +381,23 @@ def test_cli_drive_and_stop_options(sample, tmp_path, capsys):
     assert "--max-stress" in capsys.readouterr().err
 
 
+def test_interpenetration_is_measured_and_warned(sample, capsys):
+    from lcpgrain.scenes.oedometer import OVERLAP_WARN
+
+    s, path = sample
+    tight = oedometer(s, False, strain=0.2, dt=1e-3, tol=1e-4, plate_spring="implicit", drive="inertial",
+                      max_steps=150, record_every=5)
+    assert len(tight.curves["overlap"]) == len(tight.curves["t"])
+    assert 0.0 <= tight.scalars()["overlap_max"] < OVERLAP_WARN
+    # a tolerance far too loose lets the grains pass into each other: measured, and the CLI says so
+    base = ["oedometer", "--grains", "40", "--sample", str(path), "--unbreakable", "--json", "--strain", "0.03",
+            "--dt", "2e-3", "--plate-spring", "implicit", "--drive", "inertial", "--tol", "0.3"]
+    assert main(base) == 0
+    cap = capsys.readouterr()
+    assert json.loads(cap.out)["overlap_max"] > OVERLAP_WARN
+    assert "interpenetrate" in cap.err
+
+
 def test_factor_reuse_refine_reuses_the_factors_and_follows_the_exact_run(sample):
     s, _ = sample
     kw = dict(strain=0.2, max_steps=30, record_every=5, tol=1e-4)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -147,6 +148,13 @@ def _oedometer_cmd(args) -> int:
         say_interrupted(args, reason, f"{steps}; {where}{more}")
     elif default_ck:
         remove_checkpoints(cks)
+    from lcpgrain.scenes.oedometer import OVERLAP_WARN
+
+    for name, sc in rows.items():
+        ov = sc.get("overlap_max")
+        if ov is not None and ov > OVERLAP_WARN:
+            print(f"lcpgrain oedometer: warning: {name}: grains interpenetrate by up to {100 * ov:.0f} % of a radius "
+                  f"(above {100 * OVERLAP_WARN:g} %): not rigid grains; tighten --tol or --dt", file=sys.stderr)
     if args.json:
         if len(forms) == 1:
             row = rows[next(iter(forms))]
@@ -160,6 +168,7 @@ def _oedometer_cmd(args) -> int:
                   f"sigma_v max {sc['sigma_v_max'] / 1e3:.3g} kPa, W_ext {sc['W_ext']:.4g} J, E_rupt "
                   f"{sc['E_rupt_ledger']:.3g} J, dS {sc['dS'] * 1e4:.3g} cm^2, I max {sc['inertial_number_max']} "
                   f"(I > 1e-3 up to sigma_v {sc['quasi_static_above']:.3g} Pa), "
+                  f"overlap max {100 * sc['overlap_max']:.2g} % of a radius, "
                   f"{sc['steps']} steps of {sc['dt']:g} s, {sc['wall_s']:.1f} s ({sc['wall_loading_s']:.1f} s loading), "
                   f"stopped by {sc['stop']}")
         if out is not None:

@@ -42,14 +42,14 @@ The study's main experiment: a sample of N convex grains (default 850) in a box 
 from lcpgrain.scenes.oedometer.gamma_protocol import (NOISE_HOLD_FACTOR, GammaRun, at_strain, differential_curve,
                                                       differential_gamma, energy_split, gamma, gamma_run,
                                                       gamma_summary)
-from lcpgrain.scenes.oedometer.loading import (I_QUASI_STATIC, RESULT_SCHEMA, OedometerResult, loading_model,
-                                               oedometer, save_result)
+from lcpgrain.scenes.oedometer.loading import (I_QUASI_STATIC, OVERLAP_WARN, RESULT_SCHEMA, OedometerResult,
+                                               loading_model, oedometer, save_result)
 from lcpgrain.scenes.oedometer.plots import plot_energy_split, plot_oedometer
 from lcpgrain.scenes.oedometer.sample import (SAMPLE_SCHEMA, OedometerError, OedometerSample, box_walls,
                                               default_box_side, load_sample, make_sample, sample_at)
 
 __all__ = ["OedometerError", "OedometerSample", "OedometerResult", "GammaRun", "SAMPLE_SCHEMA", "RESULT_SCHEMA",
-           "NOISE_HOLD_FACTOR", "I_QUASI_STATIC", "make_sample", "load_sample", "sample_at", "box_walls",
+           "NOISE_HOLD_FACTOR", "I_QUASI_STATIC", "OVERLAP_WARN", "make_sample", "load_sample", "sample_at", "box_walls",
            "default_box_side", "loading_model", "oedometer", "save_result", "at_strain", "differential_gamma",
            "differential_curve", "gamma", "gamma_summary", "energy_split", "gamma_run", "plot_oedometer",
            "plot_energy_split"]

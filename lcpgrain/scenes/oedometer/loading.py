@@ -16,7 +16,7 @@ from lcpgrain.scenes.build import grain_model
 from lcpgrain.scenes.oedometer.sample import OedometerError, OedometerSample, box_walls
 from lcpgrain.solvers.condensed import CondensationCache
 
-__all__ = ["RESULT_SCHEMA", "I_QUASI_STATIC", "MAX_STRESS", "SERVO_TIME", "OedometerResult", "loading_model", "oedometer", "save_result"]
+__all__ = ["RESULT_SCHEMA", "I_QUASI_STATIC", "MAX_STRESS", "OVERLAP_WARN", "SERVO_TIME", "OedometerResult", "loading_model", "oedometer", "save_result"]
 
 RESULT_SCHEMA = "lcpgrain.oedometer/1"
 
@@ -27,7 +27,10 @@ class OedometerResult:
 
     curves keys: t (s), travel (m), strain, sigma_v (Pa), e, W_ext (J, plate work
     sum R_sup du), E_rupt, E_fric, E_shock, E_bond, dK (J, cumulated ledger), dS (m^2),
-    bonds_broken, inertial_number, contacts.
+    bonds_broken, inertial_number, contacts, drive_velocity (m/s, the plate drive's far end),
+    overlap (the deepest interpenetration of the step's contacts over the pair's smaller
+    bounding radius: rigid grains keep it near the solver's drift, far below
+    :data:`OVERLAP_WARN`). ``scalars()["overlap_max"]`` is its largest value.
     """
 
     n_grains: int
@@ -49,6 +52,8 @@ class OedometerResult:
                 "dS": float(c["dS"][-1]) if len(c["dS"]) else 0.0,
                 "bonds_broken": int(c["bonds_broken"][-1]) if len(c["bonds_broken"]) else 0,
                 "inertial_number_max": _imax(c), "quasi_static_above": _quasi_static_above(c),
+                "overlap_max": (float(np.nanmax(c["overlap"])) if "overlap" in c and np.isfinite(c["overlap"]).any()
+                                else float("nan")),
                 **self.summary}
 
 
@@ -69,6 +74,21 @@ SERVO_TIME = 0.02
 
 #: Pa, the default stress stop: above the stresses the study's curves reach
 MAX_STRESS = 1e7
+
+#: the interpenetration (depth / the pair's smaller bounding radius) above which a run's
+#: results are not those of rigid grains: the CLI warns (the solver's tolerance or dt too loose)
+OVERLAP_WARN = 0.05
+
+
+def _overlap(contacts, radius: np.ndarray) -> float:
+    """The deepest interpenetration of the step's contacts, relative to the pair's smaller
+    bounding radius (a wall: the body's); 0 when none overlaps."""
+    if contacts is None or len(contacts.gap) == 0:
+        return 0.0
+    n = radius.size
+    ra = radius[contacts.body_a]
+    rb = np.where(contacts.body_b < n, radius[np.minimum(contacts.body_b, n - 1)], np.inf)
+    return float(max(0.0, np.max(-contacts.gap / np.minimum(ra, rb))))
 
 
 def _quasi_static_above(c) -> float:
@@ -249,7 +269,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
                                     plate_mass=plate_mass, bond_modulus=bond_modulus, hold=hold,
                                     hold_factor=hold_factor, plate_spring=plate_spring)
     keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "E_bond", "dK", "dS",
-            "bonds_broken", "inertial_number", "contacts", "drive_velocity")
+            "bonds_broken", "inertial_number", "contacts", "drive_velocity", "overlap")
     rec = {k: [] for k in keys}
     acc = {"W": 0.0, "s_prev": 0.0, "sig_avg": 0.0, "stress_stop": False, "t_load": 0.0, "t_run": 0.0,
            "limited": 0}
@@ -267,8 +287,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         for k in keys:
             if f"curve_{k}" in ex:
                 rec[k] = list(np.asarray(ex[f"curve_{k}"], dtype=float))
-        if len(rec["drive_velocity"]) < len(rec["t"]):   # a checkpoint without the drive's record
-            rec["drive_velocity"] = [float("nan")] * len(rec["t"])
+        for k in ("drive_velocity", "overlap"):     # a checkpoint without these records
+            if len(rec[k]) < len(rec["t"]):
+                rec[k] = [float("nan")] * (len(rec["t"]) - len(rec[k])) + rec[k]
         acc["W"] = float(ex.get("W_plate", 0.0))
         acc["s_prev"] = float(ex.get("s_prev", 0.0))
         acc["sig_avg"] = float(ex.get("sigma_avg", 0.0))
@@ -281,6 +302,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     else:
         sim = Simulation(model, keep_history=False, condensation_cache=cache, solver_options=sopts)
     B = model.bonds
+    radius = np.asarray(model.shapes.radius, dtype=float)
     d_mean = float(np.mean(sample.d))
     rho = float(np.mean([g.hull.density for g in sample.grains]))
     target = strain * H0
@@ -333,6 +355,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             rec["inertial_number"].append(I)
             rec["contacts"].append(rep.n_active)
             rec["drive_velocity"].append(float(s.state.drive(model.walls)[kp, 0]))
+            rec["overlap"].append(_overlap(rep.contacts, radius))
         return done
 
     def extra(s):
