@@ -103,7 +103,7 @@ def _table(form: str, out: list, a, sample) -> dict:
         figs[(spring, drive, dt)] = {**_figures(r.curves, eps), "wall": r.summary["wall_s"],
                                      "steps": r.summary["steps"], "closure": r.summary["ledger_closure"]}
     names = [k for k in figs[(out[0][0], out[0][1], out[0][2])] if k not in ("wall", "steps", "closure")]
-    print(f"{'spring':9} {'drive':15} {'dt s':>7} {'steps':>6} {'wall s':>8} {'solve':>6} {'closure':>8} {'ovl %':>6} {'n.c.':>4} "
+    print(f"{'spring':9} {'drive':15} {'dt s':>7} {'steps':>6} {'wall s':>8} {'solve':>6} {'closure':>8} {'ovl %':>6} {'gain J':>7} {'n.c.':>4} "
           f"{'strain':>7} | " + " ".join(f"{n:>10}" for n in names) + f" | {'time/ref':>8}")
     f0 = figs[(out[0][0], out[0][1], out[0][2])]
     for spring, drive, dt, r in out:
@@ -118,11 +118,11 @@ def _table(form: str, out: list, a, sample) -> dict:
             else:
                 cells.append(_rel(f[n], f0[n]).rjust(10) if f0[n] else f"{f[n]:10.4g}")
         print(f"{spring:9} {drive:15} {dt:7.0e} {sm['steps']:6d} {sm['wall_s']:8.1f} {100 * solve:5.0f}% "
-              f"{sm['ledger_closure']:8.1e} {100 * r.scalars()['overlap_max']:6.2g} {sm['steps_not_converged']:4d} {100 * r.curves['strain'][-1]:6.3g}% | "
+              f"{sm['ledger_closure']:8.1e} {100 * r.scalars()['overlap_max']:6.2g} {sm['shock_gain_J']:7.2g} {sm['steps_not_converged']:4d} {100 * r.curves['strain'][-1]:6.3g}% | "
               + " ".join(cells) + f" | {sm['wall_s'] / ref.summary['wall_s']:8.2f}")
     print("(e at a plate stress: the reference's value, then the difference; W_ext (J), dS (m^2) and faces: the "
           "reference's, then the relative difference, or the value where the reference's is 0; ovl %: the deepest "
-          "interpenetration met, in % of the pair's smaller radius)")
+          "interpenetration met, in % of the pair's smaller radius; gain J: the energy the contact solves created)")
     return figs
 
 

@@ -365,6 +365,8 @@ def test_inertial_drive_resumes_bit_identically(sample, tmp_path):
     rest = oedometer(s, False, max_steps=120, checkpoint=ck, resume=True, **kw)
     for key in full.curves:
         np.testing.assert_array_equal(rest.curves[key], full.curves[key], err_msg=key)
+    for key in ("shock_gain_J", "shock_gain_steps"):
+        assert rest.summary[key] == full.summary[key], key
     with pytest.raises(OedometerError, match="written by a run with drive inertial.*resumed with constant"):
         oedometer(s, False, max_steps=120, checkpoint=ck, resume=True, **{**kw, "drive": "constant"})
 
@@ -389,6 +391,9 @@ def test_interpenetration_is_measured_and_warned(sample, capsys):
                       max_steps=150, record_every=5)
     assert len(tight.curves["overlap"]) == len(tight.curves["t"])
     assert 0.0 <= tight.scalars()["overlap_max"] < OVERLAP_WARN
+    # the energy the solves created: >= 0, and at most what the plate put in at this tolerance
+    assert 0.0 <= tight.summary["shock_gain_J"] <= tight.scalars()["W_ext"]
+    assert tight.summary["shock_gain_steps"] <= tight.summary["steps"]
     # a tolerance far too loose lets the grains pass into each other: measured, and the CLI says so
     base = ["oedometer", "--grains", "40", "--sample", str(path), "--unbreakable", "--json", "--strain", "0.03",
             "--dt", "2e-3", "--plate-spring", "implicit", "--drive", "inertial", "--tol", "0.3"]

@@ -228,6 +228,16 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         iterate (counted in ``summary["steps_time_limited"]``). None (default): no limit. Where a step hits
         it the run depends on the machine's speed and load (not reproducible from there
         on); without it a jammed step can take hours.
+
+    Notes
+    -----
+    Two checks that the run is one of rigid grains: ``scalars()["overlap_max"]``, the
+    deepest interpenetration met (:data:`OVERLAP_WARN`), and ``summary["shock_gain_J"]``,
+    the energy the contact solves created: minus Moreau's shock term
+    sum r . (u+ - u-) / 2 (>= 0 for an exact solve of the dissipative law), summed over
+    the ``summary["shock_gain_steps"]`` steps where it is negative (the ledger books that
+    energy as external work, so the closure does not show it). Both are measured, not
+    enforced.
     """
     if not (0 < strain < 1):
         raise OedometerError(f"strain must be in (0, 1), got {strain!r}")
@@ -272,7 +282,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             "bonds_broken", "inertial_number", "contacts", "drive_velocity", "overlap")
     rec = {k: [] for k in keys}
     acc = {"W": 0.0, "s_prev": 0.0, "sig_avg": 0.0, "stress_stop": False, "t_load": 0.0, "t_run": 0.0,
-           "limited": 0}
+           "limited": 0, "gain": 0.0, "gain_steps": 0}
     spec0 = f"constant, stop at {MAX_STRESS!r} Pa"        # the checkpoints that do not say
     spec = (f"inertial (I {inertial_number!r}, servo {servo_time!r} s, {velocity!r}..{v_cap!r} m/s)"
             if drive == "inertial" else "constant") + f", stop at {max_stress!r} Pa"
@@ -296,6 +306,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         acc["stress_stop"] = bool(ex.get("stress_stop", False))
         acc["t_load"] = float(ex.get("wall_loading_s", 0.0))
         acc["limited"] = int(ex.get("steps_time_limited", 0))
+        # a checkpoint from before the count: the gain so far unknown
+        acc["gain"] = float(ex["shock_gain"]) if "shock_gain" in ex else (float("nan") if ex else 0.0)
+        acc["gain_steps"] = int(ex.get("shock_gain_steps", 0))
         if ex and str(ex.get("drive_spec", spec0)) != spec:     # ex is empty on a fresh start
             raise OedometerError(f"{checkpoint}: written by a run with drive {ex.get('drive_spec', spec0)}, "
                                  f"resumed with {spec}")
@@ -321,6 +334,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     def cb(s, rep):
         if rep.solver is not None and rep.solver["status"] == "time_limit":
             acc["limited"] += 1
+        if rep.energy.E_shock < 0.0:      # Moreau's shock term is >= 0 for an exact solve
+            acc["gain"] -= rep.energy.E_shock
+            acc["gain_steps"] += 1
         F = float(rep.wall_impulse[kp, 2] / dt)  # grains push the plate up (+z)
         z = float(s.state.wall_point[kp, 2])
         travel = H0 - z
@@ -368,6 +384,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             out["stress_stop"] = 1
         out["drive_spec"] = spec
         out["steps_time_limited"] = acc["limited"]
+        out["shock_gain"] = acc["gain"]
+        out["shock_gain_steps"] = acc["gain_steps"]
         out["wall_loading_s"] = loading_s()
         return out
 
@@ -395,7 +413,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
                "reached_strain": bool(len(curves["strain"]) and curves["strain"][-1] >= strain * (1 - 1e-9)),
                "dt": dt, "drive": drive, "factor_reuse": factor_reuse, "wall_loading_s": t_load,
                "factorisations": {} if sim.solver_cache is None else dict(sim.solver_cache.stats),
-               "steps_time_limited": acc["limited"]}
+               "steps_time_limited": acc["limited"], "shock_gain_J": acc["gain"],
+               "shock_gain_steps": acc["gain_steps"]}
     summary["stop"] = ("interrupted" if sim.interrupted else "strain" if summary["reached_strain"]
                        else "stress" if acc["stress_stop"] else "steps")
     frag_after = _fragment_sizes(model, B, None if B is None else sim.state.bond_state, info)
