@@ -122,7 +122,7 @@ def _table(form: str, out: list, a, sample) -> dict:
               + " ".join(cells) + f" | {sm['wall_s'] / ref.summary['wall_s']:8.2f}")
     print("(e at a plate stress: the reference's value, then the difference; W_ext (J), dS (m^2) and faces: the "
           "reference's, then the relative difference, or the value where the reference's is 0; ovl %: the deepest "
-          "interpenetration met, in % of the pair's smaller radius; gain J: the energy the contact solves created)")
+          "interpenetration met, in % of the pair's smaller radius; gain J: minus the negative part of Moreau's shock term, summed)")
     return figs
 
 

@@ -168,7 +168,7 @@ def _oedometer_cmd(args) -> int:
                   f"sigma_v max {sc['sigma_v_max'] / 1e3:.3g} kPa, W_ext {sc['W_ext']:.4g} J, E_rupt "
                   f"{sc['E_rupt_ledger']:.3g} J, dS {sc['dS'] * 1e4:.3g} cm^2, I max {sc['inertial_number_max']} "
                   f"(I > 1e-3 up to sigma_v {sc['quasi_static_above']:.3g} Pa), "
-                  f"overlap max {100 * sc['overlap_max']:.2g} % of a radius, energy created by the solves "
+                  f"overlap max {100 * sc['overlap_max']:.2g} % of a radius, negative shock work "
                   f"{sc['shock_gain_J']:.3g} J in {sc['shock_gain_steps']} steps, "
                   f"{sc['steps']} steps of {sc['dt']:g} s, {sc['wall_s']:.1f} s ({sc['wall_loading_s']:.1f} s loading), "
                   f"stopped by {sc['stop']}")

@@ -233,11 +233,12 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     -----
     Two checks that the run is one of rigid grains: ``scalars()["overlap_max"]``, the
     deepest interpenetration met (:data:`OVERLAP_WARN`), and ``summary["shock_gain_J"]``,
-    the energy the contact solves created: minus Moreau's shock term
-    sum r . (u+ - u-) / 2 (>= 0 for an exact solve of the dissipative law), summed over
-    the ``summary["shock_gain_steps"]`` steps where it is negative (the ledger books that
-    energy as external work, so the closure does not show it). Both are measured, not
-    enforced.
+    minus Moreau's shock term sum r . (u+ - u-) / 2 summed over the
+    ``summary["shock_gain_steps"]`` steps where it is negative (J). The term is >= 0 when
+    every contact of the step approaches or rests and the solve is exact; contacts that
+    enter the index set while opening (an overlap: predicted gap <= 0 with u-_n > 0) and
+    inexact solves make it negative. The ledger's closure does not show either (it books
+    the terms as they are). Both are measured, not enforced.
     """
     if not (0 < strain < 1):
         raise OedometerError(f"strain must be in (0, 1), got {strain!r}")
