@@ -101,3 +101,41 @@ def test_walls_move_as_driven():
     assert s1.wall_velocity[2] == pytest.approx([-V1, 0, 0], rel=1e-14, abs=0)
     assert s1.wall_point[2] == pytest.approx(s0.wall_point[2] + [-H * (V0 + V1) / 2, 0, 0], rel=1e-14, abs=0)
     assert np.array_equal(s1.wall_point[0], s0.wall_point[0])
+
+
+def test_the_overlap_correction_moves_positions_not_velocities():
+    """A cube 1 mm into the floor: without the correction it stays there; with beta = 0.2 the
+    overlap shrinks about 0.8 per step while the cube stays at rest and the ledger closes."""
+    from lcpgrain.dynamics.model import ModelError
+    from lcpgrain.dynamics.simulation import Simulation
+
+    depth = 1e-3
+    gaps = {}
+    for beta in (0.0, 0.2):
+        m = cubes_model([(0, 0, -depth)], [floor(0.3)], dt=1e-3, tol=1e-10, overlap_correction=beta)
+        sim = Simulation(m, state(m), check_overlap=None)
+        for _ in range(20):
+            rep = sim.step()
+        gaps[beta] = rep.contacts.gap.min()
+        assert np.abs(sim.state.v).max() < 1e-9 and np.abs(sim.state.w).max() < 1e-9
+        assert abs(sim.ledger.total.E_drift) < 1e-12
+    assert gaps[0.0] == pytest.approx(-depth, rel=1e-6)
+    # 19 corrections by the start of step 20: 1 mm x 0.8^19 = 14.4 um
+    assert gaps[0.2] == pytest.approx(-depth * 0.8 ** 19, rel=1e-3)
+    with pytest.raises(ModelError, match="overlap_correction"):
+        cubes_model([(0, 0, 0)], [floor()], overlap_correction=1.5)
+
+
+def test_the_overlap_correction_is_part_of_the_fingerprint(tmp_path):
+    from lcpgrain.dynamics.checkpoint import CheckpointMismatch, model_fingerprint
+    from lcpgrain.dynamics.simulation import Simulation
+
+    m0 = cubes_model([(0, 0, 0)], [floor()], dt=1e-3)
+    m1 = m0.replace(overlap_correction=0.2)
+    assert model_fingerprint(m0)[0] != model_fingerprint(m1)[0]
+    assert "overlap_correction" not in model_fingerprint(m0)[1]       # at its default: as before it existed
+    sim = Simulation(m0, state(m0))
+    sim.step()
+    ck = sim.save_checkpoint(tmp_path / "ck.h5")
+    with pytest.raises(CheckpointMismatch, match="overlap_correction"):
+        Simulation.resume(ck, m1)

@@ -54,6 +54,10 @@ def _oed_kwargs(args) -> dict:
           "mu_wall": args.mu_wall, "record_every": args.record_every}
     if args.plate_spring != "explicit":
         kw["plate_spring"] = args.plate_spring
+    if not (0.0 <= args.overlap_correction <= 1.0):
+        raise CliError(f"--overlap-correction must be in [0, 1], got {args.overlap_correction!r}")
+    if args.overlap_correction:
+        kw["overlap_correction"] = args.overlap_correction
     if args.drive != "constant":
         kw["drive"] = args.drive
     if args.factor_reuse != "exact":
@@ -244,6 +248,9 @@ def add_oedometer_parsers(sub) -> None:
         o.add_argument("--plate-spring", choices=("explicit", "implicit"), default="explicit",
                        help="the machine spring in the step: explicit (default; dt < sqrt(m/k)) or implicit "
                             "(in the plate's iteration mass: any dt)")
+        o.add_argument("--overlap-correction", type=float, default=0.0,
+                       help="fraction of the grains' overlaps removed per step by a position correction "
+                            "(default 0: none; Model.overlap_correction)")
         o.add_argument("--drive", choices=("constant", "inertial"), default="constant",
                        help="the plate's drive: constant speed (default) or the inertial-number servo (faster once "
                             "the sample carries load, I held at --inertial-number)")

@@ -200,6 +200,8 @@ def model_fingerprint(model) -> tuple[str, dict[str, str], dict[str, object]]:
     per, values = {}, {}
     for f in dataclasses.fields(model):
         v = getattr(model, f.name)
+        if f.metadata.get("fingerprint") == "unless-default" and v == f.default:
+            continue   # a field added later, at its default: the fingerprints of earlier checkpoints hold
         try:
             per[f.name] = _digest(v, f"model.{f.name}")
         except TypeError as exc:

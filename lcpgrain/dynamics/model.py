@@ -152,6 +152,15 @@ class Model:
         Solver iteration cap.
     gyroscopic : bool
         Include the explicit gyroscopic pseudo-torque -W x I W (body frame).
+    overlap_correction : float
+        Fraction beta in [0, 1] of the unbonded contacts' overlaps (gaps g < 0) removed per
+        step by a position correction (split impulse): a frictionless contact problem on
+        the overlapping contacts for pseudo-velocities v_p with J_n v_p >= beta |g| / h,
+        added to the position update only, so that the velocities, the contact law and the
+        ledger's kinetic and dissipated energies are those of the step without it. 0
+        (default): none, Moreau-Jean's velocity-level step alone, where an overlap stays as
+        deep as the step that made it (Acary, Brogliato 2008, Numerical methods for
+        nonsmooth dynamical systems, ch. 10: velocity-level schemes drift in position).
     """
 
     shapes: ShapeTable
@@ -171,6 +180,7 @@ class Model:
     tol: float = 1e-8
     max_iter: int | None = None
     gyroscopic: bool = True
+    overlap_correction: float = field(default=0.0, metadata={"fingerprint": "unless-default"})
 
     @property
     def n(self) -> int:
@@ -336,12 +346,16 @@ def _check_solver_fields(model: Model) -> None:
         raise ModelError(f"model field 'max_iter' must be None or an integer >= 1, got {mi!r}")
     if not isinstance(model.gyroscopic, (bool, np.bool_)):
         raise ModelError(f"model field 'gyroscopic' must be True or False, got {model.gyroscopic!r}")
+    b = model.overlap_correction
+    if isinstance(b, (bool, np.bool_)) or not (isinstance(b, (int, float)) and 0.0 <= b <= 1.0):
+        raise ModelError(f"model field 'overlap_correction' must be in [0, 1], got {b!r}")
 
 
 def make_model(shapes: ShapeTable, *, density: float = DEFAULT_DENSITY, walls=(), gravity=(0.0, 0.0, -9.81),
                dt: float = 1e-4, theta: float = 0.5, mu: float = 0.4, mu_wall: float | None = None,
                alert: float | None = None, bonds=None, exclude_pairs=None, solver: str = "auto",
-               tol: float = 1e-8, max_iter: int | None = None, gyroscopic: bool = True) -> Model:
+               tol: float = 1e-8, max_iter: int | None = None, gyroscopic: bool = True,
+               overlap_correction: float = 0.0) -> Model:
     """Build a validated :class:`Model` from a shape table.
 
     Parameters
@@ -358,7 +372,7 @@ def make_model(shapes: ShapeTable, *, density: float = DEFAULT_DENSITY, walls=()
         Friction grain-grain and grain-wall (mu_wall defaults to mu).
     alert : float, m
         Default 5 % of the smallest bounding radius.
-    bonds, exclude_pairs, solver, tol, max_iter, gyroscopic
+    bonds, exclude_pairs, solver, tol, max_iter, gyroscopic, overlap_correction
         See :class:`Model`.
     """
     if not isinstance(shapes, ShapeTable):
@@ -385,7 +399,8 @@ def make_model(shapes: ShapeTable, *, density: float = DEFAULT_DENSITY, walls=()
     model = Model(shapes=shapes, mass=mass, inertia=inertia, inv_inertia=inv_inertia, walls=walls,
                   gravity=np.asarray(gravity, dtype=float), dt=float(dt), theta=float(theta), mu=float(mu),
                   mu_wall=float(mu if mu_wall is None else mu_wall), alert=float(alert), bonds=bonds,
-                  exclude_pairs=ex, solver=solver, tol=float(tol), max_iter=max_iter, gyroscopic=bool(gyroscopic))
+                  exclude_pairs=ex, solver=solver, tol=float(tol), max_iter=max_iter, gyroscopic=bool(gyroscopic),
+                  overlap_correction=overlap_correction)
     return make_model_from(model)
 
 

@@ -36,6 +36,7 @@ from lcpgrain.dynamics.detection import Contacts, Planes, detect
 from lcpgrain.dynamics.energy import StepEnergy, kinetic_energy, step_energy
 from lcpgrain.dynamics.model import Model, ModelError, State
 from lcpgrain.geometry.rotations import rodrigues
+from lcpgrain.problem import ContactProblem
 
 __all__ = ["StepReport", "step", "detect_step", "wall_planes", "DETECTION_MODES", "CACHED_METHODS"]
 
@@ -79,6 +80,35 @@ class StepReport:
     r: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     u: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     problem: object | None = None
+
+
+#: tolerance of the position-correction solve (Model.overlap_correction): a fraction of a fraction
+#: of an overlap, far below what the correction removes per step
+CORRECTION_TOL = 1e-6
+
+
+def _overlap_correction(model: Model, act, asm, bonded, h: float):
+    """The pseudo-velocities (ndof,) of :attr:`Model.overlap_correction`, or None.
+
+    On the unbonded contacts with g < 0: u = J v_p - beta |g| / h e_n, v_p = M^-1 J^T r_p,
+    frictionless (u_n >= 0, r_n >= 0, u_n r_n = 0), solved by NSGS from r = 0.
+    """
+    beta = model.overlap_correction
+    if beta <= 0.0:
+        return None
+    over = act.gap < -model.gap_tol
+    if bonded is not None:
+        over &= ~bonded
+    sel = np.flatnonzero(over)
+    if sel.size == 0:
+        return None
+    sub = asm.select(sel, None)
+    P = sub.local()
+    q = np.zeros(3 * sel.size)
+    q[0::3] = beta * act.gap[sel] / h
+    res = lcpgrain.solve(ContactProblem(P.W, q, np.zeros(sel.size)), method="nsgs", tol=CORRECTION_TOL,
+                         history=False)
+    return sub.velocity(res.r) - sub.v_free
 
 
 def wall_planes(model: Model, state: State) -> Planes | None:
@@ -307,11 +337,14 @@ def step(model: Model, state: State, *, keep_problem: bool = False, solver_optio
         r = np.zeros(0)
         v_plus = asm.v_free.copy()
         u_plus = np.zeros(0)
+    v_corr = _overlap_correction(model, act, asm, bonded[idx] if bonded is not None else None, h) if m else None
     t3 = time.perf_counter()
     times["solve"] = t3 - t2
     # update
     new = state.copy()
     V_theta = (1.0 - theta) * v_minus + theta * v_plus
+    if v_corr is not None:      # positions only (Model.overlap_correction)
+        V_theta = V_theta + v_corr
     Vb = V_theta[:6 * n].reshape(n, 6)
     Vp = v_plus[:6 * n].reshape(n, 6)
     new.x = state.x + h * Vb[:, :3]

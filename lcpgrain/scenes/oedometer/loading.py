@@ -118,7 +118,7 @@ def _fragment_sizes(model, bonds, bstate, info) -> np.ndarray:
 def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float, tol: float, solver: str,
                   C_n: float, mu: float, mu_wall: float, stress: float | None, machine_stiffness: float,
                   plate_mass: float, bond_modulus: float | None = None, hold=None, hold_factor: float = HOLD_FACTOR,
-                  plate_spring: str = "explicit"):
+                  plate_spring: str = "explicit", overlap_correction: float = 0.0):
     """(model, grain bodies, index of the top plate) of the loading (see :func:`oedometer`).
 
     The box's floor and sides, and the top plate at the sample's height: driven
@@ -139,6 +139,8 @@ def loading_model(sample: OedometerSample, flags, *, velocity: float, dt: float,
                               solver=solver, tol=tol,
                               bond_modulus=float("inf") if bond_modulus is None else float(bond_modulus),
                               hold=hold, hold_factor=hold_factor)
+    if overlap_correction:
+        model = model.replace(overlap_correction=float(overlap_correction))
     return model, info, len(walls) - 1
 
 
@@ -151,7 +153,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
               hold_factor: float = HOLD_FACTOR, plate_spring: str = "explicit", drive: str = "constant",
               inertial_number: float = I_QUASI_STATIC, max_velocity: float | None = None,
               servo_time: float = SERVO_TIME, max_stress: float | None = MAX_STRESS,
-              factor_reuse: str = "exact", step_time_limit: float | None = None) -> OedometerResult:
+              factor_reuse: str = "exact", step_time_limit: float | None = None,
+              overlap_correction: float = 0.0) -> OedometerResult:
     """Compress the sample to ``strain`` (:mod:`lcpgrain.scenes.oedometer`: the loading and its records).
 
     Parameters
@@ -228,6 +231,9 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         iterate (counted in ``summary["steps_time_limited"]``). None (default): no limit. Where a step hits
         it the run depends on the machine's speed and load (not reproducible from there
         on); without it a jammed step can take hours.
+    overlap_correction : float
+        :attr:`lcpgrain.dynamics.model.Model.overlap_correction`: the fraction of the
+        grains' overlaps removed per step by a position correction (default 0: none).
 
     Notes
     -----
@@ -278,7 +284,8 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     model, info, kp = loading_model(sample, flags, velocity=velocity, dt=dt, tol=tol, solver=solver, C_n=C_n, mu=mu,
                                     mu_wall=mu_wall, stress=stress, machine_stiffness=machine_stiffness,
                                     plate_mass=plate_mass, bond_modulus=bond_modulus, hold=hold,
-                                    hold_factor=hold_factor, plate_spring=plate_spring)
+                                    hold_factor=hold_factor, plate_spring=plate_spring,
+                                    overlap_correction=overlap_correction)
     keys = ("t", "travel", "strain", "sigma_v", "e", "W_ext", "E_rupt", "E_fric", "E_shock", "E_bond", "dK", "dS",
             "bonds_broken", "inertial_number", "contacts", "drive_velocity", "overlap")
     rec = {k: [] for k in keys}
