@@ -155,7 +155,7 @@ class Model:
     overlap_correction : float
         Fraction beta in [0, 1] of the unbonded contacts' overlaps (gaps g < 0) removed per
         step by a position correction (split impulse): a frictionless contact problem on
-        the overlapping contacts for pseudo-velocities v_p with J_n v_p >= beta |g| / h,
+        the overlapping contacts for pseudo-velocities v_p with ``J_n v_p >= -beta g / h``,
         added to the position update only, so that the velocities, the contact law and the
         ledger's kinetic and dissipated energies are those of the step without it. 0
         (default): none, Moreau-Jean's velocity-level step alone, where an overlap stays as

@@ -90,7 +90,7 @@ CORRECTION_TOL = 1e-6
 def _overlap_correction(model: Model, act, asm, bonded, h: float):
     """The pseudo-velocities (ndof,) of :attr:`Model.overlap_correction`, or None.
 
-    On the unbonded contacts with g < 0: u = J v_p - beta |g| / h e_n, v_p = M^-1 J^T r_p,
+    On the unbonded contacts with g < 0: u = J v_p + beta g / h e_n, v_p = M^-1 J^T r_p,
     frictionless (u_n >= 0, r_n >= 0, u_n r_n = 0), solved by NSGS from r = 0.
     """
     beta = model.overlap_correction
