@@ -4,7 +4,7 @@ import pytest
 
 from lcpgrain.dynamics.model import initial_state
 from lcpgrain.dynamics.step import step
-from lcpgrain.problem import BodyForm, ContactProblem, ProblemError
+from lcpgrain.problem import BodyForm, ContactProblem, GlobalContactProblem, ProblemError
 from lcpgrain.residual import fc3d_error
 from lcpgrain.solvers import SolverOptionError
 from lcpgrain.solvers.condensed import fragments, solve_condensed
@@ -131,18 +131,18 @@ def test_the_global_form_of_the_factors_gives_back_W_and_q(column):
     frs, condensed, _, cl = _condensed_both_ways(column)
     _, C, _, _ = _coarse_from_clusters(column, frs, condensed, cl)
     for p in (column, C):
-        g = p.body_form.to_global(p)
+        g = GlobalContactProblem.from_body_form(p)
         assert g.local_form() is p                          # W is not formed again
         assert g.M.shape == (6 * p.body_form.minv.shape[0],) * 2
         assert _rel(g.to_local().W, p.W) <= 1e-12
         assert _rel(g.to_local().q, p.q) <= 1e-15
     assert C.body_form.minv.shape[0] == 4                    # 3 clusters and the plate
     with pytest.raises(ProblemError, match="without node masses"):
-        BodyForm(C.body_form.node, C.body_form.G, C.body_form.X).to_global(C)
+        GlobalContactProblem.from_body_form(ContactProblem(C.W, C.q, C.mu, C.cohesion, body_form=BodyForm(C.body_form.node, C.body_form.G, C.body_form.X)))
     bad = C.body_form.minv.copy()
     bad[0, 3, 3] = -1.0
     with pytest.raises(ProblemError, match="node 0's inverse mass block is not positive definite"):
-        BodyForm(C.body_form.node, C.body_form.G, C.body_form.X, minv=bad).to_global(C)
+        GlobalContactProblem.from_body_form(ContactProblem(C.W, C.q, C.mu, C.cohesion, body_form=BodyForm(C.body_form.node, C.body_form.G, C.body_form.X, minv=bad)))
     with pytest.raises(ProblemError, match="minv must be"):
         BodyForm(C.body_form.node, C.body_form.G, C.body_form.X, minv=bad[:2])
 
@@ -158,7 +158,7 @@ def test_clarabel_solves_a_local_problem_in_its_global_form(column):
     assert glob.error <= 1e-6 and loc.converged
     assert fc3d_error(column, glob.r)[0] == pytest.approx(glob.error, rel=1e-8)   # on the local problem itself
     # the same solve as on the global problem built by hand
-    by_hand = lcpgrain.solve(column.body_form.to_global(column), method="clarabel", tol=1e-7, form="global")
+    by_hand = lcpgrain.solve(GlobalContactProblem.from_body_form(column), method="clarabel", tol=1e-7, form="global")
     assert np.array_equal(by_hand.r, glob.r)
     bare = ContactProblem(column.W, column.q, column.mu, column.cohesion)
     with pytest.raises(SolverOptionError, match="form='global' needs"):

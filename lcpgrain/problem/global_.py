@@ -12,6 +12,7 @@ from scipy.sparse.csgraph import connected_components
 
 from lcpgrain._fixed import spd_inverse
 from lcpgrain._numba import njit
+from lcpgrain.problem import _kernels as _K
 from lcpgrain.problem._fields import ProblemError, mu_and_cohesion, contact_ids, matrix, vector
 from lcpgrain.problem.local import ContactProblem
 
@@ -404,6 +405,49 @@ class GlobalContactProblem:
             if not (_same_bits(self.f, f_seen) & _same_bits(self.w, w_seen)):
                 self._free_q(L.q)
         return L
+
+    @classmethod
+    def from_body_form(cls, problem: ContactProblem) -> "GlobalContactProblem":
+        """The global form M v = H r, u = H^T v + q of a local ``problem`` that carries W's factors.
+
+        M is block-diagonal, node by node the inverse of the body form's ``minv``
+        (:class:`lcpgrain.problem.BodyForm`) on the node's dofs (1 on a dof it does not
+        have: decoupled, no contact touches it); H = J^T from G;
+        f = 0 and w = q (q is the relative velocity of the free motion). The global
+        problem keeps ``problem`` as its local form (:meth:`local_form`),
+        so W is not formed again. Used by solvers that factorise the bodies' system instead
+        of sweeping W (the global SOCP of ``method="clarabel"``).
+
+        Raises
+        ------
+        ProblemError
+            Without the node masses, or with a node block that is not positive definite.
+        """
+        bf = problem.body_form
+        if bf is None or bf.minv is None:
+            raise ProblemError(f"{problem.source + ': ' if problem.source else ''}body form without node masses "
+                               f"(minv): no global form")
+        nn, m = bf.minv.shape[0], bf.m
+        Mb = np.empty_like(bf.minv)
+        bad = _K._node_masses(bf.minv, Mb)
+        if bad >= 0:
+            raise ProblemError(f"body form: node {bad}'s inverse mass block is not positive definite")
+        blk = np.arange(nn)[:, None, None] * 6
+        rows = np.broadcast_to(blk + np.arange(6)[None, :, None], Mb.shape).ravel()
+        cols = np.broadcast_to(blk + np.arange(6)[None, None, :], Mb.shape).ravel()
+        keep = Mb.ravel() != 0.0
+        M = sp.csr_matrix((Mb.ravel()[keep], (rows[keep], cols[keep])), shape=(6 * nn, 6 * nn))
+        on = bf.node >= 0                                             # (m, 2)
+        a, sl = np.nonzero(on)
+        r = (3 * a[:, None, None] + np.arange(3)[None, :, None]) + np.zeros((1, 1, 6), dtype=np.int64)
+        c = (6 * bf.node[a, sl][:, None, None] + np.arange(6)[None, None, :]) + np.zeros((1, 3, 1), dtype=np.int64)
+        J = sp.csr_matrix((bf.G[a, sl].ravel(), (r.ravel(), c.ravel())), shape=(3 * m, 6 * nn))
+        J.eliminate_zeros()
+        g = cls(M, J.T.tocsr(), np.zeros(6 * nn), np.array(problem.q, dtype=np.float64), problem.mu,
+                problem.cohesion, problem.ids, source=problem.source)
+        g._derived["local"] = problem
+        g._derived["f_w"] = (g.f.copy(), g.w.copy())
+        return g
 
     @staticmethod
     def symmetrise_upper(M: sp.spmatrix, name: str = "M", source: str = "") -> tuple[sp.csr_matrix, bool]:

@@ -73,8 +73,8 @@ class BodyForm:
     minv : (n_nodes, 6, 6) float64 or None
         Each node's inverse mass matrix in its dofs (X[a, s] = G[a, s] minv[node]^T), 1/kg
         and 1/(kg m^2); a dof a node does not have (a one-dof wall's padding) has a zero
-        row and column. Needed by :meth:`to_global` only; may cover more nodes than the
-        contacts touch.
+        row and column. Needed by :meth:`lcpgrain.problem.GlobalContactProblem.from_body_form` only; may
+        cover more nodes than the contacts touch.
 
     Notes
     -----
@@ -181,48 +181,6 @@ class BodyForm:
     def take(self, idx: np.ndarray) -> "BodyForm":
         """The contacts ``idx`` only (same nodes)."""
         return BodyForm(self.node[idx], self.G[idx], self.X[idx], self.rigid, self.minv)
-
-    def to_global(self, problem: "ContactProblem"):
-        """The global form of ``problem`` (whose W these factors give): M v = H r, u = H^T v + q.
-
-        M is block-diagonal, node by node the inverse of :attr:`minv` on the node's dofs
-        (1 on a dof it does not have: decoupled, no contact touches it); H = J^T from G;
-        f = 0 and w = q (q is the relative velocity of the free motion). The global
-        problem keeps ``problem`` as its local form (:meth:`GlobalContactProblem.local_form`),
-        so W is not formed again. Used by solvers that factorise the bodies' system instead
-        of sweeping W (the global SOCP of ``method="clarabel"``).
-
-        Raises
-        ------
-        ProblemError
-            Without :attr:`minv`, or with a node block that is not positive definite.
-        """
-        from lcpgrain.problem.global_ import GlobalContactProblem
-
-        if self.minv is None:
-            raise ProblemError(f"{problem.source + ': ' if problem.source else ''}body form without node masses "
-                               f"(minv): no global form")
-        nn, m = self.minv.shape[0], self.m
-        Mb = np.empty_like(self.minv)
-        bad = _K._node_masses(self.minv, Mb)
-        if bad >= 0:
-            raise ProblemError(f"body form: node {bad}'s inverse mass block is not positive definite")
-        blk = np.arange(nn)[:, None, None] * 6
-        rows = np.broadcast_to(blk + np.arange(6)[None, :, None], Mb.shape).ravel()
-        cols = np.broadcast_to(blk + np.arange(6)[None, None, :], Mb.shape).ravel()
-        keep = Mb.ravel() != 0.0
-        M = sp.csr_matrix((Mb.ravel()[keep], (rows[keep], cols[keep])), shape=(6 * nn, 6 * nn))
-        on = self.node >= 0                                             # (m, 2)
-        a, sl = np.nonzero(on)
-        r = (3 * a[:, None, None] + np.arange(3)[None, :, None]) + np.zeros((1, 1, 6), dtype=np.int64)
-        c = (6 * self.node[a, sl][:, None, None] + np.arange(6)[None, None, :]) + np.zeros((1, 3, 1), dtype=np.int64)
-        J = sp.csr_matrix((self.G[a, sl].ravel(), (r.ravel(), c.ravel())), shape=(3 * m, 6 * nn))
-        J.eliminate_zeros()
-        g = GlobalContactProblem(M, J.T.tocsr(), np.zeros(6 * nn), np.array(problem.q, dtype=np.float64),
-                                 problem.mu, problem.cohesion, problem.ids, source=problem.source)
-        g._derived["local"] = problem
-        g._derived["f_w"] = (g.f.copy(), g.w.copy())
-        return g
 
 
 class _GivenOrComputed:

@@ -143,7 +143,7 @@ def solve_clarabel(problem, *, tol, max_iter, r0, time_limit, history, options=N
     form, reason = choose_form(problem, opts.form, opts.global_ratio)
     if form == "global":
         if not isinstance(problem, GlobalContactProblem):     # a local problem with its factors and masses
-            problem = problem.body_form.to_global(problem)
+            problem = GlobalContactProblem.from_body_form(problem)
         view = condensed_view(problem)
         socp = GlobalSOCP(problem, view, opts)
         data = dict(P=socp.P, q=socp.g, A=socp.A, b=socp.rhs(np.zeros(problem.m)))

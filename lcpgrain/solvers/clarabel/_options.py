@@ -24,7 +24,7 @@ class Options:
         "auto" (global for a GlobalContactProblem whose condensed W would be much
         denser than M and H, see ``global_ratio``), "local" or "global" (a global
         form needs a GlobalContactProblem, or a local problem whose body form has its
-        node masses: :meth:`lcpgrain.problem.BodyForm.to_global`).
+        node masses: :meth:`lcpgrain.problem.GlobalContactProblem.from_body_form`).
     global_ratio : float
         "auto" picks the global form when nnz(W) > global_ratio * (nnz(M) + nnz(H)).
     tol_gap_abs, tol_gap_rel, tol_feas : float or None
@@ -162,7 +162,7 @@ def nnz_condensed(problem: GlobalContactProblem) -> int:
 
 
 def _has_masses(problem) -> bool:
-    """A local problem that carries W's factors with the nodes' masses (:meth:`BodyForm.to_global`)."""
+    """A local problem that carries W's factors with the nodes' masses (:meth:`GlobalContactProblem.from_body_form`)."""
     bf = getattr(problem, "body_form", None)
     return bf is not None and bf.minv is not None
 
