@@ -381,6 +381,14 @@ def test_cli_drive_and_stop_options(sample, tmp_path, capsys):
     assert 0 < row["wall_loading_s"] <= row["wall_s"]
     assert main(base + ["--max-stress", "-1"]) == 1
     assert "--max-stress" in capsys.readouterr().err
+    # a stiffer machine: the same drive jams the sample at a smaller strain (F/k less travel)
+    stiff = ["--strain", "0.2", "--max-stress", "2e4", "--dt", "1e-3", "--plate-spring", "implicit", "--drive",
+             "inertial"]
+    assert main(base + stiff + ["--machine-stiffness", "1e9"]) == 0
+    row9 = json.loads(capsys.readouterr().out)
+    assert row9["stop"] == "stress" and row9["steps"] < row["steps"]
+    assert main(base + ["--machine-stiffness", "0"]) == 1
+    assert "--machine-stiffness" in capsys.readouterr().err
 
 
 def test_interpenetration_is_measured_and_warned(sample, capsys):
