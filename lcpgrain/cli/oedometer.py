@@ -54,9 +54,9 @@ def _oed_kwargs(args) -> dict:
           "mu_wall": args.mu_wall, "record_every": args.record_every}
     if args.plate_spring != "explicit":
         kw["plate_spring"] = args.plate_spring
-    if not (np.isfinite(args.machine_stiffness) and args.machine_stiffness > 0):
-        raise CliError(f"--machine-stiffness must be > 0, got {args.machine_stiffness!r}")
-    if args.machine_stiffness != 1e7:
+    if args.machine_stiffness is not None:
+        if not (np.isfinite(args.machine_stiffness) and args.machine_stiffness > 0):
+            raise CliError(f"--machine-stiffness must be > 0, got {args.machine_stiffness!r}")
         kw["machine_stiffness"] = args.machine_stiffness
     if not (0.0 <= args.overlap_correction <= 1.0):
         raise CliError(f"--overlap-correction must be in [0, 1], got {args.overlap_correction!r}")
@@ -252,7 +252,7 @@ def add_oedometer_parsers(sub) -> None:
         o.add_argument("--plate-spring", choices=("explicit", "implicit"), default="explicit",
                        help="the machine spring in the step: explicit (default; dt < sqrt(m/k)) or implicit "
                             "(in the plate's iteration mass: any dt)")
-        o.add_argument("--machine-stiffness", type=float, default=1e7,
+        o.add_argument("--machine-stiffness", type=float, default=None,
                        help="the machine spring's stiffness, N/m (default 1e7; a jammed sample compresses it "
                             "by F/k, which a collapse releases)")
         o.add_argument("--overlap-correction", type=float, default=0.0,

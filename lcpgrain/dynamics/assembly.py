@@ -42,7 +42,7 @@ import scipy.sparse as sp
 
 from lcpgrain import _fixed
 from lcpgrain.dynamics import _assembly_kernels as _K
-from lcpgrain.problem import BodyForm, ContactProblem, GlobalContactProblem
+from lcpgrain.problem import BodyForm, ContactProblem, GlobalContactProblem, rigid_node_minv
 
 __all__ = ["Assembly", "assemble", "mass_matrix", "contact_jacobian", "generalized_velocity",
            "external_forces", "contact_friction", "gyroscopic", "BACKENDS"]
@@ -351,11 +351,9 @@ class _ModelData:
     def node_minv(self) -> np.ndarray:
         """(n + force walls, 6, 6) each node's inverse mass (the body form's ``minv``): a body's
         diag(1/m I_3, I^-1), a force-driven wall's 1/m in its one dof."""
-        out = np.zeros((self.n + self.fw_inv_mass.size, 6, 6))
-        out[np.arange(self.n), np.arange(3)[:, None], np.arange(3)[:, None]] = self.inv_mass[None, :]
-        out[:self.n, 3:, 3:] = self.inv_inertia
-        out[self.n:, 0, 0] = self.fw_inv_mass
-        return out
+        walls = np.zeros((self.fw_inv_mass.size, 6, 6))
+        walls[:, 0, 0] = self.fw_inv_mass
+        return np.concatenate([rigid_node_minv(self.inv_mass, self.inv_inertia), walls])
 
 
 _MODEL_DATA: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()

@@ -33,7 +33,7 @@ from lcpgrain.dynamics.model import Model, ModelError, State, initial_state, val
 from lcpgrain.dynamics.step import StepReport, step, wall_planes
 from lcpgrain.interrupt import graceful_stop
 
-__all__ = ["Simulation", "SimulationError", "check_overlaps"]
+__all__ = ["Simulation", "SimulationError", "check_overlaps", "overlap_depths"]
 
 
 class SimulationError(ValueError):
@@ -46,6 +46,16 @@ def _count(name: str, value, *, minimum: int) -> int:
     if value < minimum:
         raise SimulationError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
+
+
+def overlap_depths(model: Model, contacts) -> np.ndarray:
+    """(k,) each contact's overlap -gap over the pair's smaller bounding radius (a wall: the
+    body's radius); negative for an open contact."""
+    n = model.n
+    rad = model.shapes.radius
+    ra = rad[contacts.body_a]
+    rb = np.where(contacts.body_b < n, rad[np.minimum(contacts.body_b, n - 1)], np.inf)
+    return -contacts.gap / np.minimum(ra, rb)
 
 
 def check_overlaps(model: Model, state: State, rel: float = 0.01) -> None:
@@ -71,9 +81,7 @@ def check_overlaps(model: Model, state: State, rel: float = 0.01) -> None:
         return
     n = model.n
     rad = model.shapes.radius
-    ra = rad[c.body_a]
-    rb = np.where(c.body_b < n, rad[np.minimum(c.body_b, n - 1)], np.inf)
-    depth = -c.gap / np.minimum(ra, rb)
+    depth = overlap_depths(model, c)
     k = int(np.argmax(depth))
     if depth[k] <= rel:
         return
@@ -82,10 +90,10 @@ def check_overlaps(model: Model, state: State, rel: float = 0.01) -> None:
         w = model.walls[b - n]
         label = f"wall {b - n}" + (f" '{w.name}'" if w.name else "")
         raise ModelError(f"initial configuration: body {a} lies {-c.gap[k]:.3g} m behind {label} "
-                         f"(more than {rel:g} of its radius {ra[k]:.3g} m): a wall or plate inside the sample? "
+                         f"(more than {rel:g} of its radius {rad[a]:.3g} m): a wall or plate inside the sample? "
                          "(Simulation(..., check_overlap=None) accepts it)")
     raise ModelError(f"initial configuration: bodies {a} and {b} overlap by {-c.gap[k]:.3g} m (more than {rel:g} "
-                     f"of the smaller radius {min(ra[k], rb[k]):.3g} m; Simulation(..., check_overlap=None) "
+                     f"of the smaller radius {min(rad[a], rad[b]):.3g} m; Simulation(..., check_overlap=None) "
                      "accepts it)")
 
 

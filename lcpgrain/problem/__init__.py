@@ -22,6 +22,6 @@ carrying the area S (m^2) over the step h (s).
 """
 from lcpgrain.problem._fields import ProblemError
 from lcpgrain.problem.global_ import GlobalContactProblem
-from lcpgrain.problem.local import BlockStructure, BodyForm, ContactProblem
+from lcpgrain.problem.local import BlockStructure, BodyForm, ContactProblem, rigid_node_minv
 
-__all__ = ["ProblemError", "ContactProblem", "GlobalContactProblem", "BlockStructure", "BodyForm"]
+__all__ = ["ProblemError", "ContactProblem", "GlobalContactProblem", "BlockStructure", "BodyForm", "rigid_node_minv"]

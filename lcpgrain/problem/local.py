@@ -11,7 +11,7 @@ import scipy.sparse.linalg as spla
 from lcpgrain.problem import _kernels as _K
 from lcpgrain.problem._fields import ProblemError, mu_and_cohesion, contact_ids, matrix, vector
 
-__all__ = ["ContactProblem", "BlockStructure", "BodyForm"]
+__all__ = ["ContactProblem", "BlockStructure", "BodyForm", "rigid_node_minv"]
 
 _INT32_MAX = np.iinfo(np.int32).max
 
@@ -42,6 +42,21 @@ class BlockStructure:
     data: np.ndarray
     diag: np.ndarray
 
+
+
+def rigid_node_minv(inv_mass: np.ndarray, inv_inertia: np.ndarray) -> np.ndarray:
+    """(n, 6, 6) rigid nodes' inverse masses for :attr:`BodyForm.minv`: diag(1/m I_3, I^-1).
+
+    Parameters
+    ----------
+    inv_mass : (n,) 1/kg
+    inv_inertia : (n, 3, 3) 1/(kg m^2), in the frame of the nodes' angular dofs
+    """
+    n = inv_mass.shape[0]
+    out = np.zeros((n, 6, 6))
+    out[np.arange(n), np.arange(3)[:, None], np.arange(3)[:, None]] = inv_mass[None, :]
+    out[:, 3:, 3:] = inv_inertia
+    return out
 
 
 class BodyForm:

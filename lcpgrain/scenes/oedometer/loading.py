@@ -10,7 +10,7 @@ import numpy as np
 
 from lcpgrain.dynamics.bonds import HOLD_FACTOR
 from lcpgrain.dynamics.model import Wall, spring_step_limit
-from lcpgrain.dynamics.simulation import Simulation
+from lcpgrain.dynamics.simulation import Simulation, overlap_depths
 from lcpgrain.io.atomic import atomic_hdf5
 from lcpgrain.scenes.build import grain_model
 from lcpgrain.scenes.oedometer.sample import OedometerError, OedometerSample, box_walls
@@ -80,15 +80,12 @@ MAX_STRESS = 1e7
 OVERLAP_WARN = 0.05
 
 
-def _overlap(contacts, radius: np.ndarray) -> float:
-    """The deepest interpenetration of the step's contacts, relative to the pair's smaller
-    bounding radius (a wall: the body's); 0 when none overlaps."""
+def _overlap(model, contacts) -> float:
+    """The deepest interpenetration of the step's contacts (:func:`overlap_depths`); 0 when none
+    overlaps."""
     if contacts is None or len(contacts.gap) == 0:
         return 0.0
-    n = radius.size
-    ra = radius[contacts.body_a]
-    rb = np.where(contacts.body_b < n, radius[np.minimum(contacts.body_b, n - 1)], np.inf)
-    return float(max(0.0, np.max(-contacts.gap / np.minimum(ra, rb))))
+    return float(max(0.0, np.max(overlap_depths(model, contacts))))
 
 
 def _quasi_static_above(c) -> float:
@@ -323,7 +320,6 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
     else:
         sim = Simulation(model, keep_history=False, condensation_cache=cache, solver_options=sopts)
     B = model.bonds
-    radius = np.asarray(model.shapes.radius, dtype=float)
     d_mean = float(np.mean(sample.d))
     rho = float(np.mean([g.hull.density for g in sample.grains]))
     target = strain * H0
@@ -379,7 +375,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
             rec["inertial_number"].append(I)
             rec["contacts"].append(rep.n_active)
             rec["drive_velocity"].append(float(s.state.drive(model.walls)[kp, 0]))
-            rec["overlap"].append(_overlap(rep.contacts, radius))
+            rec["overlap"].append(_overlap(model, rep.contacts))
         return done
 
     def extra(s):

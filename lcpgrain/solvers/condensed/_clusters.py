@@ -7,7 +7,7 @@ from scipy.sparse.csgraph import connected_components
 
 from lcpgrain import _fixed
 from lcpgrain._numba import njit
-from lcpgrain.problem import BodyForm, ContactProblem
+from lcpgrain.problem import BodyForm, ContactProblem, rigid_node_minv
 from lcpgrain.solvers.condensed._coarse import outside
 from lcpgrain.solvers.condensed._fragments import dofs
 from lcpgrain.solvers.condensed._merge import Merge, body_duplicate_pairs, duplicate_groups
@@ -95,12 +95,9 @@ class _Clusters:
         out_X = np.zeros((k, 2, 3, 6))
         _cluster_slots(form.node, form.G, form.X, np.ascontiguousarray(Ec, dtype=np.int64), new, self.clus, self.d,
                        form.rigid[1], self.minv, self.Iinv, out_node, out_G, out_X)
-        nodes_minv = None
-        if form.minv is not None:     # the clusters' diag(1/m I_3, I_world^-1), then the free nodes' own
-            nodes_minv = np.zeros((self.nc + free.size, 6, 6))
-            nodes_minv[np.arange(self.nc), np.arange(3)[:, None], np.arange(3)[:, None]] = self.minv[None, :]
-            nodes_minv[:self.nc, 3:, 3:] = self.Iinv
-            nodes_minv[self.nc:] = form.minv[free]
+        # the clusters' (world-frame inertia), then the free nodes' own
+        nodes_minv = (None if form.minv is None else
+                      np.concatenate([rigid_node_minv(self.minv, self.Iinv), form.minv[free]]))
         return BodyForm(out_node, out_G, out_X, minv=nodes_minv)
 
 
