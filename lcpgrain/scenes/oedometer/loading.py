@@ -311,7 +311,7 @@ def oedometer(sample: OedometerSample, breakable=True, *, strain: float = 0.2, v
         acc["stress_stop"] = bool(ex.get("stress_stop", False))
         acc["t_load"] = float(ex.get("wall_loading_s", 0.0))
         acc["limited"] = int(ex.get("steps_time_limited", 0))
-        # a checkpoint from before the count: the gain so far unknown
+        # a checkpoint without the count: the gain so far is unknown
         acc["gain"] = float(ex["shock_gain"]) if "shock_gain" in ex else (float("nan") if ex else 0.0)
         acc["gain_steps"] = int(ex.get("shock_gain_steps", 0))
         if ex and str(ex.get("drive_spec", spec0)) != spec:     # ex is empty on a fresh start
